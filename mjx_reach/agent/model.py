@@ -1,0 +1,297 @@
+"""The hierarchical mixture-of-experts actor-critic (MODEL.md sections 3-6), as pure
+``init`` / ``step`` functions over NamedTuple state, in the style of optax.
+
+One call of :func:`step` is one control step of MODEL.md section 5. Because a trial's last
+learning step needs no observation of the state it ended in (``s = r - v(t-1)``), the
+training loop resets the world first and hands :func:`step` the *next* trial's first
+observation together with the ended trial's last reward; :func:`step` then learns from the
+end of the old trial and starts the new one. So every step spends exactly one control
+period of physics.
+
+Shapes: E experts (static), N = 2205 arm-posture units, G = 441 gaze units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjx_reach.agent import experts, gating, learning, noise
+from mjx_reach.perception import ARM_UNITS, GAZE_UNITS, Observation
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Static agent configuration (sets array shapes)."""
+
+    n_experts: int = 4
+    arm_units: int = ARM_UNITS
+    gaze_units: int = GAZE_UNITS
+
+    def __post_init__(self) -> None:
+        if self.n_experts < 1:
+            raise ValueError(f"n_experts must be >= 1, got {self.n_experts}")
+
+
+class AgentParams(NamedTuple):
+    """Numeric hyperparameters (a pytree, vmappable). Defaults are the paper's."""
+
+    eta_actor_expert: jax.Array | float = 0.9
+    eta_critic_expert: jax.Array | float = 0.06
+    eta_actor_gate: jax.Array | float = 3.0
+    eta_critic_gate: jax.Array | float = 0.5
+    gamma: jax.Array | float = 0.99
+    lam: jax.Array | float = 0.94
+    gating_kind: jax.Array | int = gating.RANK
+    rank_base: jax.Array | float = 6.0
+    softmax_temperature: jax.Array | float = 1.0
+    actor_distance_scale: jax.Array | float = 1.0
+    noise_sigma: jax.Array | float = 0.05
+    noise_max: jax.Array | float = 10.0
+    ability_start: jax.Array | float = 0.1
+    ability_end: jax.Array | float = 0.9
+    init_gate_scale: jax.Array | float = 0.01
+    """Gate weights start uniform in [-s, s]: distinct potentials break the rank ties."""
+    init_expert_scale: jax.Array | float = 0.0
+    """Expert weights start uniform in [-s, s]; 0 = every actor expert outputs the middle
+    of the joint ranges and every critic predicts 0."""
+
+
+class AgentState(NamedTuple):
+    """Weights, traces and the step-to-step memory of one replicate.
+
+    Attributes:
+      actor_weights: [E, 2, N]; critic_weights: [E, N].
+      actor_gate_weights, critic_gate_weights: [E, G].
+      actor_traces: [E, 2, N]; critic_traces: [E, N] (non-negative).
+      noise_buffer: [2] ``N^b`` of eq. 14.
+      previous_gaze: [G] ``x^G(t-1)``.
+      previous_actor_gates, previous_actor_responsibility: [E] ``g^A(t-1)``, ``h^A(t-1)``.
+      previous_log_critic_gates: [E] ``log g^C(t-1)``.
+      previous_value: [] ``v(t-1)``; previous_expert_values: [E] ``v_e(t-1)``.
+      has_previous: [] bool, False until the first action (nothing to learn from yet).
+    """
+
+    actor_weights: jax.Array
+    critic_weights: jax.Array
+    actor_gate_weights: jax.Array
+    critic_gate_weights: jax.Array
+    actor_traces: jax.Array
+    critic_traces: jax.Array
+    noise_buffer: jax.Array
+    previous_gaze: jax.Array
+    previous_actor_gates: jax.Array
+    previous_actor_responsibility: jax.Array
+    previous_log_critic_gates: jax.Array
+    previous_value: jax.Array
+    previous_expert_values: jax.Array
+    has_previous: jax.Array
+
+
+class StepInfo(NamedTuple):
+    """What one step computed, for logging and tests. Shapes [E] or [] or [2]."""
+
+    td: jax.Array
+    expert_td: jax.Array
+    learned: jax.Array
+    actor_gates: jax.Array
+    critic_gates: jax.Array
+    actor_responsibility: jax.Array
+    critic_responsibility: jax.Array
+    action: jax.Array
+    executed_action: jax.Array
+    value: jax.Array
+
+
+class Policy(NamedTuple):
+    """The noise-free forward pass of the whole model for one observation."""
+
+    action: jax.Array  # [2] in (0, 1)
+    actor_gates: jax.Array  # [E]
+    critic_gates: jax.Array  # [E]
+    value: jax.Array  # []
+
+
+def init(config: AgentConfig, params: AgentParams, key: jax.Array) -> AgentState:
+    """Fresh agent: gate weights uniform in +-init_gate_scale, expert weights uniform in
+    +-init_expert_scale, zero traces."""
+    e, n, g = config.n_experts, config.arm_units, config.gaze_units
+    k_ag, k_cg, k_ae, k_ce = jax.random.split(key, 4)
+
+    def uniform(k, shape, scale):
+        return scale * jax.random.uniform(k, shape, jnp.float32, -1.0, 1.0)
+
+    zeros_e = jnp.zeros(e, jnp.float32)
+    return AgentState(
+        actor_weights=uniform(k_ae, (e, 2, n), params.init_expert_scale),
+        critic_weights=uniform(k_ce, (e, n), params.init_expert_scale),
+        actor_gate_weights=uniform(k_ag, (e, g), params.init_gate_scale),
+        critic_gate_weights=uniform(k_cg, (e, g), params.init_gate_scale),
+        actor_traces=jnp.zeros((e, 2, n), jnp.float32),
+        critic_traces=jnp.zeros((e, n), jnp.float32),
+        noise_buffer=jnp.zeros(2, jnp.float32),
+        previous_gaze=jnp.zeros(g, jnp.float32),
+        previous_actor_gates=zeros_e,
+        previous_actor_responsibility=zeros_e,
+        previous_log_critic_gates=zeros_e,
+        previous_value=jnp.zeros((), jnp.float32),
+        previous_expert_values=zeros_e,
+        has_previous=jnp.zeros((), bool),
+    )
+
+
+def _log_gates(params: AgentParams, weights: jax.Array, gaze: jax.Array) -> jax.Array:
+    return gating.log_gates(
+        gating.potentials(weights, gaze),
+        params.gating_kind,
+        params.rank_base,
+        params.softmax_temperature,
+    )
+
+
+def policy(params: AgentParams, state: AgentState, observation: Observation) -> Policy:
+    """Noise-free action, gates and value (eqs. 1-3), for tests after training."""
+    actor_gates = jnp.exp(_log_gates(params, state.actor_gate_weights, observation.gaze))
+    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
+    critic_gates = jnp.exp(log_critic_gates)
+    action = experts.global_action(
+        actor_gates, experts.actor_outputs(state.actor_weights, observation.arm)
+    )
+    value = experts.global_value(
+        critic_gates, experts.critic_values(state.critic_weights, observation.arm)
+    )
+    return Policy(action, actor_gates, critic_gates, value)
+
+
+def step(
+    params: AgentParams,
+    state: AgentState,
+    observation: Observation,
+    reward: jax.Array,
+    trial_ended: jax.Array,
+    posture: jax.Array,
+    uniform_draw: jax.Array,
+    ability: jax.Array,
+) -> tuple[AgentState, jax.Array, StepInfo]:
+    """One control step (MODEL.md section 5). Returns the new state, the executed action
+    ``a^n`` [2] in [0, 1] and a :class:`StepInfo`.
+
+    Args:
+      observation: codes of the current posture; after a trial ended, of the next trial's
+        first posture.
+      reward: [] reward of the transition into this step.
+      trial_ended: [] bool, the transition into this step ended the trial (touch or
+        time-out); this step then learns with the end-of-trial TD error and starts a trial.
+      posture: [2] current joint angles normalised to [0, 1] over the joint ranges.
+      uniform_draw: [2] ``N^rand_t`` in [-1, 1]^2 (eq. 14).
+      ability: [] ``A`` at this step.
+    """
+    decay = params.gamma * params.lam
+    learn = state.has_previous
+    start = trial_ended | ~state.has_previous
+
+    # 2. Critic forward on x_t with the weights as they stood; TD errors (eqs. 3-5).
+    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
+    expert_values = experts.critic_values(state.critic_weights, observation.arm)
+    value = experts.global_value(jnp.exp(log_critic_gates), expert_values)
+    td = learning.td_error(reward, value, state.previous_value, params.gamma, trial_ended)
+    expert_td = learning.td_error(
+        reward, expert_values, state.previous_expert_values, params.gamma, trial_ended
+    )
+    td = jnp.where(learn, td, 0.0)
+    expert_td = jnp.where(learn, expert_td, 0.0)
+
+    # 3. Experts learn from the traces of t-1 (eqs. 11, 13).
+    actor_weights = learning.actor_expert_update(
+        state.actor_weights, params.eta_actor_expert, td, state.actor_traces
+    )
+    critic_weights = learning.critic_expert_update(
+        state.critic_weights, params.eta_critic_expert, expert_td, state.critic_traces
+    )
+
+    # 4. Gates learn from the previous input (eqs. 10, 12); h^C(t) judges g^C(t-1).
+    critic_resp_learned = learning.critic_responsibility(state.previous_log_critic_gates, expert_td)
+    previous_critic_gates = jnp.exp(state.previous_log_critic_gates)
+    gate_rate = jnp.where(learn, 1.0, 0.0)
+    actor_gate_weights = learning.gate_update(
+        state.actor_gate_weights,
+        gate_rate * params.eta_actor_gate,
+        state.previous_actor_responsibility,
+        state.previous_actor_gates,
+        state.previous_gaze,
+    )
+    critic_gate_weights = learning.gate_update(
+        state.critic_gate_weights,
+        gate_rate * params.eta_critic_gate,
+        critic_resp_learned,
+        previous_critic_gates,
+        state.previous_gaze,
+    )
+
+    # A new trial: its first step has no TD error, so h^C is the prior g^C, and its value
+    # is computed with the weights updated by the ended trial's last step.
+    new_log_critic_gates = _log_gates(params, critic_gate_weights, observation.gaze)
+    new_expert_values = experts.critic_values(critic_weights, observation.arm)
+    new_value = experts.global_value(jnp.exp(new_log_critic_gates), new_expert_values)
+    log_critic_gates = jnp.where(start, new_log_critic_gates, log_critic_gates)
+    expert_values = jnp.where(start, new_expert_values, expert_values)
+    value = jnp.where(start, new_value, value)
+    critic_gates = jnp.exp(log_critic_gates)
+    critic_resp = jnp.where(start, critic_gates, critic_resp_learned)
+    actor_traces = jnp.where(start, 0.0, state.actor_traces)
+    critic_traces = jnp.where(start, 0.0, state.critic_traces)
+    noise_buffer = jnp.where(start, 0.0, state.noise_buffer)
+
+    # 5. Actor forward on x_t, exploration noise (eq. 14), h^A(t) (eqs. 6-7).
+    log_actor_gates = _log_gates(params, actor_gate_weights, observation.gaze)
+    actor_gates = jnp.exp(log_actor_gates)
+    expert_actions = experts.actor_outputs(actor_weights, observation.arm)
+    action = experts.global_action(actor_gates, expert_actions)
+    noise_buffer = noise.filter_noise(noise_buffer, uniform_draw, params.noise_sigma)
+    executed = noise.noisy_action(
+        action, posture, noise.bounded_noise(noise_buffer, params.noise_max), ability
+    )
+    actor_resp = learning.actor_responsibility(
+        log_actor_gates, executed, expert_actions, params.actor_distance_scale
+    )
+
+    # 6. Replacing eligibility traces.
+    actor_traces = learning.actor_traces_update(
+        actor_traces, decay, actor_resp, executed, expert_actions, observation.arm
+    )
+    critic_traces = learning.critic_traces_update(
+        critic_traces, decay, critic_resp, observation.arm
+    )
+
+    new_state = AgentState(
+        actor_weights=actor_weights,
+        critic_weights=critic_weights,
+        actor_gate_weights=actor_gate_weights,
+        critic_gate_weights=critic_gate_weights,
+        actor_traces=actor_traces,
+        critic_traces=critic_traces,
+        noise_buffer=noise_buffer,
+        previous_gaze=observation.gaze,
+        previous_actor_gates=actor_gates,
+        previous_actor_responsibility=actor_resp,
+        previous_log_critic_gates=log_critic_gates,
+        previous_value=value,
+        previous_expert_values=expert_values,
+        has_previous=jnp.ones((), bool),
+    )
+    info = StepInfo(
+        td=td,
+        expert_td=expert_td,
+        learned=learn,
+        actor_gates=actor_gates,
+        critic_gates=critic_gates,
+        actor_responsibility=actor_resp,
+        critic_responsibility=critic_resp,
+        action=action,
+        executed_action=executed,
+        value=value,
+    )
+    return new_state, executed, info

@@ -1,0 +1,54 @@
+"""Exploration noise and the actor's ability (paper eq. 14; MODEL.md section 6).
+
+Actions live in "neural units": a joint's range maps onto the 21-unit grid, so one unit is
+1/20 of the range and an actor output ``a`` in (0, 1) spans 20 units. The noise is a
+low-pass filtered uniform draw, clipped to the unit disc and scaled by ``N^max`` units; the
+executed equilibrium point blends the actor's displacement from the current posture with
+the noise, weighted by the ability ``A``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+
+UNITS_PER_RANGE = 20.0
+"""A joint range spans 20 grid spacings of the 21-unit posture map."""
+
+
+def filter_noise(
+    noise_buffer: jax.Array, uniform_draw: jax.Array, noise_sigma: jax.Array | float
+) -> jax.Array:
+    """[2] ``N^b_t = (1 - sigma) N^b_{t-1} + sigma N^rand_t``, ``N^rand`` in [-1, 1]^2."""
+    return (1.0 - noise_sigma) * noise_buffer + noise_sigma * uniform_draw
+
+
+def bounded_noise(noise_buffer: jax.Array, noise_max: jax.Array | float) -> jax.Array:
+    """[2] ``N_t = N^max N^o_t``, ``N^o`` = ``N^b`` clipped to the unit disc (units)."""
+    norm = jnp.sqrt(jnp.sum(noise_buffer**2))
+    clipped = jnp.where(norm > 1.0, noise_buffer / jnp.maximum(norm, 1.0), noise_buffer)
+    return noise_max * clipped
+
+
+def noisy_action(
+    action: jax.Array, posture: jax.Array, noise: jax.Array, ability: jax.Array | float
+) -> jax.Array:
+    """[2] executed action ``a^n`` in [0, 1] of eq. 14.
+
+    ``action`` [2] is the actor's output, ``posture`` [2] the current joint angles on the
+    same normalised scale (0 = low end of the range, 1 = high end), ``noise`` [2] in units.
+    ``EP' = EP - J``; ``EP'n = A EP' + (1 - A) N``; ``EPn = EP'n + J``, clipped to the range.
+    """
+    displacement = UNITS_PER_RANGE * (action - posture)
+    blended = ability * displacement + (1.0 - ability) * noise
+    executed = jnp.clip(blended + UNITS_PER_RANGE * posture, 0.0, UNITS_PER_RANGE)
+    return executed / UNITS_PER_RANGE
+
+
+def ability_schedule(
+    ability_start: jax.Array | float, ability_end: jax.Array | float, total_steps: int
+) -> optax.Schedule:
+    """Linear rise of ``A`` from ``ability_start`` at step 0 to ``ability_end`` at step
+    ``total_steps - 1`` (MODEL.md section 6: 0.1 to 0.9 over training)."""
+    return optax.linear_schedule(ability_start, ability_end, max(int(total_steps) - 1, 1))

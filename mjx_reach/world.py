@@ -1,0 +1,373 @@
+"""The reaching world of Caligiore et al. (2010), section 2, in MuJoCo MJX (MODEL.md section 1).
+
+A planar 2-DOF arm driven by PD "muscles" (MuJoCo ``position`` actuators) must touch the
+handle of a cup fixed on the plane. The handle sits at one of three poses (the condition):
+left, centre (facing the robot) or right of the cup. The condition is a traced integer, so
+one batch may mix conditions.
+
+The environment is pure, in the style of gymnax / mujoco_playground::
+
+    world = World(WorldConfig())
+    state = world.reset(params, key, condition)          # random start, never touching
+    state, reward, terminated, truncated = world.step(params, state, equilibrium_point)
+
+``terminated`` is a touch (of the handle, +1, or of the cup, -0.2), ``truncated`` the
+trial time-out (MODEL.md: it ends the trial with r = 0). The state carries only what the
+physics needs (joint angles and velocities, since position actuators have no activation
+state); an ``mjx.Data`` is rebuilt around it from a template each step.
+
+Touch detection. Within a control period the physics runs ``substeps`` MJX steps in a
+``lax.scan``. ``mjx.step`` evaluates the kinematics of the posture it starts from, so the
+touch test of every substep reads those kinematics, and one extra kinematics call checks
+the posture the period ends in: every physics sample of the trial is tested exactly once
+(the start posture of a period was the end posture of the previous one). If a substep
+touches both the handle and the cup, the handle wins. The first touch of a period decides
+its reward. ``contact_mode="geometric"`` (default) compares planar centre distances with the
+geoms' radii; ``contact_mode="mjx"`` enables the two explicit contact pairs of the MJCF and
+reads MJX's own collision distances (about 20x slower on CPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from importlib import resources
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
+"""Handle conditions, in the order of the condition index and of experiment masks."""
+
+HANDLE_REWARD = 1.0
+CUP_REWARD = -0.2
+GRID_SIZE = 8
+"""The test grid is GRID_SIZE x GRID_SIZE start postures (MODEL.md section 7)."""
+
+
+def default_model_path() -> str:
+    """Path of the MJCF shipped with the package (``python -m mujoco.viewer`` opens it)."""
+    return str(resources.files("mjx_reach") / "assets" / "arm.xml")
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldConfig:
+    """Static (shape- and program-setting) world configuration.
+
+    Attributes:
+      control_period: seconds between two actions of the agent (MODEL.md: 50 ms).
+      substeps: MJX steps per control period; the MJCF timestep is overwritten with
+        ``control_period / substeps``.
+      contact_mode: ``"geometric"`` or ``"mjx"`` (see the module docstring).
+      model_path: MJCF file; ``None`` for the packaged ``assets/arm.xml``.
+      grid_clearance: minimum distance (m) between the hand and any touch zone for a test
+        grid start; vertices closer than that are moved along the elbow axis (docs/world.md).
+    """
+
+    control_period: float = 0.05
+    substeps: int = 10
+    contact_mode: str = "geometric"
+    model_path: str | None = None
+    grid_clearance: float = 0.005
+
+    def __post_init__(self) -> None:
+        if self.contact_mode not in ("geometric", "mjx"):
+            raise ValueError(
+                f"contact_mode must be 'geometric' or 'mjx', got {self.contact_mode!r}"
+            )
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        if not self.control_period > 0:
+            raise ValueError(f"control_period must be > 0, got {self.control_period}")
+
+
+class WorldParams(NamedTuple):
+    """Numeric world parameters (a pytree: a sweep may vmap over them)."""
+
+    trial_timeout: jax.Array | float = 4.0
+    """Seconds of simulated time after which a trial is truncated (MODEL.md section 1)."""
+
+
+class WorldState(NamedTuple):
+    """State of one replicate's world. Shapes for one replicate; vmap adds leading axes.
+
+    Attributes:
+      qpos: [2] shoulder and elbow angles (rad).
+      qvel: [2] joint velocities (rad/s).
+      condition: [] int32 handle condition index into ``CONDITIONS``.
+      trial_time: [] seconds since the trial started.
+      hand_pos: [2] hand centre on the plane (m), from the MJX kinematics of ``qpos``.
+      handle_pos: [2] handle centre on the plane (m).
+      gaze: [2] pan and tilt (rad) of the eye fixating the handle (the gaze reflex).
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    condition: jax.Array
+    trial_time: jax.Array
+    hand_pos: jax.Array
+    handle_pos: jax.Array
+    gaze: jax.Array
+
+
+def _load_mjmodel(config: WorldConfig) -> mujoco.MjModel:
+    path = config.model_path or default_model_path()
+    model = mujoco.MjModel.from_xml_path(path)
+    model.opt.timestep = config.control_period / config.substeps
+    if config.contact_mode == "geometric":
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    return model
+
+
+def gaze_angles(eye_pos: np.ndarray | jax.Array, target_pos: np.ndarray | jax.Array):
+    """Pan (azimuth from the +y axis, positive to the right) and tilt (elevation, negative
+    looking down) of an eye at ``eye_pos`` [3] fixating ``target_pos`` [3]. Returns [2]."""
+    xp = jnp if isinstance(target_pos, jax.Array) or isinstance(eye_pos, jax.Array) else np
+    delta = target_pos - eye_pos
+    pan = xp.arctan2(delta[0], delta[1])
+    tilt = xp.arctan2(delta[2], xp.sqrt(delta[0] ** 2 + delta[1] ** 2))
+    return xp.stack([pan, tilt])
+
+
+class World:
+    """The MJX reaching world. Construction reads the MJCF once and looks up every id;
+    ``reset``, ``reset_to`` and ``step`` are pure and jit/vmap-able."""
+
+    def __init__(self, config: WorldConfig | None = None):
+        self.config = config or WorldConfig()
+        self.mj_model = _load_mjmodel(self.config)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        m = self.mj_model
+
+        def geom_id(name: str) -> int:
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+        self.hand_geom = geom_id("hand")
+        self.handle_geom = geom_id("handle")
+        self.cup_geom = geom_id("cup")
+        self.hand_radius = float(m.geom_size[self.hand_geom, 0])
+        self.handle_radius = float(m.geom_size[self.handle_geom, 0])
+        self.cup_radius = float(m.geom_size[self.cup_geom, 0])
+        handle_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "handle")
+        self.handle_mocap = int(m.body_mocapid[handle_body])
+        self.joint_low = np.array(m.jnt_range[:2, 0], dtype=np.float64)
+        self.joint_high = np.array(m.jnt_range[:2, 1], dtype=np.float64)
+
+        # Host-side forward pass for the fixed geometry: handle poses, cup, eye.
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+
+        def site(name: str) -> np.ndarray:
+            return d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)]
+
+        self.handle_poses = np.stack([site(f"handle_{c}").copy() for c in CONDITIONS])  # [3, 3]
+        self.cup_pos = d.geom_xpos[self.cup_geom].copy()
+        self.eye_pos = site("eye").copy()
+        self.handle_gaze = np.stack([gaze_angles(self.eye_pos, p) for p in self.handle_poses])
+
+        if self.config.contact_mode == "mjx":
+            pairs = [(int(m.pair_geom1[i]), int(m.pair_geom2[i])) for i in range(m.npair)]
+            expected = [(self.hand_geom, self.handle_geom), (self.hand_geom, self.cup_geom)]
+            if pairs[:2] != expected:
+                raise ValueError(f"MJCF contact pairs must be hand-handle, hand-cup; got {pairs}")
+
+        self._template = mjx.make_data(self.mjx_model)
+        self._grid = self._build_test_grid()
+
+    # ----------------------------------------------------------------- kinematics
+    def _data(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, condition: jax.Array):
+        mocap = jnp.asarray(self.handle_poses, jnp.float32)[condition]
+        mocap_pos = self._template.mocap_pos.at[self.handle_mocap].set(mocap)
+        return self._template.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, mocap_pos=mocap_pos)
+
+    def _touch_distances(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """Signed gaps (m, negative = touching) hand-handle and hand-cup of ``data``'s
+        kinematics."""
+        if self.config.contact_mode == "mjx":
+            dist = data._impl.contact.dist
+            return dist[0], dist[1]
+        hand = data.geom_xpos[self.hand_geom, :2]
+        handle = data.geom_xpos[self.handle_geom, :2]
+        cup = data.geom_xpos[self.cup_geom, :2]
+        gap_handle = jnp.linalg.norm(hand - handle) - self.hand_radius - self.handle_radius
+        gap_cup = jnp.linalg.norm(hand - cup) - self.hand_radius - self.cup_radius
+        return gap_handle, gap_cup
+
+    def _kinematics(self, data: mjx.Data) -> mjx.Data:
+        data = mjx.kinematics(self.mjx_model, data)
+        if self.config.contact_mode == "mjx":
+            data = mjx.collision(self.mjx_model, data)
+        return data
+
+    def touch_gaps(self, qpos: jax.Array, condition: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Hand-handle and hand-cup gaps (m) of posture ``qpos`` [2] in ``condition``."""
+        zeros = jnp.zeros(2, jnp.float32)
+        data = self._kinematics(self._data(qpos, zeros, qpos, condition))
+        return self._touch_distances(data)
+
+    def hand_position(self, qpos: jax.Array) -> jax.Array:
+        """Hand centre [2] on the plane for posture ``qpos`` [2] (MJX kinematics)."""
+        zeros = jnp.zeros(2, jnp.float32)
+        data = mjx.kinematics(self.mjx_model, self._data(qpos, zeros, qpos, jnp.int32(0)))
+        return data.geom_xpos[self.hand_geom, :2]
+
+    # ----------------------------------------------------------------- reset / step
+    def reset_to(self, params: WorldParams, qpos: jax.Array, condition: jax.Array) -> WorldState:
+        """A trial starting at rest in posture ``qpos`` [2] (no touch check: tests use this
+        to place the hand on the handle)."""
+        del params
+        qpos = jnp.asarray(qpos, jnp.float32)
+        condition = jnp.asarray(condition, jnp.int32)
+        handle = jnp.asarray(self.handle_poses, jnp.float32)[condition]
+        return WorldState(
+            qpos=qpos,
+            qvel=jnp.zeros(2, jnp.float32),
+            condition=condition,
+            trial_time=jnp.zeros((), jnp.float32),
+            hand_pos=self.hand_position(qpos),
+            handle_pos=handle[:2],
+            gaze=gaze_angles(jnp.asarray(self.eye_pos, jnp.float32), handle),
+        )
+
+    def random_posture(self, key: jax.Array, condition: jax.Array) -> jax.Array:
+        """A posture [2] uniform over the joint ranges, conditioned on not touching the cup
+        or the handle of ``condition`` (rejection sampling in a ``while_loop``)."""
+        low = jnp.asarray(self.joint_low, jnp.float32)
+        high = jnp.asarray(self.joint_high, jnp.float32)
+
+        def draw(k):
+            return jax.random.uniform(k, (2,), jnp.float32, low, high)
+
+        def touching(q):
+            gap_handle, gap_cup = self.touch_gaps(q, condition)
+            return (gap_handle < 0) | (gap_cup < 0)
+
+        def body(carry):
+            k, _ = carry
+            k, sub = jax.random.split(k)
+            return k, draw(sub)
+
+        key, sub = jax.random.split(key)
+        _, qpos = jax.lax.while_loop(lambda c: touching(c[1]), body, (key, draw(sub)))
+        return qpos
+
+    def reset(self, params: WorldParams, key: jax.Array, condition: jax.Array) -> WorldState:
+        """A trial from a random start posture at rest (MODEL.md section 1)."""
+        return self.reset_to(params, self.random_posture(key, condition), condition)
+
+    def step(
+        self, params: WorldParams, state: WorldState, equilibrium_point: jax.Array
+    ) -> tuple[WorldState, jax.Array, jax.Array, jax.Array]:
+        """Advance one control period with the muscles' equilibrium point [2] (rad).
+
+        Returns ``(state, reward, terminated, truncated)``; reward is +1 (handle), -0.2
+        (cup) or 0. The equilibrium point is clipped to the joint ranges (the actuators'
+        ctrlrange)."""
+        ctrl = jnp.clip(
+            jnp.asarray(equilibrium_point, jnp.float32),
+            jnp.asarray(self.joint_low, jnp.float32),
+            jnp.asarray(self.joint_high, jnp.float32),
+        )
+        data = self._data(state.qpos, state.qvel, ctrl, state.condition)
+
+        def substep(carry, _):
+            data, reward, touched = carry
+            data = mjx.step(self.mjx_model, data)
+            reward, touched = self._latch_touch(data, reward, touched)
+            return (data, reward, touched), None
+
+        init = (data, jnp.zeros((), jnp.float32), jnp.zeros((), bool))
+        (data, reward, touched), _ = jax.lax.scan(substep, init, None, length=self.config.substeps)
+        final = self._kinematics(data)
+        reward, touched = self._latch_touch(final, reward, touched)
+
+        trial_time = state.trial_time + self.config.control_period
+        # Compare in control steps to avoid float drift of the accumulated time.
+        timeout_steps = jnp.round(params.trial_timeout / self.config.control_period)
+        elapsed_steps = jnp.round(trial_time / self.config.control_period)
+        truncated = (elapsed_steps >= timeout_steps) & ~touched
+        new_state = state._replace(
+            qpos=data.qpos,
+            qvel=data.qvel,
+            trial_time=trial_time,
+            hand_pos=final.geom_xpos[self.hand_geom, :2],
+        )
+        return new_state, reward, touched, truncated
+
+    def _latch_touch(self, data: mjx.Data, reward: jax.Array, touched: jax.Array):
+        gap_handle, gap_cup = self._touch_distances(data)
+        on_handle = gap_handle < 0
+        on_cup = gap_cup < 0
+        now = jnp.where(on_handle, HANDLE_REWARD, jnp.where(on_cup, CUP_REWARD, 0.0))
+        reward = jnp.where(touched, reward, now.astype(jnp.float32))
+        return reward, touched | on_handle | on_cup
+
+    # ----------------------------------------------------------------- the test grid
+    def _build_test_grid(self) -> np.ndarray:
+        """[3, 64, 2] start postures of the noise-free tests (MODEL.md section 7).
+
+        The 8 x 8 vertices of a regular grid over the joint ranges. With any cup big enough
+        to carry a handle, a few vertices fall inside its touch zone (the early probe had 3
+        of 64); those, per condition, are moved along the elbow axis to the nearest posture
+        at least ``grid_clearance`` from every touch zone, so every test trial starts
+        untouched. docs/world.md lists how many vertices moved and by how much."""
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        s = np.linspace(self.joint_low[0], self.joint_high[0], GRID_SIZE)
+        e = np.linspace(self.joint_low[1], self.joint_high[1], GRID_SIZE)
+        base = np.stack(np.meshgrid(s, e, indexing="ij"), -1).reshape(-1, 2)
+        grids = np.zeros((len(CONDITIONS), base.shape[0], 2))
+        self.grid_moved = np.zeros((len(CONDITIONS), base.shape[0]), bool)
+        for c, handle in enumerate(self.handle_poses):
+
+            def clearance(q, handle=handle):
+                d.qpos[:] = q
+                mujoco.mj_kinematics(m, d)
+                hand = d.geom_xpos[self.hand_geom, :2]
+                return min(
+                    np.linalg.norm(hand - handle[:2]) - self.hand_radius - self.handle_radius,
+                    np.linalg.norm(hand - self.cup_pos[:2]) - self.hand_radius - self.cup_radius,
+                )
+
+            for i, q in enumerate(base):
+                if clearance(q) >= self.config.grid_clearance:
+                    grids[c, i] = q
+                    continue
+                offsets = np.linspace(0.0, self.joint_high[1] - self.joint_low[1], 2401)[1:]
+                for off in offsets:
+                    found = None
+                    for sign in (1.0, -1.0):
+                        cand = q + np.array([0.0, sign * off])
+                        inside = self.joint_low[1] <= cand[1] <= self.joint_high[1]
+                        if inside and clearance(cand) >= self.config.grid_clearance:
+                            found = cand
+                            break
+                    if found is not None:
+                        break
+                grids[c, i] = found
+                self.grid_moved[c, i] = True
+        return grids
+
+    def test_grid(self, condition: int | None = None) -> np.ndarray:
+        """Test start postures: [64, 2] for one condition, [3, 64, 2] for all."""
+        return self._grid if condition is None else self._grid[condition]
+
+    @functools.cached_property
+    def max_hand_target_distance(self) -> float:
+        """Largest hand-to-handle distance over the workspace and the three conditions (m):
+        the default scale D of the displacement code (MODEL.md section 2)."""
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        best = 0.0
+        for q1 in np.linspace(self.joint_low[0], self.joint_high[0], 41):
+            for q2 in np.linspace(self.joint_low[1], self.joint_high[1], 41):
+                d.qpos[:] = (q1, q2)
+                mujoco.mj_kinematics(m, d)
+                hand = d.geom_xpos[self.hand_geom, :2]
+                for handle in self.handle_poses:
+                    best = max(best, float(np.linalg.norm(hand - handle[:2])))
+        return best
