@@ -56,9 +56,10 @@ class PerceptionConfig:
 class PerceptionParams(NamedTuple):
     """Numeric parameters of the displacement code (traced; MODEL.md section 2)."""
 
-    displacement_scale: jax.Array | float = 0.45
-    """D (m): the preferred displacements u_k are D east, north, west, south and zero."""
-    displacement_width: jax.Array | float = 0.225
+    displacement_scale: jax.Array | float = 0.5
+    """D (m): the preferred displacements u_k are D east, north, west, south and zero.
+    Default: the largest hand-to-handle distance of the packaged world (0.487 m), rounded."""
+    displacement_width: jax.Array | float = 0.25
     """sigma_d (m), default D / 2."""
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from importlib import resources
 from typing import NamedTuple
 
@@ -114,6 +115,12 @@ class WorldState(NamedTuple):
     gaze: jax.Array
 
 
+class _Jitted(NamedTuple):
+    reset: Callable
+    reset_to: Callable
+    step: Callable
+
+
 def _load_mjmodel(config: WorldConfig) -> mujoco.MjModel:
     path = config.model_path or default_model_path()
     model = mujoco.MjModel.from_xml_path(path)
@@ -169,11 +176,13 @@ class World:
         self.eye_pos = site("eye").copy()
         self.handle_gaze = np.stack([gaze_angles(self.eye_pos, p) for p in self.handle_poses])
 
-        if self.config.contact_mode == "mjx":
-            pairs = [(int(m.pair_geom1[i]), int(m.pair_geom2[i])) for i in range(m.npair)]
-            expected = [(self.hand_geom, self.handle_geom), (self.hand_geom, self.cup_geom)]
-            if pairs[:2] != expected:
-                raise ValueError(f"MJCF contact pairs must be hand-handle, hand-cup; got {pairs}")
+        # MuJoCo orders contact pairs by itself: find which pair is which, once.
+        pairs = [frozenset((int(m.pair_geom1[i]), int(m.pair_geom2[i]))) for i in range(m.npair)]
+        try:
+            self.handle_pair = pairs.index(frozenset((self.hand_geom, self.handle_geom)))
+            self.cup_pair = pairs.index(frozenset((self.hand_geom, self.cup_geom)))
+        except ValueError as err:
+            raise ValueError(f"the MJCF needs contact pairs hand-handle and hand-cup: {err}") from None
 
         self._template = mjx.make_data(self.mjx_model)
         self._grid = self._build_test_grid()
@@ -189,7 +198,7 @@ class World:
         kinematics."""
         if self.config.contact_mode == "mjx":
             dist = data._impl.contact.dist
-            return dist[0], dist[1]
+            return dist[self.handle_pair], dist[self.cup_pair]
         hand = data.geom_xpos[self.hand_geom, :2]
         handle = data.geom_xpos[self.handle_geom, :2]
         cup = data.geom_xpos[self.cup_geom, :2]
@@ -355,6 +364,36 @@ class World:
     def test_grid(self, condition: int | None = None) -> np.ndarray:
         """Test start postures: [64, 2] for one condition, [3, 64, 2] for all."""
         return self._grid if condition is None else self._grid[condition]
+
+    @functools.cached_property
+    def jitted(self) -> _Jitted:
+        """``jax.jit`` of ``reset``, ``reset_to`` and ``step``, compiled once per world."""
+        return _Jitted(jax.jit(self.reset), jax.jit(self.reset_to), jax.jit(self.step))
+
+    @functools.cached_property
+    def link_lengths(self) -> tuple[float, float]:
+        """Shoulder-elbow and elbow-hand-centre distances (m), read from the MJCF."""
+        m = self.mj_model
+        forearm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "forearm")
+        return (
+            float(np.linalg.norm(m.body_pos[forearm][:2])),
+            float(np.linalg.norm(m.geom_pos[self.hand_geom][:2])),
+        )
+
+    def posture_for_hand(self, hand_xy) -> np.ndarray:
+        """Inverse kinematics: the posture [2] (elbow flexed, q2 > 0) that puts the hand
+        centre at ``hand_xy`` [2]; raises ValueError when out of reach or range."""
+        upper, fore = self.link_lengths
+        x, y = float(hand_xy[0]), float(hand_xy[1])
+        cos_elbow = (x * x + y * y - upper**2 - fore**2) / (2 * upper * fore)
+        if abs(cos_elbow) > 1:
+            raise ValueError(f"hand position {hand_xy} is out of reach")
+        elbow = np.arccos(cos_elbow)
+        shoulder = np.arctan2(y, x) - np.arctan2(fore * np.sin(elbow), upper + fore * np.cos(elbow))
+        q = np.array([shoulder, elbow])
+        if np.any(q < self.joint_low) or np.any(q > self.joint_high):
+            raise ValueError(f"hand position {hand_xy} needs posture {q}, outside the joint ranges")
+        return q
 
     @functools.cached_property
     def max_hand_target_distance(self) -> float:

@@ -117,7 +117,7 @@ def test_mjx_matches_native_mujoco(world):
     start = np.array([0.2, 1.0])
     native.reset_to(start, 2)
     state = world.reset_to(WorldParams(), jnp.asarray(start, jnp.float32), 2)
-    step = jax.jit(world.step)
+    step = world.jitted.step
     worst = 0.0
     for _ in range(200):
         ep = (

@@ -1,0 +1,38 @@
+"""JAX's persistent compilation cache, on by default for the package.
+
+Compiling a training chunk (MJX substeps, perception, agent) takes seconds; the cache makes
+every later process start warm. The directory is ``$MJX_REACH_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/mjx_reach/jax`` (``~/.cache/mjx_reach/jax``); ``MJX_REACH_CACHE_DIR=off``
+disables it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+
+def cache_directory() -> Path | None:
+    """The cache directory in force, or None when disabled."""
+    setting = os.environ.get("MJX_REACH_CACHE_DIR")
+    if setting is not None:
+        return None if setting.lower() in ("", "off", "0", "none") else Path(setting)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mjx_reach" / "jax"
+
+
+def enable_compilation_cache() -> Path | None:
+    """Point JAX's persistent cache at :func:`cache_directory` (small compiles included)."""
+    directory = cache_directory()
+    if directory is None:
+        return None
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError:  # read-only home: run uncached rather than fail
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return directory
