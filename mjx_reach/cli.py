@@ -51,14 +51,20 @@ def _rollout(args: argparse.Namespace) -> int:
     reward, terminated, truncated = jax.block_until_ready(fn(keys))
     run_s = time.perf_counter() - t0
     reward, terminated, truncated = map(np.asarray, (reward, terminated, truncated))
-    print(f"world rollout: {batch} replicates x {steps} control steps "
-          f"({world.config.control_period * 1000:.0f} ms, {world.config.substeps} substeps), "
-          f"contact_mode={args.contact_mode}, conditions {', '.join(CONDITIONS)}")
-    print(f"  handle touches {int((terminated & (reward > 0)).sum())}, "
-          f"cup touches {int((terminated & (reward < 0)).sum())}, "
-          f"time-outs {int(truncated.sum())}")
-    print(f"  compile {compile_s:.1f} s, run {run_s:.2f} s: "
-          f"{batch * steps / run_s:,.0f} control steps/s on {jax.devices()[0].platform}")
+    print(
+        f"world rollout: {batch} replicates x {steps} control steps "
+        f"({world.config.control_period * 1000:.0f} ms, {world.config.substeps} substeps), "
+        f"contact_mode={args.contact_mode}, conditions {', '.join(CONDITIONS)}"
+    )
+    print(
+        f"  handle touches {int((terminated & (reward > 0)).sum())}, "
+        f"cup touches {int((terminated & (reward < 0)).sum())}, "
+        f"time-outs {int(truncated.sum())}"
+    )
+    print(
+        f"  compile {compile_s:.1f} s, run {run_s:.2f} s: "
+        f"{batch * steps / run_s:,.0f} control steps/s on {jax.devices()[0].platform}"
+    )
     return 0
 
 

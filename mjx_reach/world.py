@@ -161,6 +161,9 @@ class World:
         self.cup_radius = float(m.geom_size[self.cup_geom, 0])
         handle_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "handle")
         self.handle_mocap = int(m.body_mocapid[handle_body])
+        self.shoulder_pos = np.array(
+            m.body_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "upper_arm")]
+        )
         self.joint_low = np.array(m.jnt_range[:2, 0], dtype=np.float64)
         self.joint_high = np.array(m.jnt_range[:2, 1], dtype=np.float64)
 
@@ -182,7 +185,9 @@ class World:
             self.handle_pair = pairs.index(frozenset((self.hand_geom, self.handle_geom)))
             self.cup_pair = pairs.index(frozenset((self.hand_geom, self.cup_geom)))
         except ValueError as err:
-            raise ValueError(f"the MJCF needs contact pairs hand-handle and hand-cup: {err}") from None
+            raise ValueError(
+                f"the MJCF needs contact pairs hand-handle and hand-cup: {err}"
+            ) from None
 
         self._template = mjx.make_data(self.mjx_model)
         self._grid = self._build_test_grid()
@@ -237,31 +242,55 @@ class World:
             qvel=jnp.zeros(2, jnp.float32),
             condition=condition,
             trial_time=jnp.zeros((), jnp.float32),
-            hand_pos=self.hand_position(qpos),
+            hand_pos=self.planar_hand_position(qpos),
             handle_pos=handle[:2],
             gaze=gaze_angles(jnp.asarray(self.eye_pos, jnp.float32), handle),
         )
 
+    def planar_hand_position(self, qpos: jax.Array) -> jax.Array:
+        """Hand centre [2] of posture ``qpos`` [2] by the planar two-link formula, with the
+        link lengths read from the MJCF. Equal to the MJX kinematics (tested to 1e-6 m) at a
+        small fraction of the cost; used where a reset needs many candidate postures."""
+        upper, fore = self.link_lengths
+        shoulder, total = qpos[..., 0], qpos[..., 0] + qpos[..., 1]
+        x = upper * jnp.cos(shoulder) + fore * jnp.cos(total)
+        y = upper * jnp.sin(shoulder) + fore * jnp.sin(total)
+        return jnp.stack([x, y], -1) + jnp.asarray(self.shoulder_pos[:2], jnp.float32)
+
+    def planar_touch_gaps(self, qpos: jax.Array, condition: jax.Array):
+        """Hand-handle and hand-cup gaps (m) of posture(s) ``qpos`` [..., 2], planar FK."""
+        hand = self.planar_hand_position(qpos)
+        handle = jnp.asarray(self.handle_poses[:, :2], jnp.float32)[condition]
+        cup = jnp.asarray(self.cup_pos[:2], jnp.float32)
+        gap_handle = jnp.linalg.norm(hand - handle, axis=-1) - self.hand_radius - self.handle_radius
+        gap_cup = jnp.linalg.norm(hand - cup, axis=-1) - self.hand_radius - self.cup_radius
+        return gap_handle, gap_cup
+
     def random_posture(self, key: jax.Array, condition: jax.Array) -> jax.Array:
         """A posture [2] uniform over the joint ranges, conditioned on not touching the cup
-        or the handle of ``condition`` (rejection sampling in a ``while_loop``)."""
+        or the handle of ``condition``: rejection sampling, 8 candidates at once (all 8 touch
+        with probability about 1e-11), then a ``while_loop`` for the exact guarantee."""
         low = jnp.asarray(self.joint_low, jnp.float32)
         high = jnp.asarray(self.joint_high, jnp.float32)
 
-        def draw(k):
-            return jax.random.uniform(k, (2,), jnp.float32, low, high)
+        def draw(k, n):
+            return jax.random.uniform(k, (n, 2), jnp.float32, low, high)
 
-        def touching(q):
-            gap_handle, gap_cup = self.touch_gaps(q, condition)
-            return (gap_handle < 0) | (gap_cup < 0)
+        def free(q):
+            gap_handle, gap_cup = self.planar_touch_gaps(q, condition)
+            return (gap_handle >= 0) & (gap_cup >= 0)
+
+        key, sub = jax.random.split(key)
+        candidates = draw(sub, 8)
+        ok = free(candidates)
+        first = candidates[jnp.argmax(ok)]
 
         def body(carry):
             k, _ = carry
             k, sub = jax.random.split(k)
-            return k, draw(sub)
+            return k, draw(sub, 1)[0]
 
-        key, sub = jax.random.split(key)
-        _, qpos = jax.lax.while_loop(lambda c: touching(c[1]), body, (key, draw(sub)))
+        _, qpos = jax.lax.while_loop(lambda c: ~free(c[1]), body, (key, first))
         return qpos
 
     def reset(self, params: WorldParams, key: jax.Array, condition: jax.Array) -> WorldState:

@@ -87,7 +87,9 @@ def test_replacing_actor_traces_keep_the_larger_magnitude():
 
 def test_critic_traces_stay_non_negative_and_replace():
     traces = jnp.array([[0.8, 0.1, 0.0]])
-    new = np.asarray(learning.critic_traces_update(traces, 0.5, jnp.array([0.6]), jnp.array([1.0, 1.0, 0.0])))
+    new = np.asarray(
+        learning.critic_traces_update(traces, 0.5, jnp.array([0.6]), jnp.array([1.0, 1.0, 0.0]))
+    )
     assert np.allclose(new, [[0.6, 0.6, 0.0]])
     assert np.all(new >= 0)
 
@@ -110,13 +112,19 @@ def test_first_step_of_a_trial_learns_nothing_and_end_uses_r_minus_previous_valu
     state = agent_lib.init(config, params, jax.random.key(0))
     step = jax.jit(agent_lib.step)
     args = (jnp.array([0.5, 0.5]), jnp.array([0.3, -0.2]), jnp.float32(0.1))
-    s1, _, info = step(params, state, _obs(jax.random.key(1)), jnp.float32(1.0), jnp.array(True), *args)
+    s1, _, info = step(
+        params, state, _obs(jax.random.key(1)), jnp.float32(1.0), jnp.array(True), *args
+    )
     assert float(info.td) == 0.0 and not bool(info.learned)
     for name in ("actor_weights", "critic_weights", "actor_gate_weights", "critic_gate_weights"):
         assert np.array_equal(getattr(s1, name), getattr(state, name)), name
     assert np.allclose(info.critic_responsibility, info.critic_gates)
-    s2, _, info2 = step(params, s1, _obs(jax.random.key(2)), jnp.float32(0.0), jnp.array(False), *args)
-    s3, _, info3 = step(params, s2, _obs(jax.random.key(3)), jnp.float32(1.0), jnp.array(True), *args)
+    s2, _, info2 = step(
+        params, s1, _obs(jax.random.key(2)), jnp.float32(0.0), jnp.array(False), *args
+    )
+    s3, _, info3 = step(
+        params, s2, _obs(jax.random.key(3)), jnp.float32(1.0), jnp.array(True), *args
+    )
     assert float(info3.td) == pytest.approx(1.0 - float(s2.previous_value), abs=1e-6)
     assert np.allclose(info3.expert_td, 1.0 - np.asarray(s2.previous_expert_values), atol=1e-6)
     # the ended step starts a new trial: fresh traces and noise buffer, prior h^C
@@ -148,7 +156,9 @@ def test_noisy_action_blends_displacement_and_noise_and_clips():
     assert np.allclose(noise.noisy_action(a, posture, jnp.zeros(2), 1.0), a)
     # A = 0: posture + noise units / 20
     assert np.allclose(noise.noisy_action(a, posture, jnp.array([4.0, -2.0]), 0.0), [0.7, 0.4])
-    assert np.allclose(noise.noisy_action(a, jnp.array([0.95, 0.0]), jnp.array([10.0, -10.0]), 0.0), [1.0, 0.0])
+    assert np.allclose(
+        noise.noisy_action(a, jnp.array([0.95, 0.0]), jnp.array([10.0, -10.0]), 0.0), [1.0, 0.0]
+    )
 
 
 def test_ability_schedule_first_and_last_step():
@@ -176,7 +186,10 @@ def test_one_expert_is_a_plain_linear_actor_critic(kind):
     assert np.array_equal(s2.actor_gate_weights, state.actor_gate_weights)
     # the plain TD(lambda) actor-critic by hand
     x0, x1 = np.asarray(obs0.arm, np.float64), np.asarray(obs1.arm, np.float64)
-    wc, wa = np.asarray(state.critic_weights[0], np.float64), np.asarray(state.actor_weights[0], np.float64)
+    wc, wa = (
+        np.asarray(state.critic_weights[0], np.float64),
+        np.asarray(state.actor_weights[0], np.float64),
+    )
     v0, v1 = wc @ x0, wc @ x1
     td = 0.99 * v1 - v0
     assert float(i2.td) == pytest.approx(td, rel=1e-4)
@@ -192,11 +205,22 @@ def test_init_breaks_gate_symmetry_and_any_expert_count_runs():
         config = agent_lib.AgentConfig(n_experts=e)
         params = agent_lib.AgentParams()
         state = agent_lib.init(config, params, jax.random.key(e))
-        assert state.actor_weights.shape == (e, 2, 2205) and state.critic_gate_weights.shape == (e, 441)
+        assert state.actor_weights.shape == (e, 2, 2205) and state.critic_gate_weights.shape == (
+            e,
+            441,
+        )
         p = np.asarray(state.actor_gate_weights @ jnp.ones(441))
         assert len(np.unique(p)) == e  # distinct potentials: no rank ties
-        s, a, info = agent_lib.step(params, state, _obs(jax.random.key(0)), jnp.float32(0), jnp.array(True),
-                                    jnp.array([0.5, 0.5]), jnp.zeros(2), jnp.float32(0.1))
+        s, a, info = agent_lib.step(
+            params,
+            state,
+            _obs(jax.random.key(0)),
+            jnp.float32(0),
+            jnp.array(True),
+            jnp.array([0.5, 0.5]),
+            jnp.zeros(2),
+            jnp.float32(0.1),
+        )
         assert info.actor_gates.shape == (e,) and np.isclose(float(info.actor_gates.sum()), 1.0)
     with pytest.raises(ValueError, match="n_experts"):
         agent_lib.AgentConfig(n_experts=0)

@@ -23,7 +23,8 @@ def compiled(trainer):
     return init, window, evaluate
 
 
-def _run(compiled, trainer, keys, experiment, params=Params()):
+def _run(compiled, trainer, keys, experiment, params=None):
+    params = params or Params()
     init, window, _ = compiled
     carry = init(keys, params, experiment)
     metrics = []
@@ -111,8 +112,11 @@ def test_params_vmap_over_a_numeric_hyperparameter(trainer):
     """A sweep can vmap over any numeric parameter: here two gating kinds in one batch."""
     params = Params(agent=agent_lib.AgentParams(gating_kind=jnp.array([0, 1])))
     in_axes = Params(
-        world=None, perception=None,
-        agent=agent_lib.AgentParams(*[0 if f == "gating_kind" else None for f in agent_lib.AgentParams._fields]),
+        world=None,
+        perception=None,
+        agent=agent_lib.AgentParams(
+            *[0 if f == "gating_kind" else None for f in agent_lib.AgentParams._fields]
+        ),
     )
     keys = jax.random.split(jax.random.key(0), 2)
     init = jax.vmap(trainer.init, in_axes=(0, in_axes, None))

@@ -35,8 +35,12 @@ def test_mjcf_is_radian_planar_and_has_the_named_parts(world):
 
 @pytest.mark.parametrize(
     "start,target",
-    [((0.0, 0.3), (1.3, 2.1)), ((1.4, 2.0), (-0.1, 0.4)), ((0.6, 1.2), (1.2, 0.5)),
-     ((-0.1, 2.1), (1.4, 0.3))],
+    [
+        ((0.0, 0.3), (1.3, 2.1)),
+        ((1.4, 2.0), (-0.1, 0.4)),
+        ((0.6, 1.2), (1.2, 0.5)),
+        ((-0.1, 2.1), (1.4, 0.3)),
+    ],
 )
 def test_muscles_settle_within_one_degree_in_under_a_second(world, start, target):
     state = world.reset_to(PARAMS, jnp.asarray(start, jnp.float32), 0)
@@ -174,7 +178,9 @@ def test_conditions_differ_only_in_the_handle_pose(world):
     q = jnp.asarray([0.3, 1.1], jnp.float32)
     states = [world.reset_to(PARAMS, q, c) for c in range(3)]
     for s in states[1:]:
-        assert np.array_equal(s.qpos, states[0].qpos) and np.array_equal(s.hand_pos, states[0].hand_pos)
+        assert np.array_equal(s.qpos, states[0].qpos) and np.array_equal(
+            s.hand_pos, states[0].hand_pos
+        )
         assert not np.array_equal(s.handle_pos, states[0].handle_pos)
         assert not np.array_equal(s.gaze, states[0].gaze)
     stepped = [world.jitted.step(PARAMS, s, jnp.asarray([1.0, 0.5]))[0] for s in states]
@@ -214,3 +220,15 @@ def test_gaze_reflex_fixates_the_handle(world):
         assert np.allclose(direction, d / np.linalg.norm(d), atol=1e-6)
         assert tilt < 0 and horizontal > 0  # looking down at the plane
     assert len(CONDITIONS) == 3
+
+
+def test_planar_kinematics_equal_the_mjx_kinematics(world):
+    q = jax.random.uniform(
+        jax.random.key(3), (500, 2), jnp.float32, world.joint_low, world.joint_high
+    )
+    mjx_hand = jax.jit(jax.vmap(world.hand_position))(q)
+    assert np.allclose(world.planar_hand_position(q), mjx_hand, atol=1e-6)
+    for c in range(3):
+        a = jax.vmap(world.touch_gaps, in_axes=(0, None))(q, c)
+        b = world.planar_touch_gaps(q, c)
+        assert np.allclose(a[0], b[0], atol=1e-6) and np.allclose(a[1], b[1], atol=1e-6)
