@@ -1,12 +1,120 @@
-"""The ``mjx-reach`` command line."""
+"""The ``mjx-reach`` command line: demo, sweep, status, train, rollout."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
+
+USER_ERROR = 2
 
 
+def _fail(message: str) -> int:
+    print(f"mjx-reach: error: {message}", file=sys.stderr)
+    return USER_ERROR
+
+
+# ------------------------------------------------------------------ sweeps
+def _sweep(args: argparse.Namespace) -> int:
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec
+
+    try:
+        spec = load_spec(args.spec)
+        run = SweepRun(spec, Path(args.spec).read_text(), Path(args.out), resume=args.resume)
+        t0 = time.perf_counter()
+        counts = run.run(executor=args.executor, scheduler=args.scheduler, progress=not args.quiet)
+    except (SpecError, ResultsError) as err:
+        return _fail(str(err))
+    print(
+        f"sweep {spec.name!r}: {counts['cells']} cells in {len(run.batches)} batches, "
+        f"{time.perf_counter() - t0:.1f} s -> {args.out}"
+    )
+    print(summary_table(Path(args.out)))
+    return 0
+
+
+def summary_table(directory: Path) -> str:
+    """Final noise-free test success per experiment, model and condition (mean over seeds)."""
+    from mjx_reach.sweep import store
+
+    cells = store.read_table(directory, "cells")
+    evals = store.read_table(directory, "eval")
+    if evals.empty:
+        return "(no finished cells yet)"
+    final = evals[evals["in_experiment"]].merge(
+        cells[["cell_id", "experiment", "n_experts", "gating", "seed", "status"]], on="cell_id"
+    )
+    last = final.groupby("cell_id")["window"].transform("max")
+    final = final[final["window"] == last]
+    table = (
+        final.groupby(["experiment", "n_experts", "gating", "condition"])["success"]
+        .agg(["mean", "min", "max", "count"])
+        .rename(columns={"mean": "success_mean", "count": "seeds"})
+    )
+    return table.to_string(float_format=lambda v: f"{100 * v:.1f}%")
+
+
+def _status(args: argparse.Namespace) -> int:
+    from mjx_reach.sweep import ResultsError, status
+
+    try:
+        info = status(Path(args.dir))
+    except ResultsError as err:
+        return _fail(str(err))
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    eta = info["eta_seconds"]
+    state = "running" if info["running"] else info["status"]
+    print(
+        f"{info['name']}: {state}, cells {info['cells_done']}/{info['cells_total']} done"
+        + (f", {info['diverged']} diverged" if info["diverged"] else "")
+        + (f", ETA {eta / 60:.1f} min" if eta else "")
+    )
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    """One replicate, as a one-cell sweep (into --out, or a temporary directory)."""
+    import tempfile
+
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, parse_spec
+
+    overrides = {}
+    for item in args.set or []:
+        name, _, value = item.partition("=")
+        try:
+            overrides[name] = float(value)
+        except ValueError:
+            return _fail(f"--set {item}: expected NAME=NUMBER")
+    experiment = args.experiment
+    if "," in experiment:
+        experiment = experiment.split(",")
+    raw = {
+        "name": "train",
+        "train_seconds": args.seconds,
+        "window_steps": args.window_steps,
+        "seeds": [args.seed],
+        "experiments": [experiment],
+        "n_experts": [args.experts],
+        "gating": [args.gating],
+        "overrides": overrides,
+        "trajectories": {"seeds": [args.seed]},
+    }
+    try:
+        spec = parse_spec(raw, source="mjx-reach train")
+        out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="mjx-reach-train-"))
+        SweepRun(spec, json.dumps(raw), out).run(progress=not args.quiet)
+    except (SpecError, ResultsError) as err:
+        return _fail(str(err))
+    print(summary_table(out))
+    print(f"results in {out}")
+    return 0
+
+
+# ------------------------------------------------------------------ demos
 def _rollout(args: argparse.Namespace) -> int:
     """A short batched rollout of the world with random equilibrium points."""
     import jax
@@ -69,15 +177,73 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    return _rollout(argparse.Namespace(batch=64, steps=400, seed=0, contact_mode="geometric"))
+    """The smoke sweep into ``results/smoke`` (resumed if already there), then its summary."""
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec
+
+    spec_path = Path(args.spec)
+    out = Path(args.out)
+    try:
+        spec = load_spec(spec_path)
+        resume = (out / "manifest.json").exists()
+        SweepRun(spec, spec_path.read_text(), out, resume=resume).run(progress=True)
+    except (SpecError, ResultsError) as err:
+        return _fail(str(err))
+    print(f"smoke sweep -> {out}")
+    print(summary_table(out))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjx-reach", description=__doc__)
+    parser.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="CPU devices to shard over (default: one per core)",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="the small default demonstration")
+
+    demo = sub.add_parser("demo", help="run the smoke sweep and print its summary")
+    demo.add_argument("--spec", default="sweeps/smoke.toml")
+    demo.add_argument("--out", default="results/smoke")
     demo.set_defaults(func=_demo)
-    rollout = sub.add_parser("rollout", help="random-EP rollout of the world")
+
+    sweep = sub.add_parser("sweep", help="run a sweep file into a results directory")
+    sweep.add_argument("spec")
+    sweep.add_argument("--out", required=True)
+    sweep.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
+    sweep.add_argument("--executor", choices=("local", "dask"), default="local")
+    sweep.add_argument("--scheduler", default=None, help="Dask scheduler address (dask only)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_sweep)
+
+    st = sub.add_parser("status", help="cells done / total and ETA of a results directory")
+    st.add_argument("dir")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=_status)
+
+    train = sub.add_parser("train", help="train one replicate (a one-cell sweep)")
+    train.add_argument(
+        "--experiment",
+        default="one",
+        help="one, two, three, or conditions joined by commas (left,right)",
+    )
+    train.add_argument("--experts", type=int, default=4)
+    train.add_argument("--gating", choices=("rank", "softmax"), default="rank")
+    train.add_argument("--seconds", type=float, default=500.0)
+    train.add_argument("--window-steps", type=int, default=1000)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a numeric parameter (repeatable)",
+    )
+    train.add_argument("--out", default=None)
+    train.add_argument("--quiet", action="store_true")
+    train.set_defaults(func=_train)
+
+    rollout = sub.add_parser("rollout", help="random-EP rollout of the world (throughput)")
     rollout.add_argument("--batch", type=int, default=64)
     rollout.add_argument("--steps", type=int, default=400)
     rollout.add_argument("--seed", type=int, default=0)
@@ -89,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from mjx_reach.devices import configure_cpu_devices
+
+    configure_cpu_devices(args.devices)
     return int(args.func(args) or 0)
 
 

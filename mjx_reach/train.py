@@ -70,6 +70,7 @@ class Carry(NamedTuple):
     reward: jax.Array  # [] reward of the last transition
     ended: jax.Array  # [] bool: the last transition ended the trial
     step: jax.Array  # [] int32 control steps done
+    total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
 
 
 class WindowMetrics(NamedTuple):
@@ -88,6 +89,8 @@ class WindowMetrics(NamedTuple):
     actor_gate_sum: jax.Array
     critic_gate_sum: jax.Array
     weights_finite: jax.Array  # [] bool at the end of the window
+    first_nonfinite_step: jax.Array  # [] int32: first step with a non-finite TD error,
+    # value or action in this window, -1 if none
 
 
 class Evaluation(NamedTuple):
@@ -104,6 +107,7 @@ class Evaluation(NamedTuple):
     critic_gates: jax.Array
     in_experiment: jax.Array
     hand_path: jax.Array
+    end_step: jax.Array  # [3, 64] control steps the trial lasted (path entries that count)
 
 
 def experiment_mask(conditions) -> jax.Array:
@@ -123,6 +127,14 @@ def all_finite(state: agent_lib.AgentState) -> jax.Array:
         state.critic_gate_weights,
     )
     return jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def _nonfinite(info: agent_lib.StepInfo) -> jax.Array:
+    return ~(
+        jnp.isfinite(info.td)
+        & jnp.isfinite(info.value)
+        & jnp.all(jnp.isfinite(info.executed_action))
+    )
 
 
 class Trainer:
@@ -169,6 +181,7 @@ class Trainer:
             reward=jnp.zeros((), jnp.float32),
             ended=jnp.zeros((), bool),
             step=jnp.zeros((), jnp.int32),
+            total_steps=jnp.int32(self.config.total_steps),
         )
 
     def control_step(self, carry: Carry, params: Params, experiment: jax.Array):
@@ -177,9 +190,9 @@ class Trainer:
         fresh = self.world.reset(params.world, k_reset, self.draw_condition(k_cond, experiment))
         world = jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), fresh, carry.world)
 
-        ability = noise.ability_schedule(
-            params.agent.ability_start, params.agent.ability_end, self.config.total_steps
-        )(carry.step)
+        ability = noise.ability_schedule(params.agent.ability_start, params.agent.ability_end)(
+            noise.training_progress(carry.step, carry.total_steps)
+        )
         agent_state, executed, info = agent_lib.step(
             params.agent,
             carry.agent,
@@ -201,6 +214,7 @@ class Trainer:
             reward=reward,
             ended=terminated | truncated,
             step=carry.step + 1,
+            total_steps=carry.total_steps,
         )
         return new_carry, (reward, terminated, truncated, condition, info)
 
@@ -209,7 +223,6 @@ class Trainer:
     ) -> tuple[Carry, WindowMetrics]:
         """Advance one log window (``window_steps`` control steps, fewer at the end of
         training: steps past ``total_steps`` are frozen no-ops) and sum its metrics."""
-        total = self.config.total_steps
         e = self.config.agent.n_experts
 
         def body(state, _):
@@ -217,7 +230,7 @@ class Trainer:
             new_carry, (reward, terminated, truncated, condition, info) = self.control_step(
                 carry, params, experiment
             )
-            active = carry.step < total
+            active = carry.step < carry.total_steps
             new_carry = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_carry, carry)
             on = active.astype(jnp.float32)
             onehot = jax.nn.one_hot(condition, N_CONDITIONS, dtype=jnp.float32) * on
@@ -233,6 +246,11 @@ class Trainer:
                 actor_gate_sum=metrics.actor_gate_sum + onehot[:, None] * info.actor_gates,
                 critic_gate_sum=metrics.critic_gate_sum + onehot[:, None] * info.critic_gates,
                 weights_finite=metrics.weights_finite,
+                first_nonfinite_step=jnp.where(
+                    (metrics.first_nonfinite_step < 0) & active & _nonfinite(info),
+                    carry.step,
+                    metrics.first_nonfinite_step,
+                ),
             )
             return (new_carry, metrics), None
 
@@ -248,6 +266,7 @@ class Trainer:
             jnp.zeros((N_CONDITIONS, e), jnp.float32),
             jnp.zeros((N_CONDITIONS, e), jnp.float32),
             jnp.ones((), bool),
+            -jnp.ones((), jnp.int32),
         )
         (carry, metrics), _ = jax.lax.scan(
             body, (carry, metrics), None, length=self.config.window_steps
@@ -289,18 +308,18 @@ class Trainer:
                 reward = jnp.where(live & terminated, r, reward)
                 done = done | (live & terminated)
                 touch_now = live & terminated & (r == HANDLE_REWARD)
-                return (world, done, reward), (world.hand_pos, touch_now)
+                return (world, done, reward), (world.hand_pos, touch_now, live)
 
             init = (start, jnp.zeros((), bool), jnp.zeros((), jnp.float32))
-            (_, _, reward), (path, touch_now) = jax.lax.scan(
+            (_, _, reward), (path, touch_now, live) = jax.lax.scan(
                 body, init, jnp.arange(self.config.max_trial_steps)
             )
             success = reward == HANDLE_REWARD
             touch_step = jnp.where(success, jnp.argmax(touch_now) + 1, -1)
-            return success, touch_step, reward < 0, path
+            return success, touch_step, reward < 0, path, jnp.sum(live).astype(jnp.int32)
 
         per_start = jax.vmap(trial, in_axes=(0, None))
-        success, touch_step, cup, path = jax.vmap(per_start)(grid, conditions)
+        success, touch_step, cup, path, end_step = jax.vmap(per_start)(grid, conditions)
 
         def gates(condition):
             world = self.world.reset_to(params.world, grid[condition, 0], condition)
@@ -316,6 +335,7 @@ class Trainer:
             critic_gates=critic_gates,
             in_experiment=experiment,
             hand_path=path,
+            end_step=end_step,
         )
 
 

@@ -304,9 +304,15 @@ class World:
 
         Returns ``(state, reward, terminated, truncated)``; reward is +1 (handle), -0.2
         (cup) or 0. The equilibrium point is clipped to the joint ranges (the actuators'
-        ctrlrange)."""
+        ctrlrange); a non-finite one keeps the current posture."""
+        equilibrium_point = jnp.asarray(equilibrium_point, jnp.float32)
+        # A non-finite EP (a diverged agent) holds the posture: NaNs would otherwise drive
+        # the constraint solver to its iteration limit on every substep.
+        equilibrium_point = jnp.where(
+            jnp.isfinite(equilibrium_point), equilibrium_point, state.qpos
+        )
         ctrl = jnp.clip(
-            jnp.asarray(equilibrium_point, jnp.float32),
+            equilibrium_point,
             jnp.asarray(self.joint_low, jnp.float32),
             jnp.asarray(self.joint_high, jnp.float32),
         )

@@ -162,10 +162,16 @@ def test_noisy_action_blends_displacement_and_noise_and_clips():
 
 
 def test_ability_schedule_first_and_last_step():
-    schedule = noise.ability_schedule(0.1, 0.9, 160000)
-    assert float(schedule(0)) == pytest.approx(0.1)
-    assert float(schedule(159999)) == pytest.approx(0.9)
-    assert float(schedule(80000)) == pytest.approx(0.5, abs=1e-4)
+    schedule = noise.ability_schedule(0.1, 0.9)
+    total = jnp.int32(160000)
+
+    def at(step):
+        return float(schedule(noise.training_progress(jnp.int32(step), total)))
+
+    assert at(0) == pytest.approx(0.1)
+    assert at(159999) == pytest.approx(0.9)
+    assert at(80000) == pytest.approx(0.5, abs=1e-4)
+    assert at(1) > at(0) and at(159999) > at(159998)
 
 
 @pytest.mark.parametrize("kind", [agent_lib.RANK, agent_lib.SOFTMAX])

@@ -47,8 +47,15 @@ def noisy_action(
 
 
 def ability_schedule(
-    ability_start: jax.Array | float, ability_end: jax.Array | float, total_steps: int
+    ability_start: jax.Array | float, ability_end: jax.Array | float
 ) -> optax.Schedule:
-    """Linear rise of ``A`` from ``ability_start`` at step 0 to ``ability_end`` at step
-    ``total_steps - 1`` (MODEL.md section 6: 0.1 to 0.9 over training)."""
-    return optax.linear_schedule(ability_start, ability_end, max(int(total_steps) - 1, 1))
+    """``A`` as a linear optax schedule over the training progress in [0, 1]:
+    ``ability_start`` at the first control step, ``ability_end`` at the last (MODEL.md
+    section 6: 0.1 to 0.9). Indexing by progress rather than by step keeps the run length
+    out of the compiled program, so runs of any length share one compilation."""
+    return optax.linear_schedule(ability_start, ability_end, transition_steps=1)
+
+
+def training_progress(step: jax.Array, total_steps: jax.Array) -> jax.Array:
+    """``step / (total_steps - 1)``: 0 at the first control step, 1 at the last."""
+    return step.astype(jnp.float32) / jnp.maximum(total_steps - 1, 1).astype(jnp.float32)

@@ -1,0 +1,229 @@
+"""The results directory: standard files that pandas reads, written atomically.
+
+Layout::
+
+    DIR/manifest.json          spec, resolved configs, versions, devices, times, cell ids
+    DIR/cells.parquet          one row per cell: config columns, status, diverged_step
+    DIR/curves.parquet         tidy: cell_id, window, step, metric, value
+    DIR/eval.parquet           cell_id, window, condition, success, time, gates, ...
+    DIR/trajectories.parquet   cell_id, condition, start, step, x, y (chosen replicates)
+    DIR/progress.json          replicate-steps done / total, rate, ETA (for `status`)
+    DIR/shards/<batch>/        what one batch wrote (a worker's output), DONE when complete
+    DIR/checkpoints/<batch>.npz  the last checkpoint of an unfinished batch
+    DIR/.lock                  held (flock) by the sweep writing here
+
+Every file is written to a temporary name in the same directory and moved into place with
+``os.replace``, so a reader (or a killed writer) never sees half a file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+MANIFEST = "manifest.json"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK  # mkstemp makes 0600 files; results are meant to be shared
+TABLES = ("cells", "curves", "eval", "trajectories")
+FORMAT_VERSION = 1
+
+
+class ResultsError(RuntimeError):
+    """A results directory that cannot be used as asked (one line for the user)."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        frame.to_parquet(tmp, index=False)
+        os.chmod(tmp, _FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def exclusive_lock(directory: Path) -> Iterator[None]:
+    """Hold ``DIR/.lock`` for the life of a sweep. The kernel drops an ``flock`` when its
+    process dies, so a killed sweep never leaves a stale lock behind."""
+    directory.mkdir(parents=True, exist_ok=True)
+    lock_path = directory / ".lock"
+    handle = open(lock_path, "a+")  # noqa: SIM115 - held for the whole context
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            owner = handle.read().strip() or "another process"
+            raise ResultsError(
+                f"{directory}: in use by another sweep ({owner}); wait for it or choose --out"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {os.uname().nodename}")
+        handle.flush()
+        yield
+    finally:
+        handle.close()
+
+
+def is_locked(directory: Path) -> bool:
+    lock_path = directory / ".lock"
+    if not lock_path.exists():
+        return False
+    with open(lock_path) as handle:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    return False
+
+
+def shard_dir(directory: Path, batch_id: str) -> Path:
+    return directory / "shards" / batch_id
+
+
+def checkpoint_path(directory: Path, batch_id: str) -> Path:
+    return directory / "checkpoints" / f"{batch_id}.npz"
+
+
+def shard_done(directory: Path, batch_id: str) -> bool:
+    return (shard_dir(directory, batch_id) / "DONE").exists()
+
+
+def write_shard(directory: Path, batch_id: str, tables: dict[str, pd.DataFrame]) -> None:
+    """A batch's tables, then its DONE marker (the marker is the commit point)."""
+    target = shard_dir(directory, batch_id)
+    for name, frame in tables.items():
+        atomic_write_parquet(target / f"{name}.parquet", frame)
+    atomic_write_bytes(target / "DONE", b"done\n")
+
+
+def read_manifest(directory: Path) -> dict:
+    """The manifest of a results directory; ResultsError when missing or foreign."""
+    directory = Path(directory)
+    if not directory.exists():
+        raise ResultsError(f"{directory}: no such results directory")
+    if not directory.is_dir():
+        raise ResultsError(f"{directory}: not a directory")
+    path = directory / MANIFEST
+    if not path.exists():
+        raise ResultsError(f"{directory}: not an mjx-reach results directory (no {MANIFEST})")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ResultsError(f"{path}: unreadable manifest ({err})") from None
+    if manifest.get("format") != "mjx-reach-results":
+        raise ResultsError(f"{directory}: {MANIFEST} is not an mjx-reach manifest")
+    return manifest
+
+
+def read_table(directory: Path, name: str) -> pd.DataFrame:
+    """One of the top-level tables (empty frame if the sweep has not written it yet)."""
+    path = Path(directory) / f"{name}.parquet"
+    if not path.exists():
+        return pd.DataFrame()
+    return pd.read_parquet(path)
+
+
+def assemble(directory: Path, cells: pd.DataFrame, batch_ids: list[str]) -> dict[str, int]:
+    """Merge finished shards into the top-level tables; ``cells`` lists every cell with
+    its planned status, overwritten by the shards' statuses. Returns rows per table."""
+    parts: dict[str, list[pd.DataFrame]] = {name: [] for name in TABLES}
+    for batch_id in batch_ids:
+        if not shard_done(directory, batch_id):
+            continue
+        for name in TABLES:
+            path = shard_dir(directory, batch_id) / f"{name}.parquet"
+            if path.exists():
+                parts[name].append(pd.read_parquet(path))
+    cells = cells.copy()
+    if parts["cells"]:
+        finished = pd.concat(parts["cells"], ignore_index=True).set_index("cell_id")
+        index = cells.set_index("cell_id").index
+        done = index.isin(finished.index)
+        for column in ("status", "diverged_step"):
+            values = finished[column].reindex(index[done]).to_numpy()
+            cells.loc[done, column] = values
+    atomic_write_parquet(directory / "cells.parquet", cells)
+    counts = {"cells": len(cells)}
+    for name in ("curves", "eval", "trajectories"):
+        frame = pd.concat(parts[name], ignore_index=True) if parts[name] else _empty(name)
+        atomic_write_parquet(directory / f"{name}.parquet", frame)
+        counts[name] = len(frame)
+    return counts
+
+
+_SCHEMAS = {
+    "curves": {
+        "cell_id": "str",
+        "window": "int32",
+        "step": "int64",
+        "metric": "str",
+        "value": "float64",
+    },
+    "eval": {
+        "cell_id": "str",
+        "window": "int32",
+        "condition": "str",
+        "in_experiment": "bool",
+        "success": "float64",
+        "n_success": "int32",
+        "n_starts": "int32",
+        "mean_time_to_touch": "float64",
+        "cup_touches": "int32",
+        "actor_expert": "int32",
+        "critic_expert": "int32",
+    },
+    "trajectories": {
+        "cell_id": "str",
+        "condition": "str",
+        "start": "int32",
+        "step": "int32",
+        "x": "float32",
+        "y": "float32",
+        "success": "bool",
+    },
+}
+
+
+def _empty(name: str) -> pd.DataFrame:
+    frame = pd.DataFrame({c: pd.Series(dtype=t) for c, t in _SCHEMAS[name].items()})
+    if name == "eval":
+        frame["actor_gates"] = pd.Series(dtype=object)
+        frame["critic_gates"] = pd.Series(dtype=object)
+    return frame

@@ -1,0 +1,349 @@
+"""Sweeps: spec validation, batching, results files, determinism, resume after SIGKILL,
+devices, Dask, divergence."""
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reach.cli import main as cli_main
+from mjx_reach.sweep import SweepRun, load_spec, parse_spec, plan_batches, status
+from mjx_reach.sweep.store import ResultsError
+
+REPO = Path(__file__).resolve().parents[1]
+
+TINY = """
+name = "tiny"
+train_seconds = {seconds}
+window_steps = {window}
+seeds = 2
+experiments = ["one", "two"]
+n_experts = [2]
+gating = ["rank", "softmax"]
+checkpoint_every = {ckpt}
+eval_every = {eval_every}
+max_batch = 4
+{extra}
+[trajectories]
+seeds = [1]
+"""
+
+
+def write_spec(tmp_path, name="tiny.toml", seconds=5.0, window=25, ckpt=2, eval_every=2, extra=""):
+    path = tmp_path / name
+    path.write_text(
+        TINY.format(seconds=seconds, window=window, ckpt=ckpt, eval_every=eval_every, extra=extra)
+    )
+    return path
+
+
+def run_sweep(spec_path, out, **kwargs):
+    spec = load_spec(spec_path)
+    return SweepRun(spec, Path(spec_path).read_text(), out, **kwargs).run(progress=False)
+
+
+def tables(directory):
+    return {
+        name: pd.read_parquet(directory / f"{name}.parquet")
+        for name in ("cells", "curves", "eval", "trajectories")
+    }
+
+
+def assert_same_results(a, b, exact=True):
+    ta, tb = tables(a), tables(b)
+    for name in ta:
+        if exact:
+            pd.testing.assert_frame_equal(ta[name], tb[name], check_exact=True)
+        else:
+            pd.testing.assert_frame_equal(
+                ta[name], tb[name], check_exact=False, rtol=1e-4, atol=1e-5
+            )
+
+
+@pytest.fixture(scope="module")
+def tiny_results(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("tiny")
+    spec = write_spec(tmp)
+    out = tmp / "results"
+    run_sweep(spec, out)
+    return spec, out
+
+
+# ------------------------------------------------------------------ specs
+def test_cells_and_batches(tmp_path):
+    spec = parse_spec(
+        {
+            "name": "grid",
+            "seeds": [3, 5],
+            "experiments": ["one", ["centre", "left"]],
+            "n_experts": [1, 4],
+            "gating": ["rank", "softmax"],
+            "overrides": {"eta_actor_gate": [3.0, 1.0], "gamma": 0.95},
+            "max_batch": 6,
+        }
+    )
+    cells = spec.cells()
+    assert len(cells) == 2 * 2 * 2 * 2 * 2
+    assert len({c.cell_id for c in cells}) == len(cells)
+    assert {c.experiment for c in cells} == {"one", "left+centre"}
+    assert all(c.overrides["gamma"] == 0.95 for c in cells)
+    batches = plan_batches(spec)
+    # two static shapes (1 and 4 experts), 16 cells each, split into 6 + 6 + 4
+    assert [b.size for b in batches] == [6, 6, 4, 6, 6, 4]
+    for b in batches:
+        assert len({c.n_experts for c in b.cells}) == 1
+    # rank and softmax share batches: gating is traced
+    assert {c.gating for c in batches[0].cells} == {"rank", "softmax"}
+    assert sorted(c.cell_id for b in batches for c in b.cells) == sorted(c.cell_id for c in cells)
+    # the id is a function of the resolved config and seed
+    again = parse_spec(spec.model_dump()).cells()
+    assert [c.cell_id for c in again] == [c.cell_id for c in cells]
+
+
+MALFORMED = {
+    "syntax": ("name = 'x'\nseeds = [1,", "not valid TOML"),
+    "unknown_top": ("name = 'x'\nnme = 3", "field 'nme': unknown field"),
+    "missing_name": ("seeds = 2", "field 'name': required field is missing"),
+    "experts_zero": ("name = 'x'\nn_experts = [0]", "field 'n_experts.0'"),
+    "gating_kind": ("name = 'x'\ngating = ['max']", "field 'gating.0'"),
+    "experiment_name": ("name = 'x'\nexperiments = ['four']", "unknown experiment 'four'"),
+    "condition": ("name = 'x'\nexperiments = [['left', 'up']]", "unknown condition(s) ['up']"),
+    "unknown_param": ("name = 'x'\n[overrides]\nalpha = 1.0", "unknown parameter 'alpha'"),
+    "gamma_range": ("name = 'x'\n[overrides]\ngamma = 1.5", "gamma = 1.5 is outside [0.0, 1.0]"),
+    "seeds_zero": ("name = 'x'\nseeds = 0", "field 'seeds"),
+    "seeds_repeat": ("name = 'x'\nseeds = [1, 1]", "seeds are repeated"),
+    "negative_time": ("name = 'x'\ntrain_seconds = -5", "field 'train_seconds'"),
+    "substeps": ("name = 'x'\n[world]\nsubsteps = 0", "field 'world.substeps'"),
+    "contact_mode": ("name = 'x'\n[world]\ncontact_mode = 'physx'", "field 'world.contact_mode'"),
+    "nested_unknown": ("name = 'x'\n[trajectories]\nseed = [0]", "field 'trajectories.seed'"),
+    "timeout": ("name = 'x'\n[overrides]\ntrial_timeout = 20.0", "field 'overrides.trial_timeout'"),
+    "type": ("name = 'x'\nwindow_steps = 'many'", "field 'window_steps'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_sweep_files_fail_clearly_and_write_nothing(tmp_path, capsys, case):
+    text, expected = MALFORMED[case]
+    spec = tmp_path / f"{case}.toml"
+    spec.write_text(text)
+    out = tmp_path / "out"
+    code = cli_main(["sweep", str(spec), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1, err
+    assert str(spec) in err and expected in err, err
+    assert not out.exists()
+
+
+def test_missing_spec_file(tmp_path, capsys):
+    code = cli_main(["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
+    assert code == 2 and "no such sweep file" in capsys.readouterr().err
+
+
+def test_bad_spec_leaves_existing_results_untouched(tiny_results, tmp_path, capsys):
+    _, out = tiny_results
+    before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.rglob("*") if p.is_file()}
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 'x'\n[overrides]\nlam = -1")
+    assert cli_main(["sweep", str(bad), "--out", str(out), "--resume", "--quiet"]) == 2
+    after = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.rglob("*") if p.is_file()}
+    assert before == after
+
+
+def test_shipped_sweeps_are_valid():
+    paper = load_spec(REPO / "sweeps" / "paper.toml")
+    assert len(paper.cells()) == 3 * 2 * 32 and paper.train_seconds == 8000
+    ablation = load_spec(REPO / "sweeps" / "gating_ablation.toml")
+    assert {c.gating for c in ablation.cells()} == {"rank", "softmax"}
+    assert len(ablation.cells()) == 3 * 2 * 32
+    smoke = load_spec(REPO / "sweeps" / "smoke.toml")
+    assert smoke.train_seconds <= 60
+
+
+# ------------------------------------------------------------------ results
+def test_results_directory_schema(tiny_results):
+    _, out = tiny_results
+    import json
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["ended_at"]
+    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "mjx-reach"):
+        assert manifest["environment"]["versions"][name]
+    assert len(manifest["environment"]["devices"]) == 2
+    assert len(manifest["cell_ids"]) == 8 and set(manifest["resolved"]) == set(manifest["cell_ids"])
+
+    t = tables(out)
+    cells = t["cells"]
+    assert len(cells) == 8 and set(cells["status"]) == {"done"}
+    for column in (
+        "cell_id",
+        "batch_id",
+        "experiment",
+        "n_experts",
+        "gating",
+        "seed",
+        "eta_actor_gate",
+        "trial_timeout",
+        "world.substeps",
+        "diverged_step",
+    ):
+        assert column in cells
+    assert cells["diverged_step"].isna().all()
+
+    curves = t["curves"]
+    assert list(curves.columns) == ["cell_id", "window", "step", "metric", "value"]
+    n_windows = 100 // 25
+    per_cell = curves.groupby("cell_id")["window"].nunique()
+    assert (per_cell == n_windows).all()
+    metrics = set(curves["metric"])
+    assert {"reward_sum", "handle_touches", "cup_touches", "trials_ended", "timeouts"} <= metrics
+    assert "actor_gate/right/0" in metrics and "critic_gate/left/1" in metrics
+    steps = curves[curves["metric"] == "steps"].groupby("cell_id")["value"].sum()
+    assert (steps == 100).all()
+
+    ev = t["eval"]
+    assert set(ev["window"]) == {2, 4}  # eval_every = 2 windows, and the final one
+    assert len(ev) == 8 * 3 * 2
+    final = ev[ev["window"] == 4]
+    assert final["n_starts"].eq(64).all() and final["success"].between(0, 1).all()
+    assert all(np.isclose(sum(g), 1.0) for g in final["actor_gates"])
+    assert final["actor_expert"].between(0, 1).all()
+
+    traj = t["trajectories"]
+    assert set(traj.columns) >= {"cell_id", "condition", "start", "step", "x", "y", "success"}
+    seeds = cells.set_index("cell_id").loc[traj["cell_id"].unique(), "seed"]
+    assert set(seeds) == {1}
+    assert traj.groupby(["cell_id", "condition", "start"])["step"].max().le(80).all()
+
+
+def test_same_spec_twice_is_bitwise_identical(tiny_results, tmp_path):
+    spec, out = tiny_results
+    again = tmp_path / "again"
+    run_sweep(spec, again)
+    assert_same_results(out, again, exact=True)
+
+
+def test_one_device_against_two(tiny_results, tmp_path):
+    """Two CPU devices shard the batch; one device runs it whole. Equal within 1e-4
+    relative (XLA may vectorise differently); in practice bitwise here."""
+    spec, out = tiny_results
+    assert len(jax.local_devices()) == 2
+    one = tmp_path / "one"
+    run_sweep(spec, one, devices=jax.local_devices()[:1])
+    assert_same_results(out, one, exact=False)
+
+
+def test_directory_in_use_or_not_empty_is_refused(tiny_results, tmp_path):
+    spec, out = tiny_results
+    with pytest.raises(ResultsError, match="not empty"):
+        run_sweep(spec, out)
+    from mjx_reach.sweep.store import exclusive_lock
+
+    busy = tmp_path / "busy"
+    with exclusive_lock(busy):
+        code = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mjx_reach.cli",
+                "sweep",
+                str(spec),
+                "--out",
+                str(busy),
+                "--resume",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+        )
+    assert code.returncode == 2 and "in use by another sweep" in code.stderr
+
+
+def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
+    spec = write_spec(tmp_path, "long.toml", seconds=60.0, window=100, ckpt=3, eval_every=0)
+    reference = tmp_path / "reference"
+    run_sweep(spec, reference)
+    killed = tmp_path / "killed"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mjx_reach.cli",
+        "--devices",
+        "2",
+        "sweep",
+        str(spec),
+        "--out",
+        str(killed),
+        "--quiet",
+    ]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoints = killed / "checkpoints"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (checkpoints.exists() and any(checkpoints.glob("*.npz"))):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert any(checkpoints.glob("*.npz")), "no checkpoint was written before the kill"
+    assert not list((killed / "shards").glob("*/DONE"))  # killed mid-batch
+    assert status(killed)["status"] == "running" and not status(killed)["running"]
+    # no half-written files anywhere
+    assert not [p for p in killed.rglob("*.tmp")]
+    resumed = subprocess.run(cmd + ["--resume"], cwd=REPO, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert_same_results(reference, killed, exact=True)
+    assert not any(checkpoints.glob("*.npz"))
+    assert status(killed)["cells_done"] == 8
+
+
+def test_divergent_replicate_is_flagged_and_the_others_finish(tmp_path):
+    spec = write_spec(tmp_path, extra="[overrides]\neta_critic_expert = [0.06, 1e9]\n", seconds=5.0)
+    spec_text = spec.read_text().replace('gating = ["rank", "softmax"]', 'gating = ["rank"]')
+    spec.write_text(spec_text)
+    out = tmp_path / "div"
+    run_sweep(spec, out)
+    cells = pd.read_parquet(out / "cells.parquet")
+    diverged = cells[cells["status"] == "diverged"]
+    assert len(diverged) == 4 and (diverged["eta_critic_expert"] == 1e9).all()
+    assert diverged["diverged_step"].notna().all() and (diverged["diverged_step"] < 100).all()
+    healthy = cells[cells["status"] == "done"]
+    assert len(healthy) == 4 and (healthy["eta_critic_expert"] == 0.06).all()
+    ev = pd.read_parquet(out / "eval.parquet")
+    ok = ev[ev["cell_id"].isin(healthy["cell_id"])]
+    assert np.isfinite(ok["success"]).all()
+    assert status(out)["diverged"] == 4
+
+
+def test_dask_executor_equals_local(tmp_path):
+    """Two batches on a local cluster of two worker processes (each with two CPU devices,
+    as here, so that they compile the same program): the same tables as the local
+    executor."""
+    pytest.importorskip("distributed")
+    spec = write_spec(tmp_path)
+    local = tmp_path / "local"
+    run_sweep(spec, local)
+    dask_out = tmp_path / "dask"
+    SweepRun(load_spec(spec), spec.read_text(), dask_out).run(
+        executor="dask", progress=False, worker_devices=2
+    )
+    assert len(list((dask_out / "shards").glob("*/DONE"))) == 2
+    assert_same_results(local, dask_out, exact=True)
+
+
+def test_status_command(tiny_results, capsys, tmp_path):
+    _, out = tiny_results
+    assert cli_main(["status", str(out)]) == 0
+    assert "cells 8/8 done" in capsys.readouterr().out
+    assert cli_main(["status", str(tmp_path / "missing")]) == 2
+    assert "no such results directory" in capsys.readouterr().err
+    (tmp_path / "foreign").mkdir()
+    assert cli_main(["status", str(tmp_path / "foreign")]) == 2
+    assert "not an mjx-reach results directory" in capsys.readouterr().err
