@@ -185,7 +185,20 @@ class Trainer:
         )
 
     def control_step(self, carry: Carry, params: Params, experiment: jax.Array):
-        """One control period: reset if the last trial ended, agent step, physics."""
+        """One control period: reset if the last trial ended, agent step, physics.
+
+        Past the end of the run (``carry.step >= carry.total_steps``, the tail of the last
+        window) the step is a no-op: learning rates are zeroed, so the weights stay bitwise
+        unchanged without a select over the whole (large) agent state, and the world, key
+        and step counter keep their values."""
+        active = carry.step < carry.total_steps
+        on = active.astype(jnp.float32)
+        agent_params = params.agent._replace(
+            eta_actor_expert=on * params.agent.eta_actor_expert,
+            eta_critic_expert=on * params.agent.eta_critic_expert,
+            eta_actor_gate=on * params.agent.eta_actor_gate,
+            eta_critic_gate=on * params.agent.eta_critic_gate,
+        )
         key, k_cond, k_reset, k_noise = jax.random.split(carry.key, 4)
         fresh = self.world.reset(params.world, k_reset, self.draw_condition(k_cond, experiment))
         world = jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), fresh, carry.world)
@@ -194,7 +207,7 @@ class Trainer:
             noise.training_progress(carry.step, carry.total_steps)
         )
         agent_state, executed, info = agent_lib.step(
-            params.agent,
+            agent_params,
             carry.agent,
             self.observe(params, world),
             carry.reward,
@@ -207,16 +220,20 @@ class Trainer:
         world, reward, terminated, truncated = self.world.step(
             params.world, world, self.equilibrium_point(executed)
         )
+
+        def keep(new, old):
+            return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+
         new_carry = Carry(
-            world=world,
+            world=keep(world, carry.world),
             agent=agent_state,
-            key=key,
-            reward=reward,
-            ended=terminated | truncated,
-            step=carry.step + 1,
+            key=keep(key, carry.key),
+            reward=keep(reward, carry.reward),
+            ended=keep(terminated | truncated, carry.ended),
+            step=carry.step + active.astype(jnp.int32),
             total_steps=carry.total_steps,
         )
-        return new_carry, (reward, terminated, truncated, condition, info)
+        return new_carry, (reward, terminated, truncated, condition, info, active)
 
     def run_window(
         self, carry: Carry, params: Params, experiment: jax.Array
@@ -227,11 +244,9 @@ class Trainer:
 
         def body(state, _):
             carry, metrics = state
-            new_carry, (reward, terminated, truncated, condition, info) = self.control_step(
+            new_carry, (reward, terminated, truncated, condition, info, active) = self.control_step(
                 carry, params, experiment
             )
-            active = carry.step < carry.total_steps
-            new_carry = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_carry, carry)
             on = active.astype(jnp.float32)
             onehot = jax.nn.one_hot(condition, N_CONDITIONS, dtype=jnp.float32) * on
             metrics = WindowMetrics(

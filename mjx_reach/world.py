@@ -61,8 +61,8 @@ class WorldConfig:
 
     Attributes:
       control_period: seconds between two actions of the agent (MODEL.md: 50 ms).
-      substeps: MJX steps per control period; the MJCF timestep is overwritten with
-        ``control_period / substeps``.
+      substeps: MJX steps per control period (10 ms each by default); the MJCF timestep
+        is overwritten with ``control_period / substeps``.
       contact_mode: ``"geometric"`` or ``"mjx"`` (see the module docstring).
       model_path: MJCF file; ``None`` for the packaged ``assets/arm.xml``.
       grid_clearance: minimum distance (m) between the hand and any touch zone for a test
@@ -70,7 +70,7 @@ class WorldConfig:
     """
 
     control_period: float = 0.05
-    substeps: int = 10
+    substeps: int = 5
     contact_mode: str = "geometric"
     model_path: str | None = None
     grid_clearance: float = 0.005

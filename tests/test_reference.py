@@ -110,7 +110,7 @@ def _compare_with_twin(world, n_experts, gating_kind):
 
 
 def test_mjx_matches_native_mujoco(world):
-    """Same equilibrium-point sequence, 200 control periods (2000 substeps): MJX (float32)
+    """Same equilibrium-point sequence, 200 control periods (1000 substeps): MJX (float32)
     and native MuJoCo (float64) joint angles agree within 1e-4 rad."""
     native = NativeWorld(geometry=world)
     rng = np.random.default_rng(1)

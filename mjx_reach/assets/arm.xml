@@ -10,7 +10,10 @@
 -->
 <mujoco model="mjx_reach_arm">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" gravity="0 0 0" integrator="implicitfast"/>
+  <!-- timestep = control period / substeps, set by WorldConfig (default 50 ms / 5 = 10 ms).
+       A 2-DOF limit problem converges in 1-2 Newton iterations: 4 is a safe cap and 2.5x
+       cheaper in MJX than the default 100 (docs/world.md). -->
+  <option timestep="0.01" gravity="0 0 0" integrator="implicitfast" iterations="4" ls_iterations="4"/>
 
   <default>
     <joint damping="0.02" armature="0.005"/>

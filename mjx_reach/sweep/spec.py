@@ -15,7 +15,7 @@ all of them. Example (``sweeps/smoke.toml``)::
     eta_actor_gate = [3.0, 1.0]
 
     [world]                          # static world settings
-    substeps = 10
+    substeps = 5
 
 Every unknown key, wrong type or out-of-range value is a :class:`SpecError` whose message
 names the file and the field.
@@ -82,7 +82,7 @@ class WorldSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     control_period: Annotated[float, Field(gt=0, le=1.0)] = 0.05
-    substeps: Annotated[int, Field(ge=1, le=1000)] = 10
+    substeps: Annotated[int, Field(ge=1, le=1000)] = 5
     contact_mode: Literal["geometric", "mjx"] = "geometric"
 
 
