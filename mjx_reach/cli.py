@@ -193,6 +193,27 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from mjx_reach import bench
+    from mjx_reach.sweep import SpecError, load_spec
+
+    if args.sweep:
+        try:
+            load_spec(args.sweep)
+        except SpecError as err:
+            return _fail(str(err))
+    result = bench.run_bench(quick=args.quick, sweep=args.sweep, n_experts=args.experts)
+    bench.check_result(result)
+    print(bench.format_table(result))
+    if args.out:
+        from mjx_reach.sweep.store import atomic_write_json
+
+        out = Path(args.out)
+        atomic_write_json(out / "bench.json", result)
+        print(f"-> {out / 'bench.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mjx-reach", description=__doc__)
     parser.add_argument(
@@ -242,6 +263,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", default=None)
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(func=_train)
+
+    bench = sub.add_parser("bench", help="throughput, twin, floor, compile and memory")
+    bench.add_argument("--quick", action="store_true", help="reduced version (about a minute)")
+    bench.add_argument("--out", default=None, help="directory for bench.json")
+    bench.add_argument("--sweep", default=None, help="also time this sweep end to end")
+    bench.add_argument("--experts", type=int, default=4)
+    bench.set_defaults(func=_bench)
 
     rollout = sub.add_parser("rollout", help="random-EP rollout of the world (throughput)")
     rollout.add_argument("--batch", type=int, default=64)

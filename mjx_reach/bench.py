@@ -1,0 +1,310 @@
+"""``mjx-reach bench``: throughput, the NumPy twin, the memory floor, compile times and
+memory, measured in one run on one machine, written as JSON and printed as a table.
+
+- full training loop (world substeps, perception, agent, learning; float32):
+  replicate-steps/s per batch size, on one device and sharded over all local devices;
+- the NumPy / native-MuJoCo twin (``mjx_reach.reference``), one replicate: steps/s;
+- the floor kernel: a jitted read-modify-write of exactly the weights and traces of B
+  replicates per step, the memory traffic no implementation of this dense model avoids;
+- cold compile of the training chunk (fresh cache directory, fresh process) and the warm
+  start with the persistent compilation cache;
+- peak resident memory above the process's baseline, per batch size (fresh processes);
+- with ``--sweep SPEC``: the end-to-end wall time of that sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+FULL_BATCHES = (1, 16, 64, 256, 1024)
+QUICK_BATCHES = (2,)
+
+
+# ------------------------------------------------------------------ helpers
+def _train_setup(n_experts: int, window_steps: int):
+    from mjx_reach import agent as agent_lib
+    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+
+    config = TrainConfig(
+        agent=agent_lib.AgentConfig(n_experts=n_experts),
+        train_seconds=1e6,
+        window_steps=window_steps,
+    )
+    return Trainer(config), Params(), experiment_mask(["left", "right"])
+
+
+def measure_training(batch: int, devices, n_experts: int, window_steps: int, repeats: int):
+    """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    trainer, params, experiment = _train_setup(n_experts, window_steps)
+    padded = batch + (-batch % len(devices))
+    sharding = NamedSharding(Mesh(np.array(devices), ("r",)), PartitionSpec("r"))
+    keys = jax.device_put(jax.random.split(jax.random.key(0), padded), sharding)
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
+    window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)), donate_argnums=0)
+    carry = init(keys, params, experiment)
+    for _ in range(2):  # compile, then settle the carry's sharding (a second signature)
+        carry, _ = window(carry, params, experiment)
+    jax.block_until_ready(carry)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        carry, metrics = window(carry, params, experiment)
+    jax.block_until_ready(carry)
+    elapsed = time.perf_counter() - t0
+    return padded * window_steps * repeats / elapsed
+
+
+def measure_floor(batch: int, n_experts: int, steps: int) -> float:
+    """Replicate-steps/s of the floor kernel: per step, read and write every weight and
+    trace of ``batch`` replicates once (``w += eta * s * e``, ``e = gamma lambda e + x``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
+
+    e, n, g = n_experts, ARM_UNITS, GAZE_UNITS
+    key = jax.random.key(0)
+    state = {
+        "actor_w": jnp.zeros((batch, e, 2, n)),
+        "critic_w": jnp.zeros((batch, e, n)),
+        "actor_e": jnp.zeros((batch, e, 2, n)),
+        "critic_e": jnp.zeros((batch, e, n)),
+        "gates": jnp.zeros((batch, 2, e, g)),
+    }
+    x = jax.random.uniform(key, (batch, n))
+
+    def body(state, t):
+        s = jnp.sin(t.astype(jnp.float32))
+        return {
+            "actor_w": state["actor_w"] + 0.1 * s * state["actor_e"],
+            "critic_w": state["critic_w"] + 0.1 * s * state["critic_e"],
+            "actor_e": 0.9 * state["actor_e"] + x[:, None, None, :],
+            "critic_e": 0.9 * state["critic_e"] + x[:, None, :],
+            "gates": state["gates"] * (1.0 + 0.01 * s),
+        }, None
+
+    run = jax.jit(lambda st: jax.lax.scan(body, st, jnp.arange(steps))[0], donate_argnums=0)
+    state = run(state)
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    state = run(state)
+    jax.block_until_ready(state)
+    return batch * steps / (time.perf_counter() - t0)
+
+
+def measure_twin(seconds: float, n_experts: int) -> float:
+    from mjx_reach.reference import train_reference
+
+    _, stats = train_reference(n_experts=n_experts, conditions=(0, 2), train_seconds=seconds)
+    return stats["steps_per_second"]
+
+
+def _probe(args: list[str], env: dict | None = None) -> dict:
+    """Run this module's hidden probe in a fresh process and return its JSON."""
+    cmd = [sys.executable, "-m", "mjx_reach.bench", *args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench probe {args} failed: {proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _compile_probe(n_experts: int, window_steps: int, batch: int) -> dict:
+    """In a fresh process: seconds from nothing to a compiled, executed training chunk."""
+    t0 = time.perf_counter()
+    import jax
+
+    trainer, params, experiment = _train_setup(n_experts, window_steps)
+    keys = jax.random.split(jax.random.key(0), batch)
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
+    window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)))
+    carry = init(keys, params, experiment)
+    t1 = time.perf_counter()
+    compiled = window.lower(carry, params, experiment).compile()
+    t2 = time.perf_counter()
+    jax.block_until_ready(compiled(carry, params, experiment))
+    t3 = time.perf_counter()
+    return {"setup_s": t1 - t0, "compile_s": t2 - t1, "first_chunk_s": t3 - t2, "total_s": t3 - t0}
+
+
+def _memory_probe(n_experts: int, window_steps: int, batch: int) -> dict:
+    """In a fresh process: peak RSS above the baseline (imports, world, compile of a
+    batch-1 chunk) for a run at ``batch``."""
+    import resource
+
+    import jax
+
+    def rss_mb() -> float:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+    trainer, params, experiment = _train_setup(n_experts, window_steps)
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
+    window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)), donate_argnums=0)
+
+    keys = jax.random.split(jax.random.key(0), batch)
+    shapes = jax.eval_shape(init, keys, params, experiment)
+    init_c = init.lower(keys, params, experiment).compile()
+    window_c = window.lower(shapes, params, experiment).compile()
+    baseline = rss_mb()  # imports, world, both executables: everything but the batch's data
+    carry = init_c(keys, params, experiment)
+    for _ in range(2):
+        carry, _ = window_c(carry, params, experiment)
+    jax.block_until_ready(carry)
+    resident = rss_mb()
+    del carry
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    per_replicate = max(resident - baseline, 1e-3) / batch
+    return {
+        "baseline_mb": baseline,
+        "resident_mb": resident,
+        "peak_mb": peak,
+        "mb_per_replicate": per_replicate,
+    }
+
+
+# ------------------------------------------------------------------ the benchmark
+def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4) -> dict:
+    import jax
+
+    batches = QUICK_BATCHES if quick else FULL_BATCHES
+    window_steps = 20 if quick else 200
+    repeats = 1 if quick else 3
+    devices = jax.local_devices()
+    result: dict = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "quick": quick,
+        "machine": {
+            "platform": jax.default_backend(),
+            "devices": [str(d) for d in devices],
+            "cpu_count": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+        },
+        "n_experts": n_experts,
+        "window_steps": window_steps,
+        "training": [],
+        "floor": [],
+    }
+    for batch in batches:
+        one = measure_training(batch, devices[:1], n_experts, window_steps, repeats)
+        all_ = measure_training(batch, devices, n_experts, window_steps, repeats)
+        floor = measure_floor(batch, n_experts, window_steps)
+        result["training"].append(
+            {"batch": batch, "one_device": one, "all_devices": all_, "n_devices": len(devices)}
+        )
+        result["floor"].append({"batch": batch, "replicate_steps_per_s": floor})
+    result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
+    with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
+        env = {"MJX_REACH_CACHE_DIR": cache}
+        probe = ["--probe", "compile", str(n_experts), str(window_steps), "2"]
+        result["compile"] = {"cold": _probe(probe, env), "warm": _probe(probe, env)}
+    result["memory"] = [
+        {"batch": b, **_probe(["--probe", "memory", str(n_experts), str(window_steps), str(b)])}
+        for b in ((16,) if quick else (16, 64, 256, 1024))
+    ]
+    best = max(result["training"], key=lambda r: max(r["one_device"], r["all_devices"]))
+    result["summary"] = {
+        "best_batch": best["batch"],
+        "best_replicate_steps_per_s": max(best["one_device"], best["all_devices"]),
+        "speedup_over_twin": max(best["one_device"], best["all_devices"])
+        / result["twin_steps_per_s"],
+        "all_devices_over_one": best["all_devices"] / best["one_device"],
+        "step_time_over_floor": next(
+            f["replicate_steps_per_s"] for f in result["floor"] if f["batch"] == best["batch"]
+        )
+        / max(best["one_device"], best["all_devices"]),
+    }
+    if sweep:
+        result["sweep"] = _time_sweep(sweep)
+    return result
+
+
+def _time_sweep(spec_path: str) -> dict:
+    from mjx_reach.sweep import SweepRun, load_spec
+
+    spec = load_spec(spec_path)
+    with tempfile.TemporaryDirectory(prefix="mjx-reach-bench-sweep-") as out:
+        t0 = time.perf_counter()
+        SweepRun(spec, Path(spec_path).read_text(), Path(out) / "results").run(progress=True)
+        wall = time.perf_counter() - t0
+    return {"spec": spec_path, "cells": len(spec.cells()), "wall_s": wall}
+
+
+def format_table(result: dict) -> str:
+    lines = [
+        f"mjx-reach bench ({'quick' if result['quick'] else 'full'}), {result['date']}, "
+        f"{result['machine']['platform']} x {len(result['machine']['devices'])} devices, "
+        f"{result['n_experts']} experts",
+        f"{'batch':>6} {'1 device rs/s':>14} {'all devices':>12} {'floor rs/s':>12}",
+    ]
+    for t, f in zip(result["training"], result["floor"], strict=True):
+        lines.append(
+            f"{t['batch']:>6} {t['one_device']:>14,.0f} {t['all_devices']:>12,.0f} "
+            f"{f['replicate_steps_per_s']:>12,.0f}"
+        )
+    c = result["compile"]
+    s = result["summary"]
+    lines += [
+        f"NumPy/MuJoCo twin: {result['twin_steps_per_s']:,.0f} steps/s",
+        f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
+        f"(process to first chunk {c['cold']['total_s']:.1f} s), warm {c['warm']['compile_s']:.1f} s "
+        f"(total {c['warm']['total_s']:.1f} s)",
+        "memory: "
+        + ", ".join(
+            f"B={m['batch']}: {m['mb_per_replicate']:.2f} MB/replicate" for m in result["memory"]
+        ),
+        f"best: {s['best_replicate_steps_per_s']:,.0f} rs/s at batch {s['best_batch']} = "
+        f"{s['speedup_over_twin']:.1f}x the twin; all devices / one = "
+        f"{s['all_devices_over_one']:.2f}; floor / step = {s['step_time_over_floor']:.2f}",
+    ]
+    if "sweep" in result:
+        lines.append(f"sweep {result['sweep']['spec']}: {result['sweep']['wall_s'] / 60:.1f} min")
+    return "\n".join(lines)
+
+
+def check_result(result: dict) -> None:
+    """Every figure is a positive finite number (the tests' check; never a threshold)."""
+
+    def walk(value, path):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(v, f"{path}.{k}")
+        elif isinstance(value, list):
+            for i, v in enumerate(value):
+                walk(v, f"{path}[{i}]")
+        elif isinstance(value, bool) or isinstance(value, str):
+            return
+        elif isinstance(value, (int, float)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"bench figure {path} = {value} is not positive and finite")
+
+    walk({k: v for k, v in result.items() if k not in ("machine", "date", "quick")}, "result")
+
+
+def main_probe(argv: list[str]) -> None:
+    kind, n_experts, window_steps, batch = argv[0], int(argv[1]), int(argv[2]), int(argv[3])
+    fn = _compile_probe if kind == "compile" else _memory_probe
+    print(json.dumps(fn(n_experts, window_steps, batch)))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--probe":
+        from mjx_reach.devices import configure_cpu_devices
+
+        configure_cpu_devices(1)
+        main_probe(sys.argv[2:])

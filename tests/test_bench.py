@@ -1,0 +1,32 @@
+"""`mjx-reach bench --quick`: the JSON's schema, and every figure positive and finite
+(never a speed threshold: speed targets live in the benchmark, not in tests)."""
+
+import json
+
+import pytest
+
+from mjx_reach import bench
+from mjx_reach.cli import main as cli_main
+
+
+def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
+    assert cli_main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "NumPy/MuJoCo twin" in printed and "floor" in printed
+    result = json.loads((tmp_path / "bench.json").read_text())
+    for key in ("machine", "training", "floor", "twin_steps_per_s", "compile", "memory", "summary"):
+        assert key in result
+    assert result["quick"] is True and len(result["machine"]["devices"]) >= 1
+    row = result["training"][0]
+    assert set(row) == {"batch", "one_device", "all_devices", "n_devices"}
+    assert set(result["compile"]) == {"cold", "warm"}
+    assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
+    assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
+    bench.check_result(result)  # raises on any non-positive or non-finite figure
+
+
+def test_check_result_rejects_bad_figures():
+    with pytest.raises(ValueError, match="training"):
+        bench.check_result({"training": [{"batch": 1, "one_device": float("nan")}]})
+    with pytest.raises(ValueError):
+        bench.check_result({"twin_steps_per_s": 0.0})
