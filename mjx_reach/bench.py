@@ -262,7 +262,8 @@ def format_table(result: dict) -> str:
     lines += [
         f"NumPy/MuJoCo twin: {result['twin_steps_per_s']:,.0f} steps/s",
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
-        f"(process to first chunk {c['cold']['total_s']:.1f} s), warm {c['warm']['compile_s']:.1f} s "
+        f"(process to first chunk {c['cold']['total_s']:.1f} s), "
+        f"warm {c['warm']['compile_s']:.1f} s "
         f"(total {c['warm']['total_s']:.1f} s)",
         "memory: "
         + ", ".join(

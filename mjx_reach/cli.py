@@ -190,6 +190,21 @@ def _demo(args: argparse.Namespace) -> int:
         return _fail(str(err))
     print(f"smoke sweep -> {out}")
     print(summary_table(out))
+    from mjx_reach.analysis.report import build_report
+
+    print(f"report -> {build_report(out)}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from mjx_reach.analysis.report import build_report
+    from mjx_reach.sweep import ResultsError
+
+    try:
+        report = build_report(Path(args.dir), Path(args.out) if args.out else None)
+    except ResultsError as err:
+        return _fail(str(err))
+    print(f"report -> {report}")
     return 0
 
 
@@ -263,6 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", default=None)
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(func=_train)
+
+    report = sub.add_parser("report", help="figures, tables and report.md of a results directory")
+    report.add_argument("dir")
+    report.add_argument("--out", default=None, help="output directory (default DIR/report)")
+    report.set_defaults(func=_report)
 
     bench = sub.add_parser("bench", help="throughput, twin, floor, compile and memory")
     bench.add_argument("--quick", action="store_true", help="reduced version (about a minute)")

@@ -305,21 +305,33 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
 
 def test_divergent_replicate_is_flagged_and_the_others_finish(tmp_path):
+    """A huge critic learning rate blows the weights up at the first non-zero TD error,
+    i.e. at the first touch (weights start at 0, so every value is 0 until a reward).
+    Exactly the eta = 1e9 cells that touched something are flagged; the rest finish."""
     spec = write_spec(tmp_path, extra="[overrides]\neta_critic_expert = [0.06, 1e9]\n", seconds=5.0)
     spec_text = spec.read_text().replace('gating = ["rank", "softmax"]', 'gating = ["rank"]')
     spec.write_text(spec_text)
     out = tmp_path / "div"
     run_sweep(spec, out)
-    cells = pd.read_parquet(out / "cells.parquet")
-    diverged = cells[cells["status"] == "diverged"]
-    assert len(diverged) == 4 and (diverged["eta_critic_expert"] == 1e9).all()
+    cells = pd.read_parquet(out / "cells.parquet").set_index("cell_id")
+    curves = pd.read_parquet(out / "curves.parquet")
+    touches = (
+        curves[curves["metric"].isin(["handle_touches", "cup_touches"])]
+        .groupby("cell_id")["value"]
+        .sum()
+        .reindex(cells.index, fill_value=0.0)
+    )
+    should_diverge = (cells["eta_critic_expert"] == 1e9) & (touches > 0)
+    assert should_diverge.sum() >= 1, "no eta = 1e9 replicate touched anything; lengthen the run"
+    assert ((cells["status"] == "diverged") == should_diverge).all()
+    diverged = cells[should_diverge]
     assert diverged["diverged_step"].notna().all() and (diverged["diverged_step"] < 100).all()
-    healthy = cells[cells["status"] == "done"]
-    assert len(healthy) == 4 and (healthy["eta_critic_expert"] == 0.06).all()
+    healthy = cells[~should_diverge]
+    assert (healthy["status"] == "done").all() and healthy["diverged_step"].isna().all()
     ev = pd.read_parquet(out / "eval.parquet")
-    ok = ev[ev["cell_id"].isin(healthy["cell_id"])]
-    assert np.isfinite(ok["success"]).all()
-    assert status(out)["diverged"] == 4
+    ok = ev[ev["cell_id"].isin(healthy.index)]
+    assert len(ok) > 0 and np.isfinite(ok["success"]).all()
+    assert status(out)["diverged"] == int(should_diverge.sum())
 
 
 def test_dask_executor_equals_local(tmp_path):

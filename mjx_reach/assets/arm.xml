@@ -55,7 +55,7 @@
   </contact>
 
   <actuator>
-    <position name="shoulder" joint="shoulder" kp="12" kv="1.6" ctrlrange="-0.3 1.6"/>
-    <position name="elbow" joint="elbow" kp="4" kv="0.5" ctrlrange="0 2.4"/>
+    <position name="shoulder" joint="shoulder" kp="12" kv="2.0" ctrlrange="-0.3 1.6"/>
+    <position name="elbow" joint="elbow" kp="4" kv="0.8" ctrlrange="0 2.4"/>
   </actuator>
 </mujoco>

@@ -1,0 +1,1 @@
+"""Analysis: statistics across seeds, the paper's figures, reports."""

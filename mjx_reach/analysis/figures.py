@@ -1,0 +1,253 @@
+"""The paper's figures from a results directory (matplotlib, no display needed).
+
+- :func:`cumulative_reward` (Fig. 3): cumulative reward against simulated time, mean and
+  95% bootstrap band across seeds, one line per model.
+- :func:`success_bars` (Fig. 4): test success per condition, IQM bars with 95% CIs and one
+  dot per seed.
+- :func:`trajectories` (Fig. 5): hand paths from the 64 grid starts of one replicate per
+  model, with the cup and the handle drawn.
+- :func:`gate_curves` (Fig. 6): moving average (1000 control steps) of the actor and critic
+  gates of each expert over training, one replicate and the seed average.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from scipy import stats as sp_stats  # noqa: E402
+
+from mjx_reach.analysis import stats  # noqa: E402
+from mjx_reach.analysis.results import Results  # noqa: E402
+from mjx_reach.world import CONDITIONS  # noqa: E402
+
+COLOURS = {1: "tab:orange", 2: "tab:green", 3: "tab:purple", 4: "tab:blue"}
+
+
+def _label(row) -> str:
+    return f"{row['n_experts']} expert{'s' if row['n_experts'] > 1 else ''}, {row['gating']}"
+
+
+def _band(matrix: np.ndarray, seed: int = 0):
+    """Mean and 95% percentile-bootstrap band over axis 0 (seeds) of [seeds, T]."""
+    mean = matrix.mean(axis=0)
+    if matrix.shape[0] < 2 or np.all(matrix == matrix[:1]):
+        return mean, mean, mean
+    res = sp_stats.bootstrap(
+        (matrix,),
+        np.mean,
+        axis=0,
+        n_resamples=1000,
+        method="percentile",
+        random_state=np.random.default_rng(seed),
+    )
+    return mean, res.confidence_interval.low, res.confidence_interval.high
+
+
+def cumulative_reward(results: Results, experiments=None):
+    """Fig. 3 analogue; returns the figure (one panel per experiment)."""
+    cells = results.done
+    experiments = experiments or list(dict.fromkeys(cells["experiment"]))
+    reward = results.curve("reward_sum").cumsum()
+    seconds = reward.index.to_numpy() * results.control_period
+    fig, axes = plt.subplots(
+        1, len(experiments), figsize=(4.2 * len(experiments), 3.4), squeeze=False
+    )
+    for ax, experiment in zip(axes[0], experiments, strict=True):
+        sub = cells[cells["experiment"] == experiment]
+        for (n_experts, gating), group in sub.groupby(["n_experts", "gating"]):
+            matrix = reward[group["cell_id"]].to_numpy().T
+            mean, low, high = _band(matrix)
+            colour = COLOURS.get(n_experts)
+            style = "-" if gating == "rank" else "--"
+            ax.plot(
+                seconds,
+                mean,
+                style,
+                color=colour,
+                label=f"{_label(group.iloc[0])} (n={len(group)})",
+            )
+            ax.fill_between(seconds, low, high, color=colour, alpha=0.2, linewidth=0)
+        ax.set_title(f"{experiment}: {sub['conditions'].iloc[0].replace('+', ', ')}")
+        ax.set_xlabel("simulated time (s)")
+        ax.set_ylabel("cumulative reward")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def success_bars(results: Results):
+    """Fig. 4 analogue: success per experiment, model and condition."""
+    ev = results.final_eval()
+    groups = list(ev.groupby(["experiment", "n_experts", "gating"], sort=False))
+    fig, ax = plt.subplots(
+        figsize=(max(5, 1.3 * sum(g["condition"].nunique() for _, g in groups)), 3.6)
+    )
+    x, ticks, labels = 0.0, [], []
+    rng = np.random.default_rng(0)
+    for (experiment, n_experts, gating), group in groups:
+        for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
+            values = group.loc[group["condition"] == condition, "success"].to_numpy()
+            agg = stats.aggregate(values)
+            colour = COLOURS.get(n_experts)
+            ax.bar(
+                x, 100 * agg.iqm, color=colour, alpha=0.6, hatch=None if gating == "rank" else "//"
+            )
+            if np.isfinite(agg.ci_low):
+                ax.errorbar(
+                    x,
+                    100 * agg.iqm,
+                    yerr=[[100 * (agg.iqm - agg.ci_low)], [100 * (agg.ci_high - agg.iqm)]],
+                    color="black",
+                    capsize=3,
+                )
+            ax.scatter(
+                x + rng.uniform(-0.2, 0.2, values.size), 100 * values, s=8, color="black", zorder=3
+            )
+            ticks.append(x)
+            labels.append(f"{experiment}\n{n_experts}E {gating}\n{condition}")
+            x += 1
+        x += 0.5
+    ax.set_xticks(ticks, labels, fontsize=7)
+    ax.set_ylabel("test success (%), IQM and 95% CI")
+    ax.set_ylim(0, 105)
+    fig.tight_layout()
+    return fig
+
+
+def trajectories(results: Results, world=None):
+    """Fig. 5 analogue: one replicate per model and condition."""
+    from mjx_reach.world import World, WorldConfig
+
+    traj = results.trajectories
+    if traj.empty:
+        fig, ax = plt.subplots(figsize=(4, 2))
+        ax.text(0.5, 0.5, "no trajectories saved", ha="center", va="center")
+        ax.axis("off")
+        return fig
+    world = world or World(WorldConfig(**_world_settings(results)))
+    cells = results.done.set_index("cell_id")
+    chosen = (
+        cells.loc[cells.index.isin(traj["cell_id"])]
+        .reset_index()
+        .sort_values(["experiment", "n_experts", "gating", "seed"])
+        .groupby(["experiment", "n_experts", "gating"], sort=False)
+        .head(1)
+    )
+    panels = [(row, c) for _, row in chosen.iterrows() for c in row["conditions"].split("+")]
+    cols = min(len(panels), 4)
+    rows = int(np.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows), squeeze=False)
+    for ax in axes.ravel()[len(panels) :]:
+        ax.axis("off")
+    for ax, (row, condition) in zip(axes.ravel(), panels, strict=False):
+        t = traj[(traj["cell_id"] == row["cell_id"]) & (traj["condition"] == condition)]
+        for _, path in t.groupby("start"):
+            colour = "tab:green" if path["success"].iloc[0] else "tab:red"
+            ax.plot(path["x"], path["y"], color=colour, linewidth=0.6, alpha=0.7)
+            ax.plot(path["x"].iloc[0], path["y"].iloc[0], ".", color="grey", markersize=2)
+        c = CONDITIONS.index(condition)
+        ax.add_patch(plt.Circle(world.cup_pos[:2], world.cup_radius, color="tab:blue", alpha=0.6))
+        ax.add_patch(plt.Circle(world.handle_poses[c][:2], world.handle_radius, color="tab:red"))
+        ax.set_aspect("equal")
+        ax.set_title(
+            f"{row['experiment']}, {row['n_experts']}E {row['gating']}, "
+            f"seed {row['seed']}\n{condition}",
+            fontsize=8,
+        )
+        ax.tick_params(labelsize=6)
+    fig.tight_layout()
+    return fig
+
+
+def _world_settings(results: Results) -> dict:
+    return dict(results.manifest["spec"]["world"])
+
+
+def gate_curves(
+    results: Results,
+    experiment: str | None = None,
+    n_experts: int | None = None,
+    seed: int | None = None,
+    average_steps: int = 1000,
+):
+    """Fig. 6 analogue: actor and critic gates per expert against time, for one replicate
+    (top) and averaged over seeds (bottom), every condition of the experiment."""
+    cells = results.done
+    multi = cells[cells["n_experts"] > 1]
+    if multi.empty:
+        fig, ax = plt.subplots(figsize=(4, 2))
+        ax.text(0.5, 0.5, "no multi-expert cells", ha="center", va="center")
+        ax.axis("off")
+        return fig
+    if experiment is None:
+        experiment = multi.sort_values("n_conditions", ascending=False)["experiment"].iloc[0]
+    sub = multi[multi["experiment"] == experiment]
+    sub = sub[sub["gating"] == ("rank" if "rank" in set(sub["gating"]) else sub["gating"].iloc[0])]
+    n_experts = n_experts or int(sub["n_experts"].max())
+    sub = sub[sub["n_experts"] == n_experts]
+    seed = seed if seed is not None else int(sub["seed"].min())
+    one = sub[sub["seed"] == seed]["cell_id"].iloc[0]
+    conditions = sub["conditions"].iloc[0].split("+")
+    window = int(results.manifest["spec"]["window_steps"])
+    span = max(1, int(round(average_steps / window)))
+    fig, axes = plt.subplots(
+        2, 2 * len(conditions), figsize=(3.0 * 2 * len(conditions), 5.2), squeeze=False
+    )
+    for j, condition in enumerate(conditions):
+        for k_net, net in enumerate(("actor", "critic")):
+            for row, ids, title in (
+                (0, [one], f"seed {seed}"),
+                (1, list(sub["cell_id"]), f"mean of {len(sub)} seeds"),
+            ):
+                ax = axes[row, 2 * j + k_net]
+                for k in range(n_experts):
+                    wide = results.curve(f"{net}_gate/{condition}/{k}")[ids]
+                    smooth = wide.rolling(span, min_periods=1).mean().mean(axis=1)
+                    ax.plot(smooth.index * results.control_period, smooth, label=f"expert {k}")
+                ax.set_ylim(-0.02, 1.02)
+                ax.set_title(f"{net} gates, {condition} ({title})", fontsize=8)
+                ax.set_xlabel("simulated time (s)", fontsize=7)
+                ax.tick_params(labelsize=6)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle(
+        f"{experiment}, {n_experts} experts: gate activations, moving average over "
+        f"{span * window} steps",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, directory, name: str) -> list[str]:
+    """PNG and PDF of ``fig`` under ``directory``; returns the file names."""
+    from mjx_reach.sweep.store import atomic_write_bytes
+
+    names = []
+    for ext in ("png", "pdf"):
+        import io
+
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=ext, dpi=130)
+        atomic_write_bytes(directory / f"{name}.{ext}", buffer.getvalue())
+        names.append(f"{name}.{ext}")
+    plt.close(fig)
+    return names
+
+
+def learning_speed(results: Results, fraction: float = 0.5) -> pd.Series:
+    """Per cell: simulated seconds until the per-window handle-touch count first reaches
+    ``fraction`` of its mean over the last tenth of training (NaN if never)."""
+    touches = results.curve("handle_touches")
+    tail = max(1, len(touches) // 10)
+    target = touches.iloc[-tail:].mean() * fraction
+    out = {}
+    for cell_id in touches.columns:
+        reached = np.flatnonzero(touches[cell_id].to_numpy() >= target[cell_id])
+        ok = target[cell_id] > 0 and reached.size
+        out[cell_id] = touches.index[reached[0]] * results.control_period if ok else np.nan
+    return pd.Series(out, name="seconds_to_half_final_touch_rate")

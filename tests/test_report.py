@@ -1,0 +1,134 @@
+"""Reports and notebooks from the smoke sweep's results; statistics by hand."""
+
+import os
+import shutil
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pandas as pd
+import pytest
+from nbclient import NotebookClient
+
+from mjx_reach.analysis import stats
+from mjx_reach.analysis.report import build_report
+from mjx_reach.cli import main as cli_main
+from mjx_reach.sweep import SweepRun, load_spec
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def smoke_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "results"
+    spec = REPO / "sweeps" / "smoke.toml"
+    SweepRun(load_spec(spec), spec.read_text(), out).run(progress=False)
+    return out
+
+
+# ------------------------------------------------------------------ statistics
+def test_iqm_of_a_known_list():
+    # IQM of 1..8 = mean of the middle half 3, 4, 5, 6
+    assert stats.iqm([8, 1, 7, 2, 6, 3, 5, 4]) == pytest.approx(4.5)
+    assert stats.iqm([0, 0, 0, 10]) == pytest.approx(0.0)
+
+
+def test_bootstrap_ci_contains_the_mean_and_handles_degenerate_samples():
+    values = np.random.default_rng(0).normal(0.6, 0.1, 32)
+    low, high = stats.bootstrap_ci(values)
+    assert low < values.mean() < high and high - low < 0.2
+    assert stats.bootstrap_ci([0.5] * 10) == (0.5, 0.5)
+    agg = stats.aggregate([1.0, 1.0, 1.0])
+    assert agg.iqm == 1.0 and agg.ci_low == agg.ci_high == 1.0 and agg.n == 3
+
+
+def test_probability_of_improvement():
+    assert stats.probability_of_improvement([0.9, 0.8, 0.95], [0.1, 0.2, 0.3]) == 1.0
+    assert stats.probability_of_improvement([0.1, 0.2], [0.9, 0.8]) == 0.0
+    assert stats.probability_of_improvement([0.5, 0.6, 0.7], [0.5, 0.6, 0.7]) == 0.5
+
+
+def test_specialisation_index_and_runner_up():
+    separate = np.array([[1.0, 0.0], [0.0, 1.0]])
+    assert stats.specialisation_index(separate) == pytest.approx(1.0, abs=1e-6)
+    shared = np.array([[0.834, 0.166], [0.834, 0.166]])
+    assert stats.specialisation_index(shared) == pytest.approx(0.0, abs=1e-9)
+    assert stats.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(0.139)
+
+
+def test_sharing_summary_three_handles():
+    alloc = pd.DataFrame({"left": [0, 0, 1, 2], "centre": [0, 1, 1, 2], "right": [1, 2, 1, 2]})
+    s = stats.sharing_summary(alloc, ["left", "centre", "right"])
+    assert s["left=centre!=right"] == 0.25
+    assert s["all_share"] == 0.5 and s["all_separate"] == 0.25
+    assert s["left=centre"] == 0.75
+
+
+# ------------------------------------------------------------------ the report
+def test_report_from_smoke_results(smoke_results, tmp_path):
+    out = tmp_path / "report"
+    assert cli_main(["report", str(smoke_results), "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    for fig in ("fig3_cumulative_reward", "fig4_success", "fig5_trajectories", "fig6_gates"):
+        assert (out / f"{fig}.png").stat().st_size > 5000
+        assert (out / f"{fig}.pdf").stat().st_size > 1000
+        assert f"({fig}.png)" in text
+    assert "Table 1" in text and "98.44" in text  # the paper's numbers beside ours
+    assert "Expert allocation" in text
+    summary = pd.read_csv(out / "summary.csv")
+    assert set(summary["experiment"]) == {"one", "two"}
+
+
+def test_partial_results_report_what_is_missing(smoke_results, tmp_path):
+    partial = tmp_path / "partial"
+    shutil.copytree(smoke_results, partial)
+    cells = pd.read_parquet(partial / "cells.parquet")
+    cells.loc[cells["n_experts"] == 4, "status"] = "pending"
+    cells.to_parquet(partial / "cells.parquet", index=False)
+    report = build_report(partial)
+    text = report.read_text()
+    assert "Missing cells" in text and "cells finished: 4 of 8" in text
+    assert "| one | 4 | rank | pending | 2 |" in text
+
+
+def test_missing_or_foreign_directory(tmp_path, capsys):
+    assert cli_main(["report", str(tmp_path / "nothing")]) == 2
+    assert "no such results directory" in capsys.readouterr().err
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "manifest.json").write_text('{"format": "other"}')
+    assert cli_main(["report", str(tmp_path / "foreign")]) == 2
+    assert "not an mjx-reach manifest" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ notebooks
+NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
+
+
+def test_three_notebooks_are_committed_without_outputs():
+    assert [p.name for p in NOTEBOOKS] == [
+        "01_paper_reproduction.ipynb",
+        "02_gating_ablation.ipynb",
+        "03_seed_robustness.ipynb",
+    ]
+    for path in NOTEBOOKS:
+        nb = nbformat.read(path, as_version=4)
+        for cell in nb.cells:
+            if cell.cell_type == "code":
+                assert cell.outputs == [] and cell.execution_count is None, path
+                assert "def " not in cell.source  # no copied package code
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_runs_against_smoke_results(path, smoke_results, monkeypatch):
+    monkeypatch.setenv("MJX_REACH_RESULTS", str(smoke_results))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    )
+    client.execute()
+    errors = [
+        o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"
+    ]
+    assert not errors
+    assert os.environ["MJX_REACH_RESULTS"] == str(smoke_results)
