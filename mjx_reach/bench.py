@@ -4,6 +4,8 @@ memory, measured in one run on one machine, written as JSON and printed as a tab
 - full training loop (world substeps, perception, agent, learning; float32):
   replicate-steps/s per batch size, on one device and sharded over all local devices;
 - the NumPy / native-MuJoCo twin (``mjx_reach.reference``), one replicate: steps/s;
+- the world alone: MJX ``World.step`` (all substeps, touch checks) per batch size against
+  native MuJoCo stepping the same MJCF from Python, in control steps/s;
 - the floor kernel: a jitted read-modify-write of exactly the weights and traces of B
   replicates per step, the memory traffic no implementation of this dense model avoids;
 - cold compile of the training chunk (fresh cache directory, fresh process) and the warm
@@ -110,6 +112,54 @@ def measure_twin(seconds: float, n_experts: int) -> float:
     return stats["steps_per_second"]
 
 
+def measure_world_mjx(batch: int, steps: int) -> float:
+    """Control steps/s of ``jit(vmap(World.step))`` in a ``lax.scan`` of ``steps`` periods,
+    random equilibrium points held for the whole scan, one device."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach.world import World, WorldParams
+
+    world, params = World(), WorldParams()
+    low = jnp.asarray(world.joint_low, jnp.float32)
+    high = jnp.asarray(world.joint_high, jnp.float32)
+
+    def run(key):
+        k_reset, k_ep = jax.random.split(key)
+        state = world.reset(params, k_reset, jnp.int32(2))
+        eps = jax.random.uniform(k_ep, (steps, 2), jnp.float32, low, high)
+
+        def body(state, ep):
+            state, reward, _, _ = world.step(params, state, ep)
+            return state, reward
+
+        return jax.lax.scan(body, state, eps)[1].sum()
+
+    fn = jax.jit(jax.vmap(run))
+    keys = jax.random.split(jax.random.key(0), batch)
+    jax.block_until_ready(fn(keys))
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(keys))
+    return batch * steps / (time.perf_counter() - t0)
+
+
+def measure_world_native(steps: int) -> float:
+    """Control steps/s of native MuJoCo (float64) on the same MJCF, substeps and touch
+    checks, stepped from a Python loop (``reference.NativeWorld``)."""
+    import numpy as np
+
+    from mjx_reach.reference import NativeWorld
+
+    world = NativeWorld()
+    rng = np.random.default_rng(0)
+    world.random_reset(rng, 2)
+    eps = rng.uniform(world.low, world.high, (steps, 2))
+    t0 = time.perf_counter()
+    for ep in eps:
+        world.step(ep, trial_timeout=1e9)
+    return steps / (time.perf_counter() - t0)
+
+
 def _probe(args: list[str], env: dict | None = None) -> dict:
     """Run this module's hidden probe in a fresh process and return its JSON."""
     cmd = [sys.executable, "-m", "mjx_reach.bench", *args]
@@ -209,6 +259,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         )
         result["floor"].append({"batch": batch, "replicate_steps_per_s": floor})
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
+    world_steps = 50 if quick else 1000
+    result["world"] = {
+        "mjx": [
+            {"batch": b, "control_steps_per_s": measure_world_mjx(b, world_steps)}
+            for b in ((2,) if quick else (1, 64, 256))
+        ],
+        "native_control_steps_per_s": measure_world_native(world_steps * (1 if quick else 20)),
+        "substeps": _substeps(),
+    }
     with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
         env = {"MJX_REACH_CACHE_DIR": cache}
         probe = ["--probe", "compile", str(n_experts), str(window_steps), "2"]
@@ -232,6 +291,12 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     if sweep:
         result["sweep"] = _time_sweep(sweep)
     return result
+
+
+def _substeps() -> int:
+    from mjx_reach.world import WorldConfig
+
+    return WorldConfig().substeps
 
 
 def _time_sweep(spec_path: str) -> dict:
@@ -261,6 +326,12 @@ def format_table(result: dict) -> str:
     s = result["summary"]
     lines += [
         f"NumPy/MuJoCo twin: {result['twin_steps_per_s']:,.0f} steps/s",
+        "world alone (control steps/s, "
+        f"{result['world']['substeps']} substeps): "
+        + ", ".join(
+            f"MJX B={w['batch']}: {w['control_steps_per_s']:,.0f}" for w in result["world"]["mjx"]
+        )
+        + f"; native MuJoCo: {result['world']['native_control_steps_per_s']:,.0f}",
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
         f"(process to first chunk {c['cold']['total_s']:.1f} s), "
         f"warm {c['warm']['compile_s']:.1f} s "

@@ -76,24 +76,21 @@ def _status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace) -> int:
-    """One replicate, as a one-cell sweep (into --out, or a temporary directory)."""
-    import tempfile
-
-    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, parse_spec
-
+def _one_cell_raw(args: argparse.Namespace, name: str) -> dict:
+    """The raw spec of one replicate from the shared options of ``train`` and
+    ``diagnose``; a malformed ``--set`` raises ValueError with its one-line message."""
     overrides = {}
     for item in args.set or []:
-        name, _, value = item.partition("=")
+        key, _, value = item.partition("=")
         try:
-            overrides[name] = float(value)
+            overrides[key] = float(value)
         except ValueError:
-            return _fail(f"--set {item}: expected NAME=NUMBER")
+            raise ValueError(f"--set {item}: expected NAME=NUMBER") from None
     experiment = args.experiment
     if "," in experiment:
         experiment = experiment.split(",")
-    raw = {
-        "name": "train",
+    return {
+        "name": name,
         "train_seconds": args.seconds,
         "window_steps": args.window_steps,
         "seeds": [args.seed],
@@ -103,6 +100,18 @@ def _train(args: argparse.Namespace) -> int:
         "overrides": overrides,
         "trajectories": {"seeds": [args.seed]},
     }
+
+
+def _train(args: argparse.Namespace) -> int:
+    """One replicate, as a one-cell sweep (into --out, or a temporary directory)."""
+    import tempfile
+
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, parse_spec
+
+    try:
+        raw = _one_cell_raw(args, "train")
+    except ValueError as err:
+        return _fail(str(err))
     try:
         spec = parse_spec(raw, source="mjx-reach train")
         out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="mjx-reach-train-"))
@@ -112,6 +121,32 @@ def _train(args: argparse.Namespace) -> int:
     print(summary_table(out))
     print(f"results in {out}")
     return 0
+
+
+def _diagnose(args: argparse.Namespace) -> int:
+    """Trace the first steps of one replicate and print the allocation diagnosis."""
+    from mjx_reach.diagnose import summarise, trace_cell
+    from mjx_reach.sweep import SpecError, parse_spec
+
+    try:
+        spec = parse_spec(_one_cell_raw(args, "diagnose"), source="mjx-reach diagnose")
+    except (ValueError, SpecError) as err:
+        return _fail(str(err))
+    (cell,) = spec.cells()
+    table = summarise(trace_cell(cell, args.steps), block=args.block)
+    if args.csv:
+        from mjx_reach.sweep.store import atomic_write_bytes
+
+        atomic_write_bytes(Path(args.csv), table.to_csv(index=False).encode())
+    with pd_options():
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    return 0
+
+
+def pd_options():
+    import pandas as pd
+
+    return pd.option_context("display.width", 250, "display.max_columns", 60)
 
 
 # ------------------------------------------------------------------ demos
@@ -193,6 +228,18 @@ def _demo(args: argparse.Namespace) -> int:
     from mjx_reach.analysis.report import build_report
 
     print(f"report -> {build_report(out)}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from mjx_reach.analysis.compare import build_comparison
+    from mjx_reach.sweep import ResultsError
+
+    try:
+        path = build_comparison(args.a, args.b, args.out, args.label_a, args.label_b)
+    except ResultsError as err:
+        return _fail(str(err))
+    print(f"comparison -> {path}")
     return 0
 
 
@@ -278,6 +325,31 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", default=None)
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(func=_train)
+
+    diagnose = sub.add_parser(
+        "diagnose", help="trace one replicate's first steps: gates, potentials, distances"
+    )
+    diagnose.add_argument("--experiment", default="two")
+    diagnose.add_argument("--experts", type=int, default=4)
+    diagnose.add_argument("--gating", choices=("rank", "softmax"), default="rank")
+    diagnose.add_argument(
+        "--seconds", type=float, default=8000.0, help="length of the run being diagnosed"
+    )
+    diagnose.add_argument("--window-steps", type=int, default=1000)
+    diagnose.add_argument("--seed", type=int, default=0)
+    diagnose.add_argument("--set", action="append", metavar="NAME=VALUE")
+    diagnose.add_argument("--steps", type=int, default=4000, help="steps to trace")
+    diagnose.add_argument("--block", type=int, default=500, help="steps per summary row")
+    diagnose.add_argument("--csv", default=None, help="also write the table here")
+    diagnose.set_defaults(func=_diagnose)
+
+    compare = sub.add_parser("compare", help="two results directories side by side")
+    compare.add_argument("a")
+    compare.add_argument("b")
+    compare.add_argument("--out", required=True, help="directory for comparison.md")
+    compare.add_argument("--label-a", default="A")
+    compare.add_argument("--label-b", default="B")
+    compare.set_defaults(func=_compare)
 
     report = sub.add_parser("report", help="figures, tables and report.md of a results directory")
     report.add_argument("dir")

@@ -119,8 +119,11 @@ class NumpyAgent:
                 critic_resp = critic_resp / critic_resp.sum()
             else:  # every c underflowed: use logs
                 critic_resp = softmax(np.log(self.prev_critic_gates) - 0.5 * expert_td**2)
+            # p.actor_gate_critic_mix: an option, not the paper (0 = eq. 10 as written)
+            m = p.actor_gate_critic_mix
+            actor_target = (1.0 - m) * self.prev_actor_resp + m * critic_resp
             self.actor_gate_w += p.eta_actor_gate * np.outer(
-                self.prev_actor_resp - self.prev_actor_gates, self.prev_gaze
+                actor_target - self.prev_actor_gates, self.prev_gaze
             )
             self.critic_gate_w += p.eta_critic_gate * np.outer(
                 critic_resp - self.prev_critic_gates, self.prev_gaze

@@ -184,6 +184,15 @@ class Trainer:
             total_steps=jnp.int32(self.config.total_steps),
         )
 
+    def world_seen(self, carry: Carry, params: Params, experiment: jax.Array):
+        """The world the agent acts in at this step: a fresh trial (new condition and start
+        posture) if the last one ended, else the carried world. Returns (world, the next
+        carry key, the key of this step's noise draw)."""
+        key, k_cond, k_reset, k_noise = jax.random.split(carry.key, 4)
+        fresh = self.world.reset(params.world, k_reset, self.draw_condition(k_cond, experiment))
+        world = jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), fresh, carry.world)
+        return world, key, k_noise
+
     def control_step(self, carry: Carry, params: Params, experiment: jax.Array):
         """One control period: reset if the last trial ended, agent step, physics.
 
@@ -199,9 +208,7 @@ class Trainer:
             eta_actor_gate=on * params.agent.eta_actor_gate,
             eta_critic_gate=on * params.agent.eta_critic_gate,
         )
-        key, k_cond, k_reset, k_noise = jax.random.split(carry.key, 4)
-        fresh = self.world.reset(params.world, k_reset, self.draw_condition(k_cond, experiment))
-        world = jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), fresh, carry.world)
+        world, key, k_noise = self.world_seen(carry, params, experiment)
 
         ability = noise.ability_schedule(params.agent.ability_start, params.agent.ability_end)(
             noise.training_progress(carry.step, carry.total_steps)

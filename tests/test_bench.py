@@ -14,12 +14,22 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "NumPy/MuJoCo twin" in printed and "floor" in printed
     result = json.loads((tmp_path / "bench.json").read_text())
-    for key in ("machine", "training", "floor", "twin_steps_per_s", "compile", "memory", "summary"):
+    for key in (
+        "machine",
+        "training",
+        "floor",
+        "twin_steps_per_s",
+        "world",
+        "compile",
+        "memory",
+        "summary",
+    ):
         assert key in result
     assert result["quick"] is True and len(result["machine"]["devices"]) >= 1
     row = result["training"][0]
     assert set(row) == {"batch", "one_device", "all_devices", "n_devices"}
     assert set(result["compile"]) == {"cold", "warm"}
+    assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
     bench.check_result(result)  # raises on any non-positive or non-finite figure

@@ -17,8 +17,11 @@ def _relative_error(a, b):
     return float(np.max(np.abs(a - b)) / scale)
 
 
-@pytest.mark.parametrize("n_experts,gating_kind", [(4, agent_lib.RANK), (3, agent_lib.SOFTMAX)])
-def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind):
+@pytest.mark.parametrize(
+    "n_experts,gating_kind,critic_mix",
+    [(4, agent_lib.RANK, 0.0), (3, agent_lib.SOFTMAX, 0.0), (4, agent_lib.RANK, 0.5)],
+)
+def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix):
     """2000 steps fed the same observations, rewards and noise draws, across many trial
     boundaries: weights, traces, gates and TD errors agree to 1e-4 (relative to each
     array's largest magnitude).
@@ -26,17 +29,18 @@ def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind):
     JAX runs in float64 here. In float32 the two agree until two losing experts' gate
     potentials come within float32 rounding of each other (1e-5 apart at step 310 of this
     very stream) and their ranks swap: a legitimate difference of precision, not of logic.
+    The last case checks the option ``actor_gate_critic_mix`` (not the paper's model).
     """
     with jax.enable_x64(True):
-        _compare_with_twin(world, n_experts, gating_kind)
+        _compare_with_twin(world, n_experts, gating_kind, critic_mix)
 
 
 def f64(value):
     return jnp.asarray(value, jnp.float64)
 
 
-def _compare_with_twin(world, n_experts, gating_kind):
-    params = agent_lib.AgentParams(gating_kind=gating_kind)
+def _compare_with_twin(world, n_experts, gating_kind, critic_mix):
+    params = agent_lib.AgentParams(gating_kind=gating_kind, actor_gate_critic_mix=critic_mix)
     config = agent_lib.AgentConfig(n_experts=n_experts)
     jax_state = jax.tree.map(
         lambda a: a.astype(jnp.float64) if a.dtype == jnp.float32 else a,

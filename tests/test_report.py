@@ -77,6 +77,86 @@ def test_report_from_smoke_results(smoke_results, tmp_path):
     assert "Expert allocation" in text
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["experiment"]) == {"one", "two"}
+    claims = pd.read_csv(out / "claims.csv")
+    assert "The paper's claims" in text
+    # the smoke sweep has one and two handles with 1 and 4 experts, not three handles
+    assert any(claims["claim"].str.startswith("one handle, 1 expert(s)"))
+    assert any(claims["claim"].str.contains("different actor experts for the two handles"))
+    assert not any(claims["claim"].str.startswith("three handles"))
+    assert set(claims["verdict"]) <= {"holds", "does NOT hold", "n/a"}
+
+
+def test_claims_on_hand_made_results():
+    """Two seeds of a two-handle experiment: seed 0 separates the actor experts, seed 1
+    does not; 1-expert seeds fail one handle in one seed of two."""
+    from mjx_reach.analysis.claims import claims_table
+    from mjx_reach.analysis.results import Results
+
+    cells, evals = [], []
+    for n_experts, seed, alloc, succ in (
+        (4, 0, {"left": 0, "right": 1}, {"left": 0.9, "right": 0.95}),
+        (4, 1, {"left": 2, "right": 2}, {"left": 0.4, "right": 0.9}),
+        (1, 0, {"left": 0, "right": 0}, {"left": 0.3, "right": 0.9}),
+        (1, 1, {"left": 0, "right": 0}, {"left": 0.8, "right": 0.7}),
+    ):
+        cid = f"c{n_experts}{seed}"
+        cells.append(
+            {
+                "cell_id": cid,
+                "experiment": "two",
+                "n_experts": n_experts,
+                "gating": "rank",
+                "seed": seed,
+                "conditions": "left+right",
+                "n_conditions": 2,
+                "status": "done",
+            }
+        )
+        for condition in ("left", "right"):
+            gates = np.eye(n_experts)[alloc[condition]] * 0.834
+            evals.append(
+                {
+                    "cell_id": cid,
+                    "window": 3,
+                    "condition": condition,
+                    "in_experiment": True,
+                    "success": succ[condition],
+                    "actor_expert": alloc[condition],
+                    "critic_expert": alloc[condition],
+                    "actor_gates": gates,
+                    "critic_gates": gates,
+                }
+            )
+    results = Results(
+        directory=Path("."),
+        manifest={"spec": {"world": {"control_period": 0.05}}},
+        cells=pd.DataFrame(cells),
+        curves=pd.DataFrame(columns=["cell_id", "window", "step", "metric", "value"]),
+        evals=pd.DataFrame(evals),
+        trajectories=pd.DataFrame(),
+    )
+    table = claims_table(results).set_index("claim")
+    row = table.loc["two handles, 4 experts: different actor experts for the two handles"]
+    assert row["ours"] == "1/2 seeds (50%)" and row["verdict"] == "does NOT hold"
+    fails = table.loc["two handles, 1 expert: <= 50% on at least one handle in most seeds"]
+    assert fails["ours"] == "1/2 seeds (50%)" and fails["verdict"] == "does NOT hold"
+    left = table.loc["two handles, 4 experts: left >= 85%"]
+    assert left["verdict"] == "does NOT hold"  # IQM of (0.9, 0.4) = 0.65
+    assert table.loc["two handles, 4 experts: right >= 85%", "verdict"] == "holds"
+
+
+def test_compare_a_directory_with_itself(smoke_results, tmp_path, capsys):
+    out = tmp_path / "cmp"
+    args = ["compare", str(smoke_results), str(smoke_results), "--out", str(out)]
+    assert cli_main([*args, "--label-a", "default", "--label-b", "option"]) == 0
+    text = (out / "comparison.md").read_text()
+    assert "default against option" in text and "The paper's claims" in text
+    success = pd.read_csv(out / "success_side_by_side.csv")
+    assert len(success) > 0 and (success["P(option > default)"] == 0.5).all()
+    side = pd.read_csv(out / "claims_side_by_side.csv")
+    assert (side["default verdict"] == side["option verdict"]).all()
+    assert cli_main(["compare", str(smoke_results), str(tmp_path / "none"), "--out", str(out)]) == 2
+    assert "no such results directory" in capsys.readouterr().err
 
 
 def test_partial_results_report_what_is_missing(smoke_results, tmp_path):

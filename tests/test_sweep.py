@@ -164,8 +164,20 @@ def test_shipped_sweeps_are_valid():
     ablation = load_spec(REPO / "sweeps" / "gating_ablation.toml")
     assert {c.gating for c in ablation.cells()} == {"rank", "softmax"}
     assert len(ablation.cells()) == 3 * 2 * 32
+    reduced = load_spec(REPO / "sweeps" / "gating_ablation_8seeds.toml")
+    assert len(reduced.cells()) == 3 * 2 * 8 and reduced.train_seconds == 8000
+    mix = load_spec(REPO / "sweeps" / "critic_mix.toml")
+    assert {c.resolved()["params"]["actor_gate_critic_mix"] for c in mix.cells()} == {0.5}
     smoke = load_spec(REPO / "sweeps" / "smoke.toml")
     assert smoke.train_seconds <= 60
+    every = {p.name for p in (REPO / "sweeps").glob("*.toml")}
+    assert every == {
+        "paper.toml",
+        "gating_ablation.toml",
+        "gating_ablation_8seeds.toml",
+        "critic_mix.toml",
+        "smoke.toml",
+    }
 
 
 # ------------------------------------------------------------------ results
@@ -359,3 +371,59 @@ def test_status_command(tiny_results, capsys, tmp_path):
     (tmp_path / "foreign").mkdir()
     assert cli_main(["status", str(tmp_path / "foreign")]) == 2
     assert "not an mjx-reach results directory" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ diagnosis
+def test_diagnose_replays_the_sweep_replicate_exactly(tiny_results):
+    """The tracer replays a cell's training step by step: its actor gates, averaged per
+    condition over the first window, equal the sweep's logged window means."""
+    from mjx_reach.diagnose import summarise, trace_cell
+
+    spec_path, out = tiny_results
+    cell = next(
+        c
+        for c in load_spec(spec_path).cells()
+        if c.experiment == "two" and c.gating == "rank" and c.seed == 0
+    )
+    trace = trace_cell(cell, steps=25)
+    assert trace.gates.shape == (25, 2) and trace.expert_actions.shape == (25, 2, 2)
+    np.testing.assert_allclose(trace.gates.sum(-1), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(trace.responsibility.sum(-1), 1.0, rtol=1e-5)
+    curves = pd.read_parquet(out / "curves.parquet")
+    first = curves[(curves["cell_id"] == cell.cell_id) & (curves["window"] == 0)]
+    for c, condition in enumerate(("left", "centre", "right")):
+        mask = trace.condition == c
+        if not mask.any():
+            continue
+        for k in range(2):
+            logged = first.loc[first["metric"] == f"actor_gate/{condition}/{k}", "value"].item()
+            assert trace.gates[mask, k].mean() == pytest.approx(logged, rel=1e-5)
+    table = summarise(trace, block=10)
+    assert list(table["steps"].unique()) == ["0-10", "10-20", "20-25"]
+    assert (table[["distance_0", "distance_1", "executed_to_posture"]] >= 0).all().all()
+    assert table["n"].sum() == 25
+
+
+def test_diagnose_command(capsys):
+    code = cli_main(
+        [
+            "diagnose",
+            "--experiment",
+            "one",
+            "--experts",
+            "2",
+            "--seconds",
+            "5",
+            "--window-steps",
+            "25",
+            "--steps",
+            "20",
+            "--block",
+            "10",
+        ]
+    )
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "top_expert" in printed and "0-10" in printed and "right" in printed
+    assert cli_main(["diagnose", "--set", "nonsense=1", "--steps", "5"]) == 2
+    assert "nonsense" in capsys.readouterr().err

@@ -58,6 +58,11 @@ class AgentParams(NamedTuple):
     init_expert_scale: jax.Array | float = 0.0
     """Expert weights start uniform in [-s, s]; 0 = every actor expert outputs the middle
     of the joint ranges and every critic predicts 0."""
+    actor_gate_critic_mix: jax.Array | float = 0.0
+    """NOT in the paper (an option of issue 7; 0 = the paper's eq. 10): the actor gate
+    learns toward ``(1 - m) h^A + m h^C``, mixing in the critic's posterior, which is
+    driven by reward prediction errors and so tells the conditions apart even while the
+    executed actions (mostly posture + noise, eq. 14 at small A) do not."""
 
 
 class AgentState(NamedTuple):
@@ -216,10 +221,11 @@ def step(
     critic_resp_learned = learning.critic_responsibility(state.previous_log_critic_gates, expert_td)
     previous_critic_gates = jnp.exp(state.previous_log_critic_gates)
     gate_rate = jnp.where(learn, 1.0, 0.0)
+    mix = params.actor_gate_critic_mix
     actor_gate_weights = learning.gate_update(
         state.actor_gate_weights,
         gate_rate * params.eta_actor_gate,
-        state.previous_actor_responsibility,
+        (1.0 - mix) * state.previous_actor_responsibility + mix * critic_resp_learned,
         state.previous_actor_gates,
         state.previous_gaze,
     )

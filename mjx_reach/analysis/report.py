@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mjx_reach.analysis import figures, stats
+from mjx_reach.analysis import claims, figures, stats
 from mjx_reach.analysis.results import Results, load_results
 from mjx_reach.sweep.store import atomic_write_bytes
 
@@ -213,6 +213,18 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
         _markdown(table1(results)),
         "",
     ]
+    claim_rows = claims.claims_table(results)
+    if not claim_rows.empty:
+        lines += [
+            "## The paper's claims (MODEL.md section 8), across seeds",
+            "",
+            "Each claim as measured here; 'n/a' = the paper states it for one seed and we "
+            "report the fraction of seeds without a threshold.",
+            "",
+            _markdown(claim_rows),
+            "",
+        ]
+        atomic_write_bytes(out / "claims.csv", claim_rows.to_csv(index=False).encode())
     lines += ["## Success per condition", "", _markdown(success_table(results)), ""]
     alloc = allocation_table(results)
     if not alloc.empty:

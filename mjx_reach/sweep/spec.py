@@ -67,6 +67,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {  # low, high, low-open
     "ability_end": (0.0, 1.0, False),
     "init_gate_scale": (0.0, float("inf"), False),
     "init_expert_scale": (0.0, float("inf"), False),
+    "actor_gate_critic_mix": (0.0, 1.0, False),
     "trial_timeout": (0.0, float("inf"), True),
     "displacement_scale": (0.0, float("inf"), True),
     "displacement_width": (0.0, float("inf"), True),
