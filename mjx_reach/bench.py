@@ -46,25 +46,39 @@ def _train_setup(n_experts: int, window_steps: int):
 def measure_training(batch: int, devices, n_experts: int, window_steps: int, repeats: int):
     """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from mjx_reach.sweep.runner import replicate_map
 
     trainer, params, experiment = _train_setup(n_experts, window_steps)
     padded = batch + (-batch % len(devices))
     sharding = NamedSharding(Mesh(np.array(devices), ("r",)), PartitionSpec("r"))
+
+    def batched(tree):  # one copy per replicate, sharded like the sweep runner's inputs
+        return jax.tree.map(
+            lambda x: jax.device_put(jnp.broadcast_to(x, (padded, *jnp.shape(x))), sharding),
+            tree,
+        )
+
     keys = jax.device_put(jax.random.split(jax.random.key(0), padded), sharding)
-    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
-    window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)), donate_argnums=0)
+    params, experiment = batched(params), batched(experiment)
+    init = replicate_map(trainer.init, devices)
+    window = replicate_map(trainer.run_window, devices, donate=True)
     carry = init(keys, params, experiment)
     for _ in range(2):  # compile, then settle the carry's sharding (a second signature)
         carry, _ = window(carry, params, experiment)
     jax.block_until_ready(carry)
-    t0 = time.perf_counter()
+    cpu0, t0 = time.process_time(), time.perf_counter()
     for _ in range(repeats):
         carry, metrics = window(carry, params, experiment)
     jax.block_until_ready(carry)
     elapsed = time.perf_counter() - t0
-    return padded * window_steps * repeats / elapsed
+    # cores busy on average: shows whether one device already uses every core (then
+    # sharding over more CPU devices cannot add throughput)
+    cores_busy = (time.process_time() - cpu0) / elapsed
+    return padded * window_steps * repeats / elapsed, cores_busy
 
 
 def measure_floor(batch: int, n_experts: int, steps: int) -> float:
@@ -251,11 +265,18 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         "floor": [],
     }
     for batch in batches:
-        one = measure_training(batch, devices[:1], n_experts, window_steps, repeats)
-        all_ = measure_training(batch, devices, n_experts, window_steps, repeats)
+        one, one_busy = measure_training(batch, devices[:1], n_experts, window_steps, repeats)
+        all_, all_busy = measure_training(batch, devices, n_experts, window_steps, repeats)
         floor = measure_floor(batch, n_experts, window_steps)
         result["training"].append(
-            {"batch": batch, "one_device": one, "all_devices": all_, "n_devices": len(devices)}
+            {
+                "batch": batch,
+                "one_device": one,
+                "all_devices": all_,
+                "n_devices": len(devices),
+                "cores_busy_one_device": one_busy,
+                "cores_busy_all_devices": all_busy,
+            }
         )
         result["floor"].append({"batch": batch, "replicate_steps_per_s": floor})
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
@@ -315,12 +336,14 @@ def format_table(result: dict) -> str:
         f"mjx-reach bench ({'quick' if result['quick'] else 'full'}), {result['date']}, "
         f"{result['machine']['platform']} x {len(result['machine']['devices'])} devices, "
         f"{result['n_experts']} experts",
-        f"{'batch':>6} {'1 device rs/s':>14} {'all devices':>12} {'floor rs/s':>12}",
+        f"{'batch':>6} {'1 device rs/s':>14} {'all devices':>12} {'floor rs/s':>12} "
+        f"{'cores busy 1 / all':>19}",
     ]
     for t, f in zip(result["training"], result["floor"], strict=True):
         lines.append(
             f"{t['batch']:>6} {t['one_device']:>14,.0f} {t['all_devices']:>12,.0f} "
-            f"{f['replicate_steps_per_s']:>12,.0f}"
+            f"{f['replicate_steps_per_s']:>12,.0f} "
+            f"{t['cores_busy_one_device']:>9.2f} / {t['cores_busy_all_devices']:.2f}"
         )
     c = result["compile"]
     s = result["summary"]

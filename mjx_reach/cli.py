@@ -86,9 +86,11 @@ def _one_cell_raw(args: argparse.Namespace, name: str) -> dict:
             overrides[key] = float(value)
         except ValueError:
             raise ValueError(f"--set {item}: expected NAME=NUMBER") from None
+    from mjx_reach.world import CONDITIONS
+
     experiment = args.experiment
-    if "," in experiment:
-        experiment = experiment.split(",")
+    if "," in experiment or experiment in CONDITIONS:  # a list of conditions
+        experiment = [c for c in experiment.split(",") if c]
     return {
         "name": name,
         "train_seconds": args.seconds,

@@ -27,7 +27,14 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
         assert key in result
     assert result["quick"] is True and len(result["machine"]["devices"]) >= 1
     row = result["training"][0]
-    assert set(row) == {"batch", "one_device", "all_devices", "n_devices"}
+    assert set(row) == {
+        "batch",
+        "one_device",
+        "all_devices",
+        "n_devices",
+        "cores_busy_one_device",
+        "cores_busy_all_devices",
+    }
     assert set(result["compile"]) == {"cold", "warm"}
     assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])

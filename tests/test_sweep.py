@@ -164,8 +164,6 @@ def test_shipped_sweeps_are_valid():
     ablation = load_spec(REPO / "sweeps" / "gating_ablation.toml")
     assert {c.gating for c in ablation.cells()} == {"rank", "softmax"}
     assert len(ablation.cells()) == 3 * 2 * 32
-    reduced = load_spec(REPO / "sweeps" / "gating_ablation_8seeds.toml")
-    assert len(reduced.cells()) == 3 * 2 * 8 and reduced.train_seconds == 8000
     mix = load_spec(REPO / "sweeps" / "critic_mix.toml")
     assert {c.resolved()["params"]["actor_gate_critic_mix"] for c in mix.cells()} == {0.5}
     smoke = load_spec(REPO / "sweeps" / "smoke.toml")
@@ -174,7 +172,6 @@ def test_shipped_sweeps_are_valid():
     assert every == {
         "paper.toml",
         "gating_ablation.toml",
-        "gating_ablation_8seeds.toml",
         "critic_mix.toml",
         "smoke.toml",
     }

@@ -122,3 +122,20 @@ def test_params_vmap_over_a_numeric_hyperparameter(trainer):
     init = jax.vmap(trainer.init, in_axes=(0, in_axes, None))
     carry = jax.jit(init)(keys, params, experiment_mask(["right"]))
     assert carry.agent.actor_weights.shape[0] == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("conditions,floor", [(["right"], 0.9), (["left"], 0.85)])
+def test_full_length_single_handle_is_learned(world, conditions, floor):
+    """The paper's full 8000 s on one lateral handle, 1 expert, 2 seeds: test success at
+    least ``floor`` (measured: right 93.8-96.9 % over 32 seeds; left alone 92-94 % after
+    2000 s)."""
+    config = TrainConfig(agent=agent_lib.AgentConfig(n_experts=1), train_seconds=8000.0)
+    trainer = Trainer(config, world)
+    experiment = experiment_mask(conditions)
+    keys = jax.random.split(jax.random.key(0), 2)
+    carry, _ = jax.jit(jax.vmap(trainer.train, in_axes=(0, None, None)))(keys, Params(), experiment)
+    tests = jax.vmap(trainer.evaluate, in_axes=(0, None, None))(carry.agent, Params(), experiment)
+    index = ["left", "centre", "right"].index(conditions[0])
+    success = np.asarray(tests.success)[:, index].mean(-1)
+    assert np.all(success >= floor), success

@@ -25,7 +25,7 @@ def claims_side_by_side(a, b, label_a: str, label_b: str) -> pd.DataFrame:
         for label, table in ((label_a, ca), (label_b, cb)):
             row[label] = table.loc[claim, "ours"] if claim in table.index else "-"
             row[f"{label} verdict"] = table.loc[claim, "verdict"] if claim in table.index else "-"
-        row["paper"] = (ca if claim in ca.index else cb).loc[claim, "paper"]
+        row["the paper says"] = (ca if claim in ca.index else cb).loc[claim, "paper"]
         rows.append(row)
     return pd.DataFrame(rows)
 

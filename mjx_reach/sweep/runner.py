@@ -13,7 +13,7 @@ import dataclasses
 import hashlib
 import io
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
@@ -112,33 +112,50 @@ def batch_inputs(batch: Batch, n_devices: int):
     return keys, stack_params(tuple(padded)), experiments
 
 
+def replicate_map(fn: Callable, devices: Sequence, donate: bool = False) -> Callable:
+    """``jit(shard_map(vmap(fn)))`` over a leading [replicate] axis of every argument,
+    split evenly over ``devices``.
+
+    ``shard_map`` rather than a plain ``jit`` over sharded inputs: with the latter, GSPMD
+    partitions the program globally, and the batched ``while_loop`` of the rejection-sampled
+    resets (whose predicate is "any replicate still rejecting") becomes a cross-device
+    all-reduce at every control step, which kept the two CPU devices waiting on each other
+    (all devices ran at 0.75x one device). Under ``shard_map`` each device runs its own
+    replicates with no communication at all."""
+    mesh = Mesh(np.array(devices), ("replicate",))
+    spec = PartitionSpec("replicate")
+    mapped = jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+    return jax.jit(mapped, donate_argnums=0 if donate else ())
+
+
 class _Compiled:
-    """The jitted, vmapped functions of one static config (built once per process).
+    """The jitted, vmapped functions of one static config and device set (built once per
+    process).
 
     ``window`` and ``evaluate`` do not depend on the run length (it is traced in the
     carry), so they are shared by every run length; ``init`` is per length."""
 
-    def __init__(self, config: TrainConfig, shared: _Compiled | None = None):
+    def __init__(self, config: TrainConfig, devices: tuple, shared: _Compiled | None = None):
         self.trainer = Trainer(config, world=shared.trainer.world if shared else None)
-        axes = (0, 0, 0)
-        self.init = jax.jit(jax.vmap(self.trainer.init, in_axes=axes))
+        self.init = replicate_map(self.trainer.init, devices)
         if shared is None:
-            self.window = jax.jit(jax.vmap(self.trainer.run_window, in_axes=axes), donate_argnums=0)
-            self.evaluate = jax.jit(jax.vmap(self.trainer.evaluate, in_axes=axes))
+            self.window = replicate_map(self.trainer.run_window, devices, donate=True)
+            self.evaluate = replicate_map(self.trainer.evaluate, devices)
         else:
             self.window, self.evaluate = shared.window, shared.evaluate
 
 
-_COMPILED: dict[TrainConfig, _Compiled] = {}
+_COMPILED: dict[tuple, _Compiled] = {}
 
 
-def compiled_for(config: TrainConfig) -> _Compiled:
-    if config not in _COMPILED:
-        length_free = dataclasses.replace(config, train_seconds=0.0)
+def compiled_for(config: TrainConfig, devices: Sequence) -> _Compiled:
+    devices = tuple(devices)
+    if (config, devices) not in _COMPILED:
+        length_free = (dataclasses.replace(config, train_seconds=0.0), devices)
         if length_free not in _COMPILED:
-            _COMPILED[length_free] = _Compiled(length_free)
-        _COMPILED[config] = _Compiled(config, shared=_COMPILED[length_free])
-    return _COMPILED[config]
+            _COMPILED[length_free] = _Compiled(length_free[0], devices)
+        _COMPILED[config, devices] = _Compiled(config, devices, shared=_COMPILED[length_free])
+    return _COMPILED[config, devices]
 
 
 # ------------------------------------------------------------------ checkpoints
@@ -197,7 +214,7 @@ def run_batch(
         return
     devices = devices or jax.local_devices()
     config = batch.train_config(max_trial_seconds(spec))
-    fns = compiled_for(config)
+    fns = compiled_for(config, devices)
     keys, params, experiments = batch_inputs(batch, len(devices))
     sharding = NamedSharding(Mesh(np.array(devices), ("replicate",)), PartitionSpec("replicate"))
     params, experiments = _shard(params, sharding), _shard(experiments, sharding)
