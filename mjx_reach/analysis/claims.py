@@ -194,7 +194,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             a = alloc[alloc["network"] == net]
             share = (a["left"] == a["centre"]) & (a["right"] != a["left"])
             add(
-                f"three handles, 4 experts: left and centre share a {net} expert, right another",
+                f"three handles, 4 experts: left and centre share one {net} expert, right another",
                 "seeds with that allocation (the paper reports it; no threshold)",
                 _fraction(share.reset_index(drop=True)),
                 "yes (one seed)",
