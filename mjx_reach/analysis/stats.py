@@ -14,6 +14,7 @@ mean gate activation ("latent duplication").
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -59,7 +60,10 @@ def bootstrap_ci(
         return np.apply_along_axis(statistic, axis, sample)
 
     for method in ("BCa", "percentile"):
-        with np.errstate(all="ignore"):
+        # BCa is undefined for nearly constant samples (scipy warns and returns nan): the
+        # percentile interval below is the fallback, so the warning is only noise here.
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", stats.DegenerateDataWarning)
             res = stats.bootstrap(
                 (values,),
                 stat,
