@@ -33,10 +33,10 @@ class StepTrace(NamedTuple):
     """One control step of one replicate. Shapes: [] or [E] or [E, 2] or [2]."""
 
     condition: jax.Array
-    potentials: jax.Array  # [E] actor gate potentials before the step's update
+    potentials: jax.Array  # [E] actor gate potentials the step's forward pass used
     gates: jax.Array  # [E]
     responsibility: jax.Array  # [E] h^A of this step's update (of the previous action)
-    expert_actions: jax.Array  # [E, 2] a_e for this step's observation
+    expert_actions: jax.Array  # [E, 2] a_e the step's posterior h^A compared with a~
     action: jax.Array  # [2] global action a
     executed: jax.Array  # [2] a~ (eq. 14)
     posture: jax.Array  # [2] current posture, normalised to [0, 1]
@@ -52,7 +52,9 @@ def make_tracer(trainer: Trainer):
         new_carry, (reward, terminated, _, condition, info, _) = trainer.control_step(
             carry, params, experiment
         )
-        weights = carry.agent
+        # The step's actor forward (eq. 14, eqs. 6-7) runs after this step's expert and gate
+        # updates, so the weights it used are the updated ones.
+        weights = new_carry.agent
         trace = StepTrace(
             condition=condition,
             potentials=gating.potentials(weights.actor_gate_weights, obs.gaze),
