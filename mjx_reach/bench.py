@@ -174,6 +174,112 @@ def measure_world_native(steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def _bytes_per_call(fn, *args) -> float:
+    """XLA's static estimate of the bytes one call of jitted ``fn`` reads and writes."""
+    cost = fn.lower(*args).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float(cost.get("bytes accessed", float("nan")))
+
+
+def _timed_scan(step, carry, steps: int) -> float:
+    """Seconds of one warm call of ``jit(scan(step))`` over ``steps`` iterations."""
+    import jax
+    import jax.numpy as jnp
+
+    run = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(steps))[0], donate_argnums=0)
+    carry = jax.block_until_ready(run(carry))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(carry))
+    return time.perf_counter() - t0
+
+
+def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
+    """Where a training step's time goes, at ``batch`` replicates on one device: the
+    world (``World.step``), perception (``observe``), the agent (``agent.step``: forward,
+    TD errors, updates, traces, noise) and the whole control step, each alone in a
+    ``jit(scan(vmap(...)))``, against the floor kernel. For each part: replicate-steps/s,
+    microseconds per replicate-step, and XLA's static estimate of the bytes one step
+    moves per replicate (``cost_analysis``; the world's substep loop is counted once)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach import agent as agent_lib
+
+    trainer, params, experiment = _train_setup(n_experts, 1)
+    keys = jax.random.split(jax.random.key(0), batch)
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
+    carry = init(keys, params, experiment)
+    world0, obs0 = carry.world, jax.vmap(trainer.observe, in_axes=(None, 0))(params, carry.world)
+    posture0 = trainer.normalised_posture(world0.qpos)
+    ability = jnp.float32(0.5)
+    ep = trainer.equilibrium_point(posture0)
+
+    def agent_one(state, obs, t, key, posture):
+        # a trial ends every 20 steps with a handle reward: every learning path is live
+        ended = (t % 20) == 19
+        reward = jnp.where(ended, 1.0, 0.0)
+        draw = jax.random.uniform(jax.random.fold_in(key, t), (2,), jnp.float32, -1.0, 1.0)
+        return agent_lib.step(params.agent, state, obs, reward, ended, posture, draw, ability)
+
+    agent_vmapped = jax.vmap(agent_one, in_axes=(0, 0, None, 0, 0))
+
+    def agent_step(state, t):
+        new_state, executed, _ = agent_vmapped(state, obs0, t, keys, posture0)
+        return new_state, executed.sum()
+
+    def world_step(state, t):
+        del t
+        new_state, reward, _, _ = jax.vmap(trainer.world.step, in_axes=(None, 0, 0))(
+            params.world, state, ep
+        )
+        return new_state, reward.sum()
+
+    observe_vmapped = jax.vmap(trainer.observe, in_axes=(None, 0))
+
+    def perception_step(state, t):
+        moved = state._replace(qpos=state.qpos + 1e-4 * jnp.sin(t.astype(jnp.float32)))
+        obs = observe_vmapped(params, moved)
+        return moved, obs.arm.sum() + obs.gaze.sum()
+
+    control_vmapped = jax.vmap(trainer.control_step, in_axes=(0, None, None))
+
+    def control_step(c, t):
+        del t
+        new_c, (reward, *_rest) = control_vmapped(c, params, experiment)
+        return new_c, reward.sum()
+
+    parts = {
+        "world": (world_step, world0),
+        "perception": (perception_step, world0),
+        "agent": (agent_step, carry.agent),
+        "control_step": (control_step, carry),
+    }
+    result: dict = {"batch": batch, "steps": steps}
+    for name, (step, state) in parts.items():
+        one = jax.jit(lambda s, step=step: step(s, jnp.int32(0)))
+        bytes_per = _bytes_per_call(one, state) / batch
+        seconds = _timed_scan(step, jax.tree.map(jnp.copy, state), steps)
+        result[name] = {
+            "replicate_steps_per_s": batch * steps / seconds,
+            "us_per_replicate_step": 1e6 * seconds / (batch * steps),
+            "bytes_per_replicate_step": bytes_per,
+        }
+    floor = measure_floor(batch, n_experts, steps)
+    result["floor"] = {
+        "replicate_steps_per_s": floor,
+        "us_per_replicate_step": 1e6 / floor,
+        "bytes_per_replicate_step": _floor_bytes(batch, n_experts) / batch,
+    }
+    return result
+
+
+def _floor_bytes(batch: int, n_experts: int) -> float:
+    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
+
+    per_replicate = n_experts * (2 * ARM_UNITS * 2 + ARM_UNITS * 2) + 2 * n_experts * GAZE_UNITS
+    return 2.0 * 4.0 * per_replicate * batch  # read and write, float32
+
+
 def _probe(args: list[str], env: dict | None = None) -> dict:
     """Run this module's hidden probe in a fresh process and return its JSON."""
     cmd = [sys.executable, "-m", "mjx_reach.bench", *args]
@@ -289,6 +395,7 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         "native_control_steps_per_s": measure_world_native(world_steps * (1 if quick else 20)),
         "substeps": _substeps(),
     }
+    result["breakdown"] = measure_breakdown(2 if quick else 64, n_experts, world_steps)
     with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
         env = {"MJX_REACH_CACHE_DIR": cache}
         probe = ["--probe", "compile", str(n_experts), str(window_steps), "2"]
@@ -355,6 +462,7 @@ def format_table(result: dict) -> str:
             f"MJX B={w['batch']}: {w['control_steps_per_s']:,.0f}" for w in result["world"]["mjx"]
         )
         + f"; native MuJoCo: {result['world']['native_control_steps_per_s']:,.0f}",
+        *_breakdown_lines(result["breakdown"]),
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
         f"(process to first chunk {c['cold']['total_s']:.1f} s), "
         f"warm {c['warm']['compile_s']:.1f} s "
@@ -370,6 +478,20 @@ def format_table(result: dict) -> str:
     if "sweep" in result:
         lines.append(f"sweep {result['sweep']['spec']}: {result['sweep']['wall_s'] / 60:.1f} min")
     return "\n".join(lines)
+
+
+def _breakdown_lines(b: dict) -> list[str]:
+    lines = [
+        f"breakdown at batch {b['batch']}, one device: part, us per replicate-step, "
+        "KB moved per replicate-step (XLA estimate)"
+    ]
+    for name in ("world", "perception", "agent", "control_step", "floor"):
+        part = b[name]
+        lines.append(
+            f"  {name:<13} {part['us_per_replicate_step']:>8.1f} us "
+            f"{part['bytes_per_replicate_step'] / 1e3:>9.0f} KB"
+        )
+    return lines
 
 
 def check_result(result: dict) -> None:

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_reach.fusion import materialised
+
 MAP_SIDE = 21
 MAP_UNITS = MAP_SIDE * MAP_SIDE
 N_DISPLACEMENT = 5
@@ -120,5 +122,6 @@ def observe(
     [2] on the plane, gaze angles [2]."""
     posture = gaussian_map(qpos, config.joint_range)
     gains = displacement_gains(target_pos - hand_pos, params)
-    arm = (gains[:, None] * posture[None, :]).reshape(ARM_UNITS)
+    # One buffer per replicate: every expert pass would otherwise recompute the code.
+    arm = materialised((gains[:, None] * posture[None, :]).reshape(ARM_UNITS))
     return Observation(arm=arm, gaze=gaussian_map(gaze, config.gaze_range))

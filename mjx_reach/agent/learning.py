@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent.gating import posterior
+from mjx_reach.fusion import materialised
 
 
 def td_error(
@@ -76,7 +77,7 @@ def actor_expert_update(
     actor_traces: jax.Array,
 ) -> jax.Array:
     """[E, 2, N] eq. 11: ``w^AE_eji += eta_AE s_t e^AE_eji(t-1)`` with the global TD error."""
-    return actor_weights + learning_rate * td * actor_traces
+    return actor_weights + materialised(learning_rate * td) * actor_traces
 
 
 def critic_expert_update(
@@ -86,7 +87,7 @@ def critic_expert_update(
     critic_traces: jax.Array,
 ) -> jax.Array:
     """[E, N] eq. 13: ``w^CE_ei += eta_CE s_e,t e^CE_ei(t-1)`` with each expert's TD error."""
-    return critic_weights + learning_rate * expert_td[:, None] * critic_traces
+    return critic_weights + materialised(learning_rate * expert_td)[:, None] * critic_traces
 
 
 def actor_traces_update(
@@ -102,7 +103,7 @@ def actor_traces_update(
     ``e_new = h^A_e (a^n_j - a_ej) a_ej (1 - a_ej) x_i`` and ``e_old = gamma lambda e``;
     the trace keeps whichever is larger in magnitude (``decay`` = gamma lambda)."""
     slope = responsibility[:, None] * (executed_action[None, :] - expert_actions)
-    slope = slope * expert_actions * (1.0 - expert_actions)  # [E, 2]
+    slope = materialised(slope * expert_actions * (1.0 - expert_actions))  # [E, 2]
     fresh = slope[:, :, None] * arm_code[None, None, :]
     decayed = decay * actor_traces
     return jnp.where(jnp.abs(decayed) < jnp.abs(fresh), fresh, decayed)
@@ -115,4 +116,5 @@ def critic_traces_update(
     arm_code: jax.Array,
 ) -> jax.Array:
     """[E, N] replacing critic traces ``max(gamma lambda e, h^C_e x_i)`` (both >= 0)."""
-    return jnp.maximum(decay * critic_traces, responsibility[:, None] * arm_code[None, :])
+    fresh = materialised(responsibility)[:, None] * arm_code[None, :]
+    return jnp.maximum(decay * critic_traces, fresh)
