@@ -224,7 +224,11 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
     agent_vmapped = jax.vmap(agent_one, in_axes=(0, 0, None, 0, 0))
 
     def agent_step(state, t):
-        new_state, executed, _ = agent_vmapped(state, obs0, t, keys, posture0)
+        # a code that changes every step, so that nothing of the agent's work on it can
+        # be hoisted out of the loop
+        wobble = 1.0 + 1e-3 * jnp.sin(t.astype(jnp.float32))
+        obs = obs0._replace(arm=obs0.arm * wobble, gaze=obs0.gaze * wobble)
+        new_state, executed, _ = agent_vmapped(state, obs, t, keys, posture0)
         return new_state, executed.sum()
 
     def world_step(state, t):

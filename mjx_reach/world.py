@@ -431,6 +431,19 @@ class World:
         return q
 
     @functools.cached_property
+    def untrained_hand_position(self) -> np.ndarray:
+        """Hand centre [2] at the equilibrium point an untrained actor sends from every
+        posture: expert weights start at 0, so every output is sigmoid(0) = 0.5, the middle
+        of both joint ranges. In the packaged world it lies 1 mm from the far side of the
+        cup; with A rising (eq. 14) the arm is pulled there ever more strongly, which is
+        why the centre handle is hard to discover (docs/world.md)."""
+        middle = (self.joint_low + self.joint_high) / 2
+        upper, fore = self.link_lengths
+        x = upper * np.cos(middle[0]) + fore * np.cos(middle.sum())
+        y = upper * np.sin(middle[0]) + fore * np.sin(middle.sum())
+        return np.array([x, y]) + self.shoulder_pos[:2]
+
+    @functools.cached_property
     def max_hand_target_distance(self) -> float:
         """Largest hand-to-handle distance over the workspace and the three conditions (m):
         the default scale D of the displacement code (MODEL.md section 2)."""

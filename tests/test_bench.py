@@ -23,6 +23,7 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
         "compile",
         "memory",
         "summary",
+        "breakdown",
     ):
         assert key in result
     assert result["quick"] is True and len(result["machine"]["devices"]) >= 1
@@ -39,6 +40,18 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
+    parts = result["breakdown"]
+    assert parts["batch"] == 2 and "breakdown at batch 2" in printed
+    for part in ("world", "perception", "agent", "control_step", "floor"):
+        assert set(parts[part]) == {
+            "replicate_steps_per_s",
+            "us_per_replicate_step",
+            "bytes_per_replicate_step",
+        }
+    # The floor kernel moves every weight and trace twice (read, write): its byte count is
+    # the model's size, 4 experts x (2 x 2205 actor + 2205 critic) x 2 (weights, traces)
+    # + 2 gates x 4 x 441, in float32, read and written.
+    assert parts["floor"]["bytes_per_replicate_step"] == 2 * 4 * (4 * 3 * 2205 * 2 + 2 * 4 * 441)
     bench.check_result(result)  # raises on any non-positive or non-finite figure
 
 

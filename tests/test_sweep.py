@@ -187,6 +187,11 @@ def test_results_directory_schema(tiny_results):
     for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "mjx-reach"):
         assert manifest["environment"]["versions"][name]
     assert len(manifest["environment"]["devices"]) == 2
+    code = manifest["environment"]["code"]
+    if (Path(__file__).resolve().parents[1] / ".git").exists():  # a checkout: the commit
+        assert len(code["commit"]) == 40 and isinstance(code["dirty"], bool)
+    else:
+        assert code == {"commit": None, "dirty": None}
     assert len(manifest["cell_ids"]) == 8 and set(manifest["resolved"]) == set(manifest["cell_ids"])
 
     t = tables(out)

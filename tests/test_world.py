@@ -232,3 +232,16 @@ def test_planar_kinematics_equal_the_mjx_kinematics(world):
         a = jax.vmap(world.touch_gaps, in_axes=(0, None))(q, c)
         b = world.planar_touch_gaps(q, c)
         assert np.allclose(a[0], b[0], atol=1e-6) and np.allclose(a[1], b[1], atol=1e-6)
+
+
+def test_untrained_hand_position_is_worked_out_by_hand_and_sits_at_the_cup(world):
+    # Joint-range middle (0.65, 1.2) rad: x = 0.15 cos 0.65 + 0.2 cos 1.85
+    # = 0.11941 - 0.05512 = 0.06429, y = 0.15 sin 0.65 + 0.2 sin 1.85 = 0.09078 + 0.19226
+    # = 0.28304; 0.04101 m from the cup centre at (0.04, 0.25), i.e. 1.0 mm outside the
+    # 0.040 m touch distance (docs/world.md).
+    hand = world.untrained_hand_position
+    assert hand == pytest.approx([0.06429, 0.28304], abs=2e-5)
+    mjx_hand = np.asarray(world.hand_position(jnp.asarray([0.65, 1.2], jnp.float32)))
+    assert np.allclose(hand, mjx_hand, atol=1e-6)
+    gap_cup = np.linalg.norm(hand - world.cup_pos[:2]) - world.hand_radius - world.cup_radius
+    assert gap_cup == pytest.approx(0.0010, abs=1e-4)

@@ -170,6 +170,13 @@ def ablation_table(results: Results) -> pd.DataFrame:
     return pd.DataFrame(rows).fillna("")
 
 
+def _code_line(code: dict | None) -> str:
+    """The commit the sweep ran at (results directories before it was recorded: unknown)."""
+    if not code or not code.get("commit"):
+        return "commit not recorded"
+    return f"commit {code['commit'][:12]}" + (" with uncommitted changes" if code["dirty"] else "")
+
+
 def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
     """Write the figures and ``report.md``; returns the path of ``report.md``."""
     results = load_results(directory)
@@ -189,6 +196,7 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
         + ", ".join(
             f"{k} {v}" for k, v in results.manifest["environment"]["versions"].items() if v
         ),
+        f"- code: {_code_line(results.manifest['environment'].get('code'))}",
         f"- training: {spec['train_seconds']:g} s simulated per replicate, windows of "
         f"{spec['window_steps']} control steps of {results.control_period * 1000:.0f} ms",
         "",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -31,8 +32,35 @@ def _version(name: str) -> str | None:
         return None
 
 
+def code_version() -> dict:
+    """The git commit the package runs from, and whether tracked files differ from it.
+
+    Same spec and seed give bitwise-identical results only with the same code (a change
+    of XLA fusion alone moves the rounding), so the manifest records it. ``None`` when
+    the package does not run from a git checkout of itself."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        done = subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10
+        )
+        if done.returncode != 0:
+            raise OSError(done.stderr.strip())
+        return done.stdout.strip()
+
+    try:
+        if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
+            raise OSError("the package is not at the top of this repository")
+        commit = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit, "dirty": dirty}
+
+
 def environment() -> dict:
     return {
+        "code": code_version(),
         "versions": {
             name: _version(name)
             for name in ("mjx-reach", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy")
