@@ -240,10 +240,12 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
 
     observe_vmapped = jax.vmap(trainer.observe, in_axes=(None, 0))
 
-    def perception_step(state, t):
+    def perception_step(carry, t):
+        # the codes feed the carry, so that the compiler can neither skip nor fold them
+        state, arm, gaze = carry
         moved = state._replace(qpos=state.qpos + 1e-4 * jnp.sin(t.astype(jnp.float32)))
         obs = observe_vmapped(params, moved)
-        return moved, obs.arm.sum() + obs.gaze.sum()
+        return (moved, 0.5 * arm + obs.arm, 0.5 * gaze + obs.gaze), None
 
     control_vmapped = jax.vmap(trainer.control_step, in_axes=(0, None, None))
 
@@ -254,7 +256,7 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
 
     parts = {
         "world": (world_step, world0),
-        "perception": (perception_step, world0),
+        "perception": (perception_step, (world0, obs0.arm, obs0.gaze)),
         "agent": (agent_step, carry.agent),
         "control_step": (control_step, carry),
     }

@@ -268,13 +268,15 @@ def _bench(args: argparse.Namespace) -> int:
             return _fail(str(err))
     result = bench.run_bench(quick=args.quick, sweep=args.sweep, n_experts=args.experts)
     bench.check_result(result)
-    print(bench.format_table(result))
+    table = bench.format_table(result)
+    print(table)
     if args.out:
-        from mjx_reach.sweep.store import atomic_write_json
+        from mjx_reach.sweep.store import atomic_write_bytes, atomic_write_json
 
         out = Path(args.out)
         atomic_write_json(out / "bench.json", result)
-        print(f"-> {out / 'bench.json'}")
+        atomic_write_bytes(out / "bench.txt", (table + "\n").encode())
+        print(f"-> {out / 'bench.json'}, {out / 'bench.txt'}")
     return 0
 
 

@@ -14,6 +14,7 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "NumPy/MuJoCo twin" in printed and "floor" in printed
     result = json.loads((tmp_path / "bench.json").read_text())
+    assert (tmp_path / "bench.txt").read_text().strip() in printed  # the table, as printed
     for key in (
         "machine",
         "training",
