@@ -8,6 +8,8 @@ memory, measured in one run on one machine, written as JSON and printed as a tab
   native MuJoCo stepping the same MJCF from Python, in control steps/s;
 - the floor kernel: a jitted read-modify-write of exactly the weights and traces of B
   replicates per step, the memory traffic no implementation of this dense model avoids;
+- a breakdown at one batch size: world, perception, agent and the whole control step each
+  alone, in microseconds and XLA's estimate of the bytes moved per replicate-step;
 - cold compile of the training chunk (fresh cache directory, fresh process) and the warm
   start with the persistent compilation cache;
 - peak resident memory above the process's baseline, per batch size (fresh processes);
@@ -110,13 +112,7 @@ def measure_floor(batch: int, n_experts: int, steps: int) -> float:
             "gates": state["gates"] * (1.0 + 0.01 * s),
         }, None
 
-    run = jax.jit(lambda st: jax.lax.scan(body, st, jnp.arange(steps))[0], donate_argnums=0)
-    state = run(state)
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    state = run(state)
-    jax.block_until_ready(state)
-    return batch * steps / (time.perf_counter() - t0)
+    return batch * steps / _timed_scan(body, state, steps)
 
 
 def measure_twin(seconds: float, n_experts: int) -> float:
