@@ -437,11 +437,8 @@ class World:
         of both joint ranges. In the packaged world it lies 1 mm from the far side of the
         cup; with A rising (eq. 14) the arm is pulled there ever more strongly, which is
         why the centre handle is hard to discover (docs/world.md)."""
-        middle = (self.joint_low + self.joint_high) / 2
-        upper, fore = self.link_lengths
-        x = upper * np.cos(middle[0]) + fore * np.cos(middle.sum())
-        y = upper * np.sin(middle[0]) + fore * np.sin(middle.sum())
-        return np.array([x, y]) + self.shoulder_pos[:2]
+        middle = jnp.asarray((self.joint_low + self.joint_high) / 2, jnp.float32)
+        return np.asarray(self.planar_hand_position(middle), np.float64)
 
     @functools.cached_property
     def max_hand_target_distance(self) -> float:
