@@ -243,29 +243,39 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
         obs = observe_vmapped(params, moved)
         return (moved, 0.5 * arm + obs.arm, 0.5 * gaze + obs.gaze), None
 
-    control_vmapped = jax.vmap(trainer.control_step, in_axes=(0, None, None))
-
-    def control_step(c, t):
-        del t
-        new_c, (reward, *_rest) = control_vmapped(c, params, experiment)
-        return new_c, reward.sum()
-
     parts = {
         "world": (world_step, world0),
         "perception": (perception_step, (world0, obs0.arm, obs0.gaze)),
         "agent": (agent_step, carry.agent),
-        "control_step": (control_step, carry),
     }
     result: dict = {"batch": batch, "steps": steps}
-    for name, (step, state) in parts.items():
-        one = jax.jit(lambda s, step=step: step(s, jnp.int32(0)))
-        bytes_per = _bytes_per_call(one, state) / batch
-        seconds = _timed_scan(step, jax.tree.map(jnp.copy, state), steps)
+
+    def record(name: str, seconds: float, bytes_per: float) -> None:
         result[name] = {
             "replicate_steps_per_s": batch * steps / seconds,
             "us_per_replicate_step": 1e6 * seconds / (batch * steps),
             "bytes_per_replicate_step": bytes_per,
         }
+
+    for name, (step, state) in parts.items():
+        one = jax.jit(lambda s, step=step: step(s, jnp.int32(0)))
+        bytes_per = _bytes_per_call(one, state) / batch
+        record(name, _timed_scan(step, jax.tree.map(jnp.copy, state), steps), bytes_per)
+
+    # The whole control step as the training loop runs it: a window of ``steps`` steps,
+    # whose random draws are made once at its start (``Trainer.next_draws``). Bytes: a
+    # one-step window's program.
+    def window_of(n: int):
+        window_trainer = _train_setup(n_experts, n)[0]
+        vmapped = jax.vmap(window_trainer.run_window, in_axes=(0, None, None))
+        return jax.jit(lambda c: vmapped(c, params, experiment)[0], donate_argnums=0)
+
+    bytes_per = _bytes_per_call(window_of(1), carry) / batch
+    window = window_of(steps)
+    state = jax.block_until_ready(window(jax.tree.map(jnp.copy, carry)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(window(state))
+    record("control_step", time.perf_counter() - t0, bytes_per)
     floor = measure_floor(batch, n_experts, steps)
     result["floor"] = {
         "replicate_steps_per_s": floor,

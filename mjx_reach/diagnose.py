@@ -46,11 +46,11 @@ class StepTrace(NamedTuple):
 def make_tracer(trainer: Trainer):
     """``trace(carry, params, experiment, steps)`` -> (carry, StepTrace [steps, ...])."""
 
-    def one(carry: Carry, params: Params, experiment: jax.Array):
-        world, _, _ = trainer.world_seen(carry, params, experiment)
+    def one(carry: Carry, params: Params, draws):
+        world = trainer.world_seen(carry, draws)
         obs = trainer.observe(params, world)
         new_carry, (reward, terminated, _, condition, info, _) = trainer.control_step(
-            carry, params, experiment
+            carry, params, draws
         )
         # The step's actor forward (eq. 14, eqs. 6-7) runs after this step's expert and gate
         # updates, so the weights it used are the updated ones.
@@ -69,7 +69,18 @@ def make_tracer(trainer: Trainer):
         return new_carry, trace
 
     def trace(carry, params, experiment, steps: int):
-        return jax.lax.scan(lambda c, _: one(c, params, experiment), carry, None, length=steps)
+        # window by window, drawing as ``Trainer.run_window`` does, so that the trace is
+        # the sweep's own run
+        window_steps = trainer.config.window_steps
+
+        def window(carry, _):
+            carry, draws = trainer.next_draws(carry, params, experiment, window_steps)
+            return jax.lax.scan(lambda c, d: one(c, params, d), carry, draws)
+
+        n_windows = -(-steps // window_steps)
+        carry, traces = jax.lax.scan(window, carry, None, length=n_windows)
+        flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:])[:steps], traces)
+        return carry, flat
 
     return jax.jit(trace, static_argnums=3)
 

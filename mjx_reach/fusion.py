@@ -17,11 +17,19 @@ import jax
 import jax.numpy as jnp
 
 
-def materialised(small: jax.Array) -> jax.Array:
+def materialised(small: jax.Array, after: jax.Array | None = None) -> jax.Array:
     """``small``, bitwise unchanged, computed once into a buffer of its own.
 
     ``small / one`` with ``one = 1 + (0 or -0)`` is exactly ``small`` for every value
-    (NaN and infinities included); ``small == small`` keeps the compiler from folding
-    ``one`` to the constant 1 (it is false only for NaN, and then ``one`` is 1 too)."""
-    one = 1.0 + jnp.where(small == small, 0.0, -0.0)
+    (NaN and infinities included; denormals are flushed to zero, as XLA:CPU flushes them
+    in every multiply and divide of the model); ``x == x`` keeps the compiler from folding ``one`` to
+    the constant 1 (it is false only for NaN, and then ``one`` is 1 too).
+
+    ``after`` (a small array) makes ``one``, and so the result, depend on it: whatever
+    consumes the result is then ordered after ``after`` was computed. XLA updates a
+    loop-carried buffer in place only when every other reader of its old value is
+    ordered before the writer; without such an order it copies the whole buffer first
+    (see ``agent.model.step``: the critic traces and critic gate weights)."""
+    witness = small if after is None else jnp.sum(after)
+    one = 1.0 + jnp.where(witness == witness, 0.0, -0.0)
     return small / one

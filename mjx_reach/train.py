@@ -38,7 +38,10 @@ class TrainConfig:
     window_steps: int = 1000
     """Control steps per log window (= one ``lax.scan`` chunk)."""
     max_trial_seconds: float = 4.0
-    """Length of the noise-free test trials' scan; ``trial_timeout`` may not exceed it."""
+    """Length of the noise-free test trials' paths; ``trial_timeout`` may not exceed it."""
+    eval_slots: int = 32
+    """Test trials run at once per replicate (``Trainer.evaluate`` streams the 192 trials
+    through this many slots); sets only the speed, not the results."""
 
     @property
     def total_steps(self) -> int:
@@ -71,6 +74,16 @@ class Carry(NamedTuple):
     ended: jax.Array  # [] bool: the last transition ended the trial
     step: jax.Array  # [] int32 control steps done
     total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
+
+
+class StepDraws(NamedTuple):
+    """The random draws of one control step (``Trainer.draw_steps`` makes a window's).
+
+    ``fresh``: the start of a new trial (condition and posture), used only if the last
+    trial ended; ``noise`` [2]: ``N^rand`` in [-1, 1]^2 of eq. 14."""
+
+    fresh: WorldState
+    noise: jax.Array
 
 
 class WindowMetrics(NamedTuple):
@@ -184,22 +197,41 @@ class Trainer:
             total_steps=jnp.int32(self.config.total_steps),
         )
 
-    def world_seen(self, carry: Carry, params: Params, experiment: jax.Array):
-        """The world the agent acts in at this step: a fresh trial (new condition and start
-        posture) if the last one ended, else the carried world. Returns (world, the next
-        carry key, the key of this step's noise draw)."""
-        key, k_cond, k_reset, k_noise = jax.random.split(carry.key, 4)
-        fresh = self.world.reset(params.world, k_reset, self.draw_condition(k_cond, experiment))
-        world = jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), fresh, carry.world)
-        return world, key, k_noise
+    def draw_steps(
+        self, key: jax.Array, params: Params, experiment: jax.Array, steps: int
+    ) -> StepDraws:
+        """Everything ``steps`` control steps draw at random, in one vectorised call per
+        kind: a candidate trial start for every step (condition uniform over the
+        experiment, start posture uniform and not touching) and the uniform noise draw of
+        eq. 14. A step uses its candidate only if the last trial ended there; since the
+        candidates are independent of whether they are used, every trial's condition and
+        start are still independent uniform draws (MODEL.md sections 1 and 6). Drawing a
+        window's worth at once, rather than a reset and a noise draw per step, replaces
+        about five small threefry and rejection-sampling kernels per step by three large
+        ones per window (docs/bench/README.md). Shapes: [steps, ...]."""
+        k_cond, k_start, k_noise = jax.random.split(key, 3)
+        logits = jnp.where(experiment, 0.0, -jnp.inf)
+        conditions = jax.random.categorical(k_cond, logits, shape=(steps,)).astype(jnp.int32)
+        postures = jax.vmap(self.world.random_posture)(jax.random.split(k_start, steps), conditions)
+        fresh = jax.vmap(self.world.reset_to, in_axes=(None, 0, 0))(
+            params.world, postures, conditions
+        )
+        noise_draws = jax.random.uniform(k_noise, (steps, 2), jnp.float32, -1.0, 1.0)
+        return StepDraws(fresh=fresh, noise=noise_draws)
 
-    def control_step(self, carry: Carry, params: Params, experiment: jax.Array):
+    def world_seen(self, carry: Carry, draws: StepDraws) -> WorldState:
+        """The world the agent acts in at this step: the step's fresh trial (new condition
+        and start posture) if the last one ended, else the carried world."""
+        return jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), draws.fresh, carry.world)
+
+    def control_step(self, carry: Carry, params: Params, draws: StepDraws):
         """One control period: reset if the last trial ended, agent step, physics.
+        ``draws`` is this step's entry of :meth:`draw_steps`.
 
         Past the end of the run (``carry.step >= carry.total_steps``, the tail of the last
         window) the step is a no-op: learning rates are zeroed, so the weights stay bitwise
-        unchanged without a select over the whole (large) agent state, and the world, key
-        and step counter keep their values."""
+        unchanged without a select over the whole (large) agent state, and the world and
+        step counter keep their values."""
         active = carry.step < carry.total_steps
         on = active.astype(jnp.float32)
         agent_params = params.agent._replace(
@@ -208,7 +240,7 @@ class Trainer:
             eta_actor_gate=on * params.agent.eta_actor_gate,
             eta_critic_gate=on * params.agent.eta_critic_gate,
         )
-        world, key, k_noise = self.world_seen(carry, params, experiment)
+        world = self.world_seen(carry, draws)
 
         ability = noise.ability_schedule(params.agent.ability_start, params.agent.ability_end)(
             noise.training_progress(carry.step, carry.total_steps)
@@ -220,7 +252,7 @@ class Trainer:
             carry.reward,
             carry.ended,
             self.normalised_posture(world.qpos),
-            jax.random.uniform(k_noise, (2,), jnp.float32, -1.0, 1.0),
+            draws.noise,
             ability,
         )
         condition = world.condition
@@ -234,13 +266,21 @@ class Trainer:
         new_carry = Carry(
             world=keep(world, carry.world),
             agent=agent_state,
-            key=keep(key, carry.key),
+            key=carry.key,
             reward=keep(reward, carry.reward),
             ended=keep(terminated | truncated, carry.ended),
             step=carry.step + active.astype(jnp.int32),
             total_steps=carry.total_steps,
         )
         return new_carry, (reward, terminated, truncated, condition, info, active)
+
+    def next_draws(
+        self, carry: Carry, params: Params, experiment: jax.Array, steps: int
+    ) -> tuple[Carry, StepDraws]:
+        """Split the carry's key once: the draws of the next ``steps`` control steps and
+        the carry with the key that follows."""
+        key, k_window = jax.random.split(carry.key)
+        return carry._replace(key=key), self.draw_steps(k_window, params, experiment, steps)
 
     def run_window(
         self, carry: Carry, params: Params, experiment: jax.Array
@@ -249,10 +289,10 @@ class Trainer:
         training: steps past ``total_steps`` are frozen no-ops) and sum its metrics."""
         e = self.config.agent.n_experts
 
-        def body(state, _):
+        def body(state, draws):
             carry, metrics = state
             new_carry, (reward, terminated, truncated, condition, info, active) = self.control_step(
-                carry, params, experiment
+                carry, params, draws
             )
             on = active.astype(jnp.float32)
             onehot = jax.nn.one_hot(condition, N_CONDITIONS, dtype=jnp.float32) * on
@@ -290,9 +330,8 @@ class Trainer:
             jnp.ones((), bool),
             -jnp.ones((), jnp.int32),
         )
-        (carry, metrics), _ = jax.lax.scan(
-            body, (carry, metrics), None, length=self.config.window_steps
-        )
+        carry, draws = self.next_draws(carry, params, experiment, self.config.window_steps)
+        (carry, metrics), _ = jax.lax.scan(body, (carry, metrics), draws)
         return carry, metrics._replace(weights_finite=all_finite(carry.agent))
 
     def train(
@@ -311,37 +350,100 @@ class Trainer:
         self, agent_state: agent_lib.AgentState, params: Params, experiment: jax.Array
     ) -> Evaluation:
         """The noise-free grid tests of every condition (learning off, executed EP = the
-        actor's EP)."""
+        actor's EP).
+
+        The 3 x 64 test trials are streamed through ``config.eval_slots`` slots: every
+        iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
+        (a touch, or the time-out) takes the next trial of the queue. So the work is the
+        sum of the trials' lengths rather than 192 trials x the longest trial (about 40 %
+        of that in the paper sweep's tests). Each trial is computed exactly as alone:
+        same start, same forward pass, same physics."""
         grid = jnp.asarray(self.world.test_grid(), jnp.float32)  # [3, 64, 2]
+        n_starts = grid.shape[1]
+        n_trials = N_CONDITIONS * n_starts
+        starts = grid.reshape(n_trials, 2)
+        trial_condition = jnp.repeat(jnp.arange(N_CONDITIONS, dtype=jnp.int32), n_starts)
+        slots = min(self.config.eval_slots, n_trials)
+        horizon = self.config.max_trial_steps
         timeout_steps = jnp.round(params.world.trial_timeout / self.config.world.control_period)
-        conditions = jnp.arange(N_CONDITIONS, dtype=jnp.int32)
+        limit = jnp.minimum(timeout_steps.astype(jnp.int32), horizon)
 
-        def trial(qpos, condition):
-            start = self.world.reset_to(params.world, qpos, condition)
+        def start(trial):  # the world of ``trial`` (an index past the queue: an idle slot)
+            k = jnp.minimum(trial, n_trials - 1)
+            return self.world.reset_to(params.world, starts[k], trial_condition[k])
 
-            def body(state, t):
-                world, done, reward = state
-                act = agent_lib.policy(params.agent, agent_state, self.observe(params, world))
-                new_world, r, terminated, _ = self.world.step(
-                    params.world, world, self.equilibrium_point(act.action)
-                )
-                live = ~done & (t < timeout_steps)
-                world = jax.tree.map(lambda a, b: jnp.where(live, a, b), new_world, world)
-                reward = jnp.where(live & terminated, r, reward)
-                done = done | (live & terminated)
-                touch_now = live & terminated & (r == HANDLE_REWARD)
-                return (world, done, reward), (world.hand_pos, touch_now, live)
+        def step_one(world):
+            act = agent_lib.policy(params.agent, agent_state, self.observe(params, world))
+            return self.world.step(params.world, world, self.equilibrium_point(act.action))
 
-            init = (start, jnp.zeros((), bool), jnp.zeros((), jnp.float32))
-            (_, _, reward), (path, touch_now, live) = jax.lax.scan(
-                body, init, jnp.arange(self.config.max_trial_steps)
+        class Slots(NamedTuple):
+            trial: jax.Array  # [P] trial index, >= n_trials when idle
+            world: WorldState  # [P, ...]
+            steps: jax.Array  # [P] control steps the trial has run
+            queued: jax.Array  # [] next trial of the queue
+            success: jax.Array  # [K] bool
+            cup: jax.Array  # [K] bool
+            end_step: jax.Array  # [K] int32
+            path: jax.Array  # [K, T, 2]
+
+        def body(s: Slots) -> Slots:
+            live = s.trial < n_trials
+            world, reward, terminated, _ = jax.vmap(step_one)(s.world)
+            steps = s.steps + 1
+            ended = live & (terminated | (steps >= limit))
+            recorded = jnp.where(live, s.trial, n_trials)  # out of range: dropped
+            path = s.path.at[recorded, s.steps].set(world.hand_pos, mode="drop")
+            finished = jnp.where(ended, s.trial, n_trials)
+            success = s.success.at[finished].set(
+                terminated & (reward == HANDLE_REWARD), mode="drop"
             )
-            success = reward == HANDLE_REWARD
-            touch_step = jnp.where(success, jnp.argmax(touch_now) + 1, -1)
-            return success, touch_step, reward < 0, path, jnp.sum(live).astype(jnp.int32)
+            cup = s.cup.at[finished].set(terminated & (reward < 0), mode="drop")
+            end_step = s.end_step.at[finished].set(steps, mode="drop")
+            trial = jnp.where(ended, s.queued + jnp.cumsum(ended) - 1, s.trial)
+            fresh = jax.vmap(start)(trial)
+            world = jax.tree.map(
+                lambda a, b: jnp.where(ended.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                fresh,
+                world,
+            )
+            return Slots(
+                trial=trial,
+                world=world,
+                steps=jnp.where(ended, 0, steps),
+                queued=s.queued + jnp.sum(ended).astype(jnp.int32),
+                success=success,
+                cup=cup,
+                end_step=end_step,
+                path=path,
+            )
 
-        per_start = jax.vmap(trial, in_axes=(0, None))
-        success, touch_step, cup, path, end_step = jax.vmap(per_start)(grid, conditions)
+        first = jnp.arange(slots, dtype=jnp.int32)
+        init = Slots(
+            trial=first,
+            world=jax.vmap(start)(first),
+            steps=jnp.zeros(slots, jnp.int32),
+            queued=jnp.int32(slots),
+            success=jnp.zeros(n_trials, bool),
+            cup=jnp.zeros(n_trials, bool),
+            end_step=jnp.zeros(n_trials, jnp.int32),
+            path=jnp.zeros((n_trials, horizon, 2), jnp.float32),
+        )
+        done = jax.lax.while_loop(lambda s: jnp.any(s.trial < n_trials), body, init)
+        # after its end a trial's path holds its last position (the world stood still)
+        t = jnp.arange(horizon)
+        last = jnp.take_along_axis(
+            done.path, jnp.maximum(done.end_step - 1, 0)[:, None, None], axis=1
+        )
+        path = jnp.where((t[None, :] < done.end_step[:, None])[..., None], done.path, last)
+        touch_step = jnp.where(done.success, done.end_step, -1)
+
+        def per_condition(x):
+            return x.reshape(N_CONDITIONS, n_starts, *x.shape[1:])
+
+        success, touch_step, cup, path, end_step = map(
+            per_condition, (done.success, touch_step, done.cup, path, done.end_step)
+        )
+        conditions = jnp.arange(N_CONDITIONS, dtype=jnp.int32)
 
         def gates(condition):
             world = self.world.reset_to(params.world, grid[condition, 0], condition)

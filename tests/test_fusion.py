@@ -25,3 +25,38 @@ def test_materialised_keeps_a_division_in_the_compiled_program():
 
     text = jax.jit(scaled).lower(jnp.ones(4), jnp.ones((4, 100))).compile().as_text()
     assert "divide(" in text
+
+
+def test_materialised_after_a_witness_is_bitwise_the_identity():
+    # Denormals left out: XLA:CPU flushes them to zero in every multiply and divide (a
+    # division by a runtime 1 flushes them as the model's next multiply would anyway).
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1.2e-38, -3.4e38, 0.1], np.float32)
+    witnesses = [np.array([1.0, 2.0], np.float32), np.array([np.nan, 1.0], np.float32)]
+    for witness in witnesses:
+        out = np.asarray(jax.jit(materialised)(jnp.asarray(special), after=jnp.asarray(witness)))
+        assert np.array_equal(out.view(np.uint32), special.view(np.uint32))
+
+
+def test_the_training_loop_updates_the_large_buffers_in_place():
+    """No step of the compiled training window copies a weight or trace array: the
+    critic traces and critic gate weights used to be copied whole every step, because
+    nothing ordered their in-place update after the other reader of the old values
+    (``materialised(..., after=...)`` in ``agent.model.step`` orders it)."""
+    import re
+
+    from mjx_reach import agent as agent_lib
+    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
+    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+
+    trainer = Trainer(
+        TrainConfig(agent=agent_lib.AgentConfig(n_experts=3), train_seconds=1.0, window_steps=2)
+    )
+    keys = jax.random.split(jax.random.key(0), 2)
+    experiment = experiment_mask(["left", "right"])
+    carry = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(keys, Params(), experiment)
+    window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)), donate_argnums=0)
+    text = window.lower(carry, Params(), experiment).compile().as_text()
+    big = (f"2,3,{ARM_UNITS}", f"2,3,2,{ARM_UNITS}", f"2,3,{GAZE_UNITS}")
+    copies = re.findall(r"= f32\[([\d,]+)\]\{[\d,]*\} copy\(", text)
+    assert text.count(f"f32[2,3,{ARM_UNITS}]") > 0  # the shapes are spelled as expected
+    assert not [shape for shape in copies if shape in big], copies

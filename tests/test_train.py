@@ -102,6 +102,63 @@ def test_two_handle_experiment_draws_both_conditions(trainer, compiled):
     assert np.all((ts == -1) == ~np.asarray(ev.success))
 
 
+def _plain_evaluation(trainer, agent_state, params):
+    """The test trials the simple way, as an oracle for the streamed ``evaluate``: every
+    one of the 3 x 64 trials in a scan over the longest trial, frozen once it ended."""
+    grid = jnp.asarray(trainer.world.test_grid(), jnp.float32)
+    timeout = jnp.round(params.world.trial_timeout / trainer.config.world.control_period)
+
+    def trial(qpos, condition):
+        def body(state, t):
+            world, done, reward = state
+            obs = trainer.observe(params, world)
+            act = agent_lib.policy(params.agent, agent_state, obs)
+            ep = trainer.equilibrium_point(act.action)
+            new_world, r, terminated, _ = trainer.world.step(params.world, world, ep)
+            live = ~done & (t < timeout)
+            world = jax.tree.map(lambda a, b: jnp.where(live, a, b), new_world, world)
+            reward = jnp.where(live & terminated, r, reward)
+            return (world, done | (live & terminated), reward), (world.hand_pos, live)
+
+        start = trainer.world.reset_to(params.world, qpos, condition)
+        init = (start, jnp.zeros((), bool), jnp.zeros((), jnp.float32))
+        (_, _, reward), (path, live) = jax.lax.scan(
+            body, init, jnp.arange(trainer.config.max_trial_steps)
+        )
+        return reward, path, jnp.sum(live)
+
+    per_start = jax.vmap(trial, in_axes=(0, None))
+    return jax.vmap(per_start)(grid, jnp.arange(3, dtype=jnp.int32))
+
+
+@pytest.mark.parametrize("slots", [7, 32])
+def test_streamed_evaluation_equals_running_every_trial_alone(trainer, right_handle_run, slots):
+    """``evaluate`` streams the 192 test trials through a few slots; every trial's outcome,
+    length and touch step equal those of the plain scan, and its hand path to 1e-6 m (a
+    differently batched forward pass rounds differently). 7 slots: the queue does not
+    divide evenly."""
+    import dataclasses
+
+    carry, _ = right_handle_run
+    agent_state = jax.tree.map(lambda x: x[0], carry.agent)
+    config = dataclasses.replace(trainer.config, eval_slots=slots)
+    streamed = jax.jit(Trainer(config, trainer.world).evaluate)(
+        agent_state, Params(), experiment_mask(["right"])
+    )
+    reward, path, end_step = jax.jit(lambda a: _plain_evaluation(trainer, a, Params()))(agent_state)
+    reward, path, end_step = np.asarray(reward), np.asarray(path), np.asarray(end_step)
+    assert np.array_equal(np.asarray(streamed.success), reward == 1.0)
+    assert np.array_equal(np.asarray(streamed.cup_touch), reward < 0)
+    assert np.array_equal(np.asarray(streamed.end_step), end_step)
+    touch = np.asarray(streamed.touch_step)
+    assert np.array_equal(touch, np.where(reward == 1.0, end_step, -1))
+    np.testing.assert_allclose(np.asarray(streamed.hand_path), path, atol=1e-6)
+    # the trained agent touches the right handle from some starts and not from others,
+    # and the other conditions' trials end in every way: the comparison covers each case
+    assert 0 < (reward[2] == 1.0).sum() < 64
+    assert (reward < 0).any() and (end_step == 80).any()
+
+
 def test_experiment_mask_rejects_unknown_conditions():
     assert experiment_mask(["left", 2]).tolist() == [True, False, True]
     with pytest.raises(ValueError, match="unknown condition"):
@@ -139,3 +196,27 @@ def test_full_length_single_handle_is_learned(world, conditions, floor):
     index = ["left", "centre", "right"].index(conditions[0])
     success = np.asarray(tests.success)[:, index].mean(-1)
     assert np.all(success >= floor), success
+
+
+def test_step_draws_are_fresh_clear_starts_in_the_experiment(trainer):
+    """A window's draws: every candidate start is in the experiment's conditions, at
+    rest, clear of the cup and the handle; noise in [-1, 1]; the next window's draws
+    differ (the carry's key advances)."""
+    experiment = experiment_mask(["left", "right"])
+    carry = trainer.init(jax.random.key(5), Params(), experiment)
+    next_draws = jax.jit(trainer.next_draws, static_argnums=3)
+    carry2, draws = next_draws(carry, Params(), experiment, 500)
+    _, draws2 = next_draws(carry2, Params(), experiment, 500)
+    condition = np.asarray(draws.fresh.condition)
+    assert set(np.unique(condition)) == {0, 2}
+    assert 150 < (condition == 0).sum() < 350
+    gap_handle, gap_cup = jax.vmap(trainer.world.planar_touch_gaps)(
+        draws.fresh.qpos, draws.fresh.condition
+    )
+    assert np.all(np.asarray(gap_handle) >= 0) and np.all(np.asarray(gap_cup) >= 0)
+    assert np.all(np.asarray(draws.fresh.qvel) == 0)
+    assert np.all(np.asarray(draws.fresh.trial_time) == 0)
+    noise = np.asarray(draws.noise)
+    assert noise.min() >= -1 and noise.max() <= 1 and noise.std() > 0.5
+    assert len(np.unique(np.asarray(draws.fresh.qpos)[:, 0])) == 500
+    assert not np.array_equal(np.asarray(draws.fresh.qpos), np.asarray(draws2.fresh.qpos))

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent import experts, gating, learning, noise
+from mjx_reach.fusion import materialised
 from mjx_reach.perception import ARM_UNITS, GAZE_UNITS, Observation
 
 
@@ -232,7 +233,9 @@ def step(
     critic_gate_weights = learning.gate_update(
         state.critic_gate_weights,
         gate_rate * params.eta_critic_gate,
-        critic_resp_learned,
+        # ordered after the gate forward that read the old weights, so that the update
+        # may overwrite them in place (else XLA copies the [E, G] weights every step)
+        materialised(critic_resp_learned, after=log_critic_gates),
         previous_critic_gates,
         state.previous_gaze,
     )
@@ -269,7 +272,13 @@ def step(
         actor_traces, decay, actor_resp, executed, expert_actions, observation.arm
     )
     critic_traces = learning.critic_traces_update(
-        critic_traces, decay, critic_resp, observation.arm
+        critic_traces,
+        decay,
+        # ordered after the critic weight update read the old traces (through the values
+        # of the updated weights), so that the new traces may overwrite them in place
+        # (else XLA copies the [E, N] traces every step)
+        materialised(critic_resp, after=new_expert_values),
+        observation.arm,
     )
 
     new_state = AgentState(
