@@ -22,8 +22,8 @@ def materialised(small: jax.Array, after: jax.Array | None = None) -> jax.Array:
 
     ``small / one`` with ``one = 1 + (0 or -0)`` is exactly ``small`` for every value
     (NaN and infinities included; denormals are flushed to zero, as XLA:CPU flushes them
-    in every multiply and divide of the model); ``x == x`` keeps the compiler from folding ``one`` to
-    the constant 1 (it is false only for NaN, and then ``one`` is 1 too).
+    in every multiply and divide of the model); ``x == x`` keeps the compiler from
+    folding ``one`` to the constant 1 (it is false only for NaN, and then ``one`` is 1).
 
     ``after`` (a small array) makes ``one``, and so the result, depend on it: whatever
     consumes the result is then ordered after ``after`` was computed. XLA updates a
