@@ -236,6 +236,11 @@ def test_results_directory_schema(tiny_results):
     seeds = cells.set_index("cell_id").loc[traj["cell_id"].unique(), "seed"]
     assert set(seeds) == {1}
     assert traj.groupby(["cell_id", "condition", "start"])["step"].max().le(80).all()
+    # the paths are those of the final tests (only they are kept): same successes
+    per_start = traj.groupby(["cell_id", "condition", "start"])["success"].first()
+    n_success = per_start.groupby(["cell_id", "condition"]).sum()
+    expected = final.set_index(["cell_id", "condition"])["n_success"].loc[n_success.index]
+    assert np.array_equal(n_success.to_numpy(), expected.to_numpy())
 
 
 def test_same_spec_twice_is_bitwise_identical(tiny_results, tmp_path):

@@ -231,10 +231,14 @@ def run_batch(
     steps_per_window = config.window_steps * batch.size
     total = config.total_steps
 
-    def record_eval(window: int):
+    def record_eval(window: int, final: bool = False):
         ev = jax.device_get(fns.evaluate(carry.agent, params, experiments))
         for f in Evaluation._fields:
-            history[f"eval_{f}"].append(np.asarray(getattr(ev, f)))
+            # Hand paths ([B, 3, 64, T, 2], 123 KB per replicate) only of the final tests,
+            # the only ones written out: kept for every test, they would grow the history
+            # and every checkpoint by that much per evaluation.
+            if f != "hand_path" or final:
+                history[f"eval_{f}"].append(np.asarray(getattr(ev, f)))
         history["eval_window"].append(np.asarray(window))
 
     windows_run = 0
@@ -255,7 +259,7 @@ def run_batch(
         if stop_after_windows is not None and windows_run >= stop_after_windows and not is_last:
             save_checkpoint(ckpt, carry, window + 1, history)
             return
-    record_eval(config.n_windows)
+    record_eval(config.n_windows, final=True)
     tables = batch_tables(batch, spec, config, history)
     store.write_shard(directory, batch.batch_id, tables)
     if ckpt.exists():
@@ -364,7 +368,7 @@ def batch_tables(batch: Batch, spec: SweepSpec, config: TrainConfig, history: di
                     and cell.seed in spec.trajectories.seeds
                     and condition in cell.conditions
                 ):
-                    paths = h["eval_hand_path"][j, i, c]  # [64, T, 2]
+                    paths = h["eval_hand_path"][-1, i, c]  # [64, T, 2], final tests only
                     ends = h["eval_end_step"][j, i, c]  # [64]
                     for s in range(paths.shape[0]):
                         length = int(ends[s])
