@@ -123,6 +123,20 @@ class Evaluation(NamedTuple):
     end_step: jax.Array  # [3, 64] control steps the trial lasted (path entries that count)
 
 
+class _TestSlots(NamedTuple):
+    """The state of ``Trainer.evaluate``'s stream of test trials: P slots, K trials, T
+    steps of path per trial."""
+
+    trial: jax.Array  # [P] trial index, >= K when the slot is idle
+    world: WorldState  # [P, ...]
+    steps: jax.Array  # [P] control steps the slot's trial has run
+    queued: jax.Array  # [] next trial of the queue
+    success: jax.Array  # [K] bool
+    cup: jax.Array  # [K] bool
+    end_step: jax.Array  # [K] int32
+    path: jax.Array  # [K, T, 2]
+
+
 def experiment_mask(conditions) -> jax.Array:
     """[3] bool mask of a list of condition names or indices."""
     names = [CONDITIONS[c] if isinstance(c, int) else c for c in conditions]
@@ -179,9 +193,10 @@ class Trainer:
         return self._low + action * self._span
 
     @staticmethod
-    def draw_condition(key: jax.Array, experiment: jax.Array) -> jax.Array:
+    def draw_condition(key: jax.Array, experiment: jax.Array, shape: tuple = ()) -> jax.Array:
+        """Conditions [*shape], uniform over the experiment's mask [3]."""
         logits = jnp.where(experiment, 0.0, -jnp.inf)
-        return jax.random.categorical(key, logits).astype(jnp.int32)
+        return jax.random.categorical(key, logits, shape=shape).astype(jnp.int32)
 
     # ---------------------------------------------------------------- training
     def init(self, key: jax.Array, params: Params, experiment: jax.Array) -> Carry:
@@ -210,8 +225,7 @@ class Trainer:
         about five small threefry and rejection-sampling kernels per step by three large
         ones per window (docs/bench/README.md). Shapes: [steps, ...]."""
         k_cond, k_start, k_noise = jax.random.split(key, 3)
-        logits = jnp.where(experiment, 0.0, -jnp.inf)
-        conditions = jax.random.categorical(k_cond, logits, shape=(steps,)).astype(jnp.int32)
+        conditions = self.draw_condition(k_cond, experiment, (steps,))
         postures = jax.vmap(self.world.random_posture)(jax.random.split(k_start, steps), conditions)
         fresh = jax.vmap(self.world.reset_to, in_axes=(None, 0, 0))(
             params.world, postures, conditions
@@ -356,8 +370,9 @@ class Trainer:
         iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
         (a touch, or the time-out) takes the next trial of the queue. So the work is the
         sum of the trials' lengths rather than 192 trials x the longest trial (about 40 %
-        of that in the paper sweep's tests). Each trial is computed exactly as alone:
-        same start, same forward pass, same physics."""
+        of that in the paper sweep's tests). Every trial's outcome, length and touch step
+        are those of the trial run alone; its hand path to rounding (1e-7 m: the forward
+        pass is batched differently; ``tests/test_train.py`` compares both)."""
         grid = jnp.asarray(self.world.test_grid(), jnp.float32)  # [3, 64, 2]
         n_starts = grid.shape[1]
         n_trials = N_CONDITIONS * n_starts
@@ -376,17 +391,7 @@ class Trainer:
             act = agent_lib.policy(params.agent, agent_state, self.observe(params, world))
             return self.world.step(params.world, world, self.equilibrium_point(act.action))
 
-        class Slots(NamedTuple):
-            trial: jax.Array  # [P] trial index, >= n_trials when idle
-            world: WorldState  # [P, ...]
-            steps: jax.Array  # [P] control steps the trial has run
-            queued: jax.Array  # [] next trial of the queue
-            success: jax.Array  # [K] bool
-            cup: jax.Array  # [K] bool
-            end_step: jax.Array  # [K] int32
-            path: jax.Array  # [K, T, 2]
-
-        def body(s: Slots) -> Slots:
+        def body(s: _TestSlots) -> _TestSlots:
             live = s.trial < n_trials
             world, reward, terminated, _ = jax.vmap(step_one)(s.world)
             steps = s.steps + 1
@@ -406,7 +411,7 @@ class Trainer:
                 fresh,
                 world,
             )
-            return Slots(
+            return _TestSlots(
                 trial=trial,
                 world=world,
                 steps=jnp.where(ended, 0, steps),
@@ -418,7 +423,7 @@ class Trainer:
             )
 
         first = jnp.arange(slots, dtype=jnp.int32)
-        init = Slots(
+        init = _TestSlots(
             trial=first,
             world=jax.vmap(start)(first),
             steps=jnp.zeros(slots, jnp.int32),
