@@ -33,7 +33,9 @@ QUICK_BATCHES = (2,)
 
 
 # ------------------------------------------------------------------ helpers
-def _train_setup(n_experts: int, window_steps: int):
+def _train_setup(n_experts: int, window_steps: int, world=None):
+    """(trainer, default params, the two-handle experiment); ``world`` reuses a built
+    ``World`` (building one reads the MJCF and lays out the test grid)."""
     from mjx_reach import agent as agent_lib
     from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
 
@@ -42,7 +44,7 @@ def _train_setup(n_experts: int, window_steps: int):
         train_seconds=1e6,
         window_steps=window_steps,
     )
-    return Trainer(config), Params(), experiment_mask(["left", "right"])
+    return Trainer(config, world), Params(), experiment_mask(["left", "right"])
 
 
 def measure_training(batch: int, devices, n_experts: int, window_steps: int, repeats: int):
@@ -177,16 +179,24 @@ def _bytes_per_call(fn, *args) -> float:
     return float(cost.get("bytes accessed", float("nan")))
 
 
+def _timed_call(run, carry) -> float:
+    """Seconds of one warm call of ``run`` (jitted, ``carry -> carry``): the first call
+    compiles, the second is timed on its output."""
+    import jax
+
+    carry = jax.block_until_ready(run(carry))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(carry))
+    return time.perf_counter() - t0
+
+
 def _timed_scan(step, carry, steps: int) -> float:
     """Seconds of one warm call of ``jit(scan(step))`` over ``steps`` iterations."""
     import jax
     import jax.numpy as jnp
 
     run = jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(steps))[0], donate_argnums=0)
-    carry = jax.block_until_ready(run(carry))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(carry))
-    return time.perf_counter() - t0
+    return _timed_call(run, carry)
 
 
 def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
@@ -266,22 +276,14 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
     # whose random draws are made once at its start (``Trainer.next_draws``). Bytes: a
     # one-step window's program.
     def window_of(n: int):
-        window_trainer = _train_setup(n_experts, n)[0]
+        window_trainer = _train_setup(n_experts, n, world=trainer.world)[0]
         vmapped = jax.vmap(window_trainer.run_window, in_axes=(0, None, None))
         return jax.jit(lambda c: vmapped(c, params, experiment)[0], donate_argnums=0)
 
     bytes_per = _bytes_per_call(window_of(1), carry) / batch
-    window = window_of(steps)
-    state = jax.block_until_ready(window(jax.tree.map(jnp.copy, carry)))
-    t0 = time.perf_counter()
-    jax.block_until_ready(window(state))
-    record("control_step", time.perf_counter() - t0, bytes_per)
+    record("control_step", _timed_call(window_of(steps), jax.tree.map(jnp.copy, carry)), bytes_per)
     floor = measure_floor(batch, n_experts, steps)
-    result["floor"] = {
-        "replicate_steps_per_s": floor,
-        "us_per_replicate_step": 1e6 / floor,
-        "bytes_per_replicate_step": _floor_bytes(batch, n_experts) / batch,
-    }
+    record("floor", batch * steps / floor, _floor_bytes(batch, n_experts) / batch)
     return result
 
 

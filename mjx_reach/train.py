@@ -370,9 +370,10 @@ class Trainer:
         iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
         (a touch, or the time-out) takes the next trial of the queue. So the work is the
         sum of the trials' lengths rather than 192 trials x the longest trial (about 40 %
-        of that in the paper sweep's tests). Every trial's outcome, length and touch step
-        are those of the trial run alone; its hand path to rounding (1e-7 m: the forward
-        pass is batched differently; ``tests/test_train.py`` compares both)."""
+        of that in the paper sweep's tests, estimated: docs/bench/README.md). Every
+        trial's outcome, length and touch step are those of the trial run alone; its hand
+        path to rounding (1e-7 m: the forward pass is batched differently;
+        ``tests/test_train.py`` compares both)."""
         grid = jnp.asarray(self.world.test_grid(), jnp.float32)  # [3, 64, 2]
         n_starts = grid.shape[1]
         n_trials = N_CONDITIONS * n_starts
