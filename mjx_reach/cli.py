@@ -43,13 +43,16 @@ def summary_table(directory: Path) -> str:
     evals = store.read_table(directory, "eval")
     if evals.empty:
         return "(no finished cells yet)"
-    final = evals[evals["in_experiment"]].merge(
-        cells[["cell_id", "experiment", "n_experts", "gating", "seed", "status"]], on="cell_id"
-    )
+    columns = ["cell_id", "experiment", "n_experts", "gating", "seed", "status"]
+    by = ["experiment", "n_experts", "gating", "condition"]
+    if "variant" in cells and (cells["variant"] != "").any():
+        columns.append("variant")
+        by.insert(0, "variant")
+    final = evals[evals["in_experiment"]].merge(cells[columns], on="cell_id")
     last = final.groupby("cell_id")["window"].transform("max")
     final = final[final["window"] == last]
     table = (
-        final.groupby(["experiment", "n_experts", "gating", "condition"])["success"]
+        final.groupby(by)["success"]
         .agg(["mean", "min", "max", "count"])
         .rename(columns={"mean": "success_mean", "count": "seeds"})
     )
@@ -82,10 +85,12 @@ def _one_cell_raw(args: argparse.Namespace, name: str) -> dict:
     overrides = {}
     for item in args.set or []:
         key, _, value = item.partition("=")
+        if not key or not value:
+            raise ValueError(f"--set {item}: expected NAME=VALUE")
         try:
             overrides[key] = float(value)
         except ValueError:
-            raise ValueError(f"--set {item}: expected NAME=NUMBER") from None
+            overrides[key] = value  # an option's name (noise_reading=literal)
     from mjx_reach.world import CONDITIONS
 
     experiment = args.experiment

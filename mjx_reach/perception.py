@@ -16,13 +16,14 @@ Gaussian over a grid is separable, so each 441-unit code is the outer product of
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mjx_reach.fusion import materialised
+from mjx_reach.parameters import Range
 
 MAP_SIDE = 21
 MAP_UNITS = MAP_SIDE * MAP_SIDE
@@ -58,10 +59,10 @@ class PerceptionConfig:
 class PerceptionParams(NamedTuple):
     """Numeric parameters of the displacement code (traced; MODEL.md section 2)."""
 
-    displacement_scale: jax.Array | float = 0.5
+    displacement_scale: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 0.5
     """D (m): the preferred displacements u_k are D east, north, west, south and zero.
     Default: the largest hand-to-handle distance of the packaged world (0.487 m), rounded."""
-    displacement_width: jax.Array | float = 0.25
+    displacement_width: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 0.25
     """sigma_d (m), default D / 2."""
 
 

@@ -51,6 +51,17 @@ def rank_gates(potentials, b):
     return g / g.sum()
 
 
+def normalised_noise(buffer, reading, sigma):
+    """``N^o`` of eq. 14 under each reading (0 literal, 1 calibrated, 2 unit)."""
+    norm = np.linalg.norm(buffer)
+    if reading == 2:
+        return buffer / norm if norm > 0 else np.zeros(2)
+    if reading == 1:  # the buffer on the scale of its stationary rms length rho
+        rho = np.sqrt(2 * sigma / (3 * (2 - sigma)))
+        buffer, norm = buffer / rho, norm / rho
+    return buffer / norm if norm > 1 else buffer
+
+
 def softmax(z):
     z = z - np.max(z)
     return np.exp(z) / np.sum(np.exp(z))
@@ -143,9 +154,9 @@ class NumpyAgent:
         self.noise_buffer = (1 - p.noise_sigma) * self.noise_buffer + p.noise_sigma * np.asarray(
             uniform_draw
         )
-        norm = np.linalg.norm(self.noise_buffer)
-        bounded = self.noise_buffer / norm if norm > 1 else self.noise_buffer
-        noise_units = p.noise_max * bounded
+        noise_units = p.noise_max * normalised_noise(
+            self.noise_buffer, int(p.noise_reading), p.noise_sigma
+        )
         ep_relative = 20 * (action - posture)
         ep_noisy = ability * ep_relative + (1 - ability) * noise_units
         executed = np.clip(ep_noisy + 20 * posture, 0, 20) / 20

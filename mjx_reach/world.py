@@ -33,13 +33,15 @@ import dataclasses
 import functools
 from collections.abc import Callable
 from importlib import resources
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from mjx_reach.parameters import Range
 
 CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
 """Handle conditions, in the order of the condition index and of experiment masks."""
@@ -89,7 +91,7 @@ class WorldConfig:
 class WorldParams(NamedTuple):
     """Numeric world parameters (a pytree: a sweep may vmap over them)."""
 
-    trial_timeout: jax.Array | float = 4.0
+    trial_timeout: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 4.0
     """Seconds of simulated time after which a trial is truncated (MODEL.md section 1)."""
 
 

@@ -132,22 +132,75 @@ def test_first_step_of_a_trial_learns_nothing_and_end_uses_r_minus_previous_valu
     assert np.allclose(s3.noise_buffer, 0.05 * np.array([0.3, -0.2]))
 
 
-def test_noise_is_bounded_and_changes_direction_gradually():
+@pytest.mark.parametrize("reading", ["literal", "calibrated"])
+def test_noise_is_bounded_and_changes_direction_gradually(reading):
+    """|N| <= N^max, and one step moves N by at most N^max s |dN^b| <= N^max s 2 sqrt(2)
+    sigma, with s the reading's scale (1 literal, 1 / rho calibrated)."""
+    code = noise.NOISE_READINGS[reading]
+    scale = 1.0 if reading == "literal" else 1.0 / float(noise.stationary_rms_length(0.05))
     rng = np.random.default_rng(0)
     buf = jnp.zeros(2)
     noises = []
     filt = jax.jit(noise.filter_noise)
     for _ in range(3000):
         buf = filt(buf, jnp.asarray(rng.uniform(-1, 1, 2), jnp.float32), 0.05)
-        noises.append(np.asarray(noise.bounded_noise(buf, 10.0)))
+        noises.append(np.asarray(noise.bounded_noise(buf, 10.0, code, 0.05)))
     n = np.array(noises)
     assert np.all(np.linalg.norm(n, axis=1) <= 10.0 + 1e-5)
     steps = np.linalg.norm(np.diff(n, axis=0), axis=1)
-    assert steps.max() <= 10.0 * 0.05 * 2 * np.sqrt(2) + 1e-5  # sigma bounds each change
+    assert steps.max() <= 10.0 * scale * 0.05 * 2 * np.sqrt(2) + 1e-5
     lag1 = np.corrcoef(n[:-1, 0], n[1:, 0])[0, 1]
     assert lag1 > 0.9
-    big = noise.bounded_noise(jnp.array([3.0, 4.0]), 10.0)
+    big = noise.bounded_noise(jnp.array([3.0, 4.0]), 10.0, code, 0.05)
     assert np.allclose(big, [6.0, 8.0])
+
+
+def test_noise_readings_hand_worked():
+    """rho = sqrt(2 sigma / (3 (2 - sigma))) = sqrt(0.1 / 5.85) = 0.130744 for sigma 0.05.
+    Buffer (0.03, 0.04), |N^b| = 0.05: literal 10 N^b = (0.3, 0.4); calibrated 10 N^b / rho
+    = (2.2946, 3.0594) (|N^b| / rho = 0.382, no clip); unit 10 N^b / |N^b| = (6, 8).
+    Buffer (0.09, 0.12), |N^b| = 0.15: literal (0.9, 1.2); calibrated clips (0.15 / rho =
+    1.147 > 1) to (6, 8); unit (6, 8). A zero buffer gives zero noise under every reading."""
+    assert float(noise.stationary_rms_length(0.05)) == pytest.approx(0.130744, abs=1e-6)
+    expected = {
+        (0.03, 0.04): {"literal": (0.3, 0.4), "calibrated": (2.2946, 3.0594), "unit": (6, 8)},
+        (0.09, 0.12): {"literal": (0.9, 1.2), "calibrated": (6.0, 8.0), "unit": (6, 8)},
+        (0.0, 0.0): {"literal": (0, 0), "calibrated": (0, 0), "unit": (0, 0)},
+    }
+    bounded = jax.jit(noise.bounded_noise)
+    for buffer, by_reading in expected.items():
+        for name, want in by_reading.items():
+            got = bounded(jnp.array(buffer), 10.0, noise.NOISE_READINGS[name], 0.05)
+            assert np.allclose(got, want, atol=1e-4), (buffer, name, got)
+    # the reading is traced: one compiled function serves all three, batched
+    readings = jnp.array([noise.LITERAL, noise.CALIBRATED, noise.UNIT])
+    batched = jax.jit(jax.vmap(noise.bounded_noise, in_axes=(None, None, 0, None)))
+    got = batched(jnp.array([0.03, 0.04]), 10.0, readings, 0.05)
+    assert np.allclose(got, [(0.3, 0.4), (2.2946, 3.0594), (6, 8)], atol=1e-4)
+
+
+@pytest.mark.parametrize("reading", ["literal", "calibrated", "unit"])
+def test_noise_reading_sizes_over_a_long_stream(reading):
+    """The measured sizes behind docs/model.md section 6, 20k steps of the filter: the
+    literal noise has mean length about 1.2 units and never reaches the clip; the
+    calibrated one is clipped about a third of the time and averages 7-8 units; the unit
+    reading always has length N^max."""
+    rng = np.random.default_rng(1)
+    draws = jnp.asarray(rng.uniform(-1, 1, (20000, 2)), jnp.float32)
+
+    def body(buf, draw):
+        buf = noise.filter_noise(buf, draw, 0.05)
+        return buf, noise.bounded_noise(buf, 10.0, noise.NOISE_READINGS[reading], 0.05)
+
+    _, n = jax.jit(lambda d: jax.lax.scan(body, jnp.zeros(2), d))(draws)
+    size = np.linalg.norm(np.asarray(n)[200:], axis=1)
+    at_bound = np.mean(size > 10.0 - 1e-4)
+    if reading == "literal":
+        assert 1.0 < size.mean() < 1.4 and size.max() < 5.0 and at_bound == 0
+    elif reading == "calibrated":
+        assert 7.0 < size.mean() < 8.0 and 0.25 < at_bound < 0.5
+    else:
+        assert np.allclose(size, 10.0, atol=1e-4)
 
 
 def test_noisy_action_blends_displacement_and_noise_and_clips():

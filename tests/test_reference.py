@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mjx_reach import agent as agent_lib
+from mjx_reach.agent import noise
 from mjx_reach.perception import Observation, PerceptionConfig, PerceptionParams
 from mjx_reach.reference import NativeWorld, NumpyAgent, arm_code, gaussian_map, train_reference
 from mjx_reach.world import WorldParams
@@ -18,10 +19,14 @@ def _relative_error(a, b):
 
 
 @pytest.mark.parametrize(
-    "n_experts,gating_kind,critic_mix",
-    [(4, agent_lib.RANK, 0.0), (3, agent_lib.SOFTMAX, 0.0), (4, agent_lib.RANK, 0.5)],
+    "n_experts,gating_kind,critic_mix,reading",
+    [
+        (4, agent_lib.RANK, 0.0, noise.CALIBRATED),
+        (3, agent_lib.SOFTMAX, 0.0, noise.LITERAL),
+        (4, agent_lib.RANK, 0.5, noise.UNIT),
+    ],
 )
-def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix):
+def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix, reading):
     """2000 steps fed the same observations, rewards and noise draws, across many trial
     boundaries: weights, traces, gates and TD errors agree to 1e-4 (relative to each
     array's largest magnitude).
@@ -29,18 +34,21 @@ def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix)
     JAX runs in float64 here. In float32 the two agree until two losing experts' gate
     potentials come within float32 rounding of each other (1e-5 apart at step 310 of this
     very stream) and their ranks swap: a legitimate difference of precision, not of logic.
-    The last case checks the option ``actor_gate_critic_mix`` (not the paper's model).
+    The last case checks the option ``actor_gate_critic_mix`` (not the paper's model); the
+    three cases cover the three readings of eq. 14's noise.
     """
     with jax.enable_x64(True):
-        _compare_with_twin(world, n_experts, gating_kind, critic_mix)
+        _compare_with_twin(world, n_experts, gating_kind, critic_mix, reading)
 
 
 def f64(value):
     return jnp.asarray(value, jnp.float64)
 
 
-def _compare_with_twin(world, n_experts, gating_kind, critic_mix):
-    params = agent_lib.AgentParams(gating_kind=gating_kind, actor_gate_critic_mix=critic_mix)
+def _compare_with_twin(world, n_experts, gating_kind, critic_mix, reading):
+    params = agent_lib.AgentParams(
+        gating_kind=gating_kind, actor_gate_critic_mix=critic_mix, noise_reading=reading
+    )
     config = agent_lib.AgentConfig(n_experts=n_experts)
     jax_state = jax.tree.map(
         lambda a: a.astype(jnp.float64) if a.dtype == jnp.float32 else a,

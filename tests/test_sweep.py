@@ -91,21 +91,61 @@ def test_cells_and_batches(tmp_path):
         }
     )
     cells = spec.cells()
-    assert len(cells) == 2 * 2 * 2 * 2 * 2
+    # 2 experiments x 2 eta x 2 seeds x (4 experts: rank and softmax; 1 expert: rank only,
+    # since with one expert both kinds give the gate 1 and the same replicate)
+    assert len(cells) == 2 * 2 * 2 * (2 + 1)
+    assert {c.gating for c in cells if c.n_experts == 1} == {"rank"}
     assert len({c.cell_id for c in cells}) == len(cells)
     assert {c.experiment for c in cells} == {"one", "left+centre"}
     assert all(c.overrides["gamma"] == 0.95 for c in cells)
     batches = plan_batches(spec)
-    # two static shapes (1 and 4 experts), 16 cells each, split into 6 + 6 + 4
-    assert [b.size for b in batches] == [6, 6, 4, 6, 6, 4]
+    # two static shapes: 8 one-expert cells split 6 + 2, 16 four-expert cells 6 + 6 + 4
+    assert [b.size for b in batches] == [6, 2, 6, 6, 4]
     for b in batches:
         assert len({c.n_experts for c in b.cells}) == 1
     # rank and softmax share batches: gating is traced
-    assert {c.gating for c in batches[0].cells} == {"rank", "softmax"}
+    assert {c.gating for c in batches[2].cells} == {"rank", "softmax"}
     assert sorted(c.cell_id for b in batches for c in b.cells) == sorted(c.cell_id for c in cells)
     # the id is a function of the resolved config and seed
     again = parse_spec(spec.model_dump()).cells()
     assert [c.cell_id for c in again] == [c.cell_id for c in cells]
+
+
+def test_variants_and_named_options():
+    """``[variants.NAME]`` tables are one axis of named parameter sets; an option such as
+    ``noise_reading`` is set by name and reaches the pytree as its integer code."""
+    from mjx_reach.agent import noise
+    from mjx_reach.sweep.runner import stack_params
+
+    spec = parse_spec(
+        {
+            "name": "readings",
+            "seeds": 2,
+            "n_experts": [4],
+            "variants": {
+                "literal": {"noise_reading": "literal"},
+                "literal-75": {"noise_reading": "literal", "noise_max": 75},
+                "unit": {"noise_reading": "unit"},
+            },
+            "overrides": {"eta_actor_gate": [3.0, 1.0]},
+        }
+    )
+    cells = spec.cells()
+    assert len(cells) == 3 * 2 * 2
+    assert [c.variant for c in cells[::4]] == ["literal", "literal-75", "unit"]
+    resolved = {c.variant: c.resolved()["params"] for c in cells}
+    assert resolved["literal-75"]["noise_reading"] == "literal"
+    assert resolved["literal-75"]["noise_max"] == 75.0
+    assert resolved["unit"]["noise_max"] == 10.0  # the default fills in
+    params = stack_params(tuple(cells))
+    codes = np.asarray(params.agent.noise_reading)
+    assert codes.dtype == np.int32
+    assert list(codes[::4]) == [noise.LITERAL, noise.LITERAL, noise.UNIT]
+    assert np.allclose(np.asarray(params.agent.noise_max)[::4], [10.0, 75.0, 10.0])
+    # without variants or overrides, the default reading is calibrated
+    (plain,) = parse_spec({"name": "plain"}).cells()
+    assert plain.resolved()["params"]["noise_reading"] == "calibrated"
+    assert int(stack_params((plain,)).agent.noise_reading[0]) == noise.CALIBRATED
 
 
 MALFORMED = {
@@ -126,6 +166,31 @@ MALFORMED = {
     "nested_unknown": ("name = 'x'\n[trajectories]\nseed = [0]", "field 'trajectories.seed'"),
     "timeout": ("name = 'x'\n[overrides]\ntrial_timeout = 20.0", "field 'overrides.trial_timeout'"),
     "type": ("name = 'x'\nwindow_steps = 'many'", "field 'window_steps'"),
+    "reading": (
+        "name = 'x'\n[overrides]\nnoise_reading = 'loud'",
+        "noise_reading = 'loud' is not one of 'literal', 'calibrated', 'unit'",
+    ),
+    "number_for_option": (
+        "name = 'x'\n[overrides]\nnoise_reading = 1",
+        "noise_reading = 1 is not one of",
+    ),
+    "name_for_number": ("name = 'x'\n[overrides]\ngamma = 'high'", "gamma = 'high' is outside"),
+    "gating_by_override": (
+        "name = 'x'\n[overrides]\ngating_kind = 'softmax'",
+        "unknown parameter 'gating_kind' (set it with the `gating` axis)",
+    ),
+    "variant_param": (
+        "name = 'x'\n[variants.a]\nnoise_maxx = 3.0",
+        "field 'variants': Value error, variant 'a': unknown parameter 'noise_maxx'",
+    ),
+    "variant_twice": (
+        "name = 'x'\n[variants.a]\nnoise_max = 3.0\n[variants.b]\nnoise_max = 3",
+        "variants 'a' and 'b' set the same values",
+    ),
+    "variant_and_override": (
+        "name = 'x'\n[overrides]\nnoise_max = 5.0\n[variants.a]\nnoise_max = 3.0",
+        "variant 'a' sets 'noise_max', which overrides also sets",
+    ),
 }
 
 

@@ -14,13 +14,14 @@ Shapes: E experts (static), N = 2205 arm-posture units, G = 441 gaze units.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent import experts, gating, learning, noise
 from mjx_reach.fusion import materialised
+from mjx_reach.parameters import Choice, Range
 from mjx_reach.perception import ARM_UNITS, GAZE_UNITS, Observation
 
 
@@ -38,32 +39,41 @@ class AgentConfig:
 
 
 class AgentParams(NamedTuple):
-    """Numeric hyperparameters (a pytree, vmappable). Defaults are the paper's."""
+    """Numeric hyperparameters (a pytree, vmappable). Defaults are the paper's; each
+    field declares what it admits (:mod:`mjx_reach.parameters`)."""
 
-    eta_actor_expert: jax.Array | float = 0.9
-    eta_critic_expert: jax.Array | float = 0.06
-    eta_actor_gate: jax.Array | float = 3.0
-    eta_critic_gate: jax.Array | float = 0.5
-    gamma: jax.Array | float = 0.99
-    lam: jax.Array | float = 0.94
-    gating_kind: jax.Array | int = gating.RANK
-    rank_base: jax.Array | float = 6.0
-    softmax_temperature: jax.Array | float = 1.0
-    actor_distance_scale: jax.Array | float = 1.0
-    noise_sigma: jax.Array | float = 0.05
-    noise_max: jax.Array | float = 10.0
-    ability_start: jax.Array | float = 0.1
-    ability_end: jax.Array | float = 0.9
-    init_gate_scale: jax.Array | float = 0.01
+    eta_actor_expert: Annotated[jax.Array | float, Range(0.0)] = 0.9
+    eta_critic_expert: Annotated[jax.Array | float, Range(0.0)] = 0.06
+    eta_actor_gate: Annotated[jax.Array | float, Range(0.0)] = 3.0
+    eta_critic_gate: Annotated[jax.Array | float, Range(0.0)] = 0.5
+    gamma: Annotated[jax.Array | float, Range(0.0, 1.0)] = 0.99
+    lam: Annotated[jax.Array | float, Range(0.0, 1.0)] = 0.94
+    gating_kind: Annotated[jax.Array | int, Choice(gating.GATING_KINDS, settable=False)] = (
+        gating.RANK
+    )
+    """Set by a sweep file's ``gating`` axis, not by ``overrides``."""
+    rank_base: Annotated[jax.Array | float, Range(1.0, low_open=True)] = 6.0
+    softmax_temperature: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 1.0
+    actor_distance_scale: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 1.0
+    """``k`` in ``c^A_e = exp(-0.5 (k D_e)^2)`` (eq. 6): 1 measures ``D_e`` in actor output
+    units, 20 in neural units (docs/model.md section 4)."""
+    noise_sigma: Annotated[jax.Array | float, Range(0.0, 1.0, low_open=True)] = 0.05
+    noise_max: Annotated[jax.Array | float, Range(0.0)] = 10.0
+    noise_reading: Annotated[jax.Array | int, Choice(noise.NOISE_READINGS)] = noise.CALIBRATED
+    """How eq. 14 normalises the filtered noise (``noise.NOISE_READINGS``; docs/model.md
+    section 6)."""
+    ability_start: Annotated[jax.Array | float, Range(0.0, 1.0)] = 0.1
+    ability_end: Annotated[jax.Array | float, Range(0.0, 1.0)] = 0.9
+    init_gate_scale: Annotated[jax.Array | float, Range(0.0)] = 0.01
     """Gate weights start uniform in [-s, s]: distinct potentials break the rank ties."""
-    init_expert_scale: jax.Array | float = 0.0
+    init_expert_scale: Annotated[jax.Array | float, Range(0.0)] = 0.0
     """Expert weights start uniform in [-s, s]; 0 = every actor expert outputs the middle
     of the joint ranges and every critic predicts 0."""
-    actor_gate_critic_mix: jax.Array | float = 0.0
-    """NOT in the paper (an option of issue 7; 0 = the paper's eq. 10): the actor gate
-    learns toward ``(1 - m) h^A + m h^C``, mixing in the critic's posterior, which is
-    driven by reward prediction errors and so tells the conditions apart even while the
-    executed actions (mostly posture + noise, eq. 14 at small A) do not."""
+    actor_gate_critic_mix: Annotated[jax.Array | float, Range(0.0, 1.0)] = 0.0
+    """NOT in the paper (0 = the paper's eq. 10): the actor gate learns toward ``(1 - m)
+    h^A + m h^C``, mixing in the critic's posterior, which is driven by reward prediction
+    errors and so tells the conditions apart even while the executed actions (mostly
+    posture + noise, eq. 14 at small A) do not."""
 
 
 class AgentState(NamedTuple):
@@ -261,7 +271,12 @@ def step(
     action = experts.global_action(actor_gates, expert_actions)
     noise_buffer = noise.filter_noise(noise_buffer, uniform_draw, params.noise_sigma)
     executed = noise.noisy_action(
-        action, posture, noise.bounded_noise(noise_buffer, params.noise_max), ability
+        action,
+        posture,
+        noise.bounded_noise(
+            noise_buffer, params.noise_max, params.noise_reading, params.noise_sigma
+        ),
+        ability,
     )
     actor_resp = learning.actor_responsibility(
         log_actor_gates, executed, expert_actions, params.actor_distance_scale

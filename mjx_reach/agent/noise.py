@@ -2,7 +2,8 @@
 
 Actions live in "neural units": a joint's range maps onto the 21-unit grid, so one unit is
 1/20 of the range and an actor output ``a`` in (0, 1) spans 20 units. The noise is a
-low-pass filtered uniform draw, clipped to the unit disc and scaled by ``N^max`` units; the
+low-pass filtered uniform draw, normalised to the unit disc by one of three readings of
+eq. 14 (``NOISE_READINGS``; docs/model.md section 6) and scaled by ``N^max`` units; the
 executed equilibrium point blends the actor's displacement from the current posture with
 the noise, weighted by the ability ``A``.
 """
@@ -24,11 +25,44 @@ def filter_noise(
     return (1.0 - noise_sigma) * noise_buffer + noise_sigma * uniform_draw
 
 
-def bounded_noise(noise_buffer: jax.Array, noise_max: jax.Array | float) -> jax.Array:
-    """[2] ``N_t = N^max N^o_t``, ``N^o`` = ``N^b`` clipped to the unit disc (units)."""
+LITERAL = 0
+"""Noise reading: ``N^o`` = ``N^b`` clipped to the unit disc (the first reading; the clip
+never fires, since ``|N^b|`` stays near its rms length 0.131)."""
+CALIBRATED = 1
+"""Noise reading: ``N^b / rho`` clipped to the unit disc, ``rho`` the buffer's stationary rms
+length (docs/model.md section 6; the default)."""
+UNIT = 2
+"""Noise reading: ``N^o = N^b / |N^b|`` always (constant intensity ``N^max``)."""
+NOISE_READINGS = {"literal": LITERAL, "calibrated": CALIBRATED, "unit": UNIT}
+"""The readings of eq. 14's normalisation, by name (a traced integer in ``AgentParams``)."""
+
+
+def stationary_rms_length(noise_sigma: jax.Array | float) -> jax.Array:
+    """``rho = sqrt(2 sigma / (3 (2 - sigma)))``: the rms length of ``N^b`` once the filter
+    has forgotten its start (each component has variance ``sigma^2 (1/3) / (1 - (1 -
+    sigma)^2)``; two components). 0.1313 for sigma = 0.05."""
+    return jnp.sqrt(2.0 * noise_sigma / (3.0 * (2.0 - noise_sigma)))
+
+
+def bounded_noise(
+    noise_buffer: jax.Array,
+    noise_max: jax.Array | float,
+    reading: jax.Array | int = CALIBRATED,
+    noise_sigma: jax.Array | float = 0.05,
+) -> jax.Array:
+    """[2] ``N_t = N^max N^o_t`` in units, eq. 14's normalisation read as ``reading``.
+
+    The readings differ only in the scale ``s`` of the buffer before the clip to the unit
+    disc, ``N^o = s N^b`` if ``|s N^b| <= 1`` else ``N^b / |N^b|``: LITERAL ``s = 1``,
+    CALIBRATED ``s = 1 / rho`` (:func:`stationary_rms_length`), UNIT ``s`` infinite (always
+    on the unit circle; 0 for a zero buffer). ``reading`` may be traced, so readings share
+    one compiled batch."""
     norm = jnp.sqrt(jnp.sum(noise_buffer**2))
-    clipped = jnp.where(norm > 1.0, noise_buffer / jnp.maximum(norm, 1.0), noise_buffer)
-    return noise_max * clipped
+    scale = jnp.where(reading == CALIBRATED, 1.0 / stationary_rms_length(noise_sigma), 1.0)
+    scaled, scaled_norm = scale * noise_buffer, scale * norm
+    clipped = jnp.where(scaled_norm > 1.0, scaled / jnp.maximum(scaled_norm, 1.0), scaled)
+    on_circle = jnp.where(norm > 0.0, noise_buffer / jnp.where(norm > 0.0, norm, 1.0), 0.0)
+    return noise_max * jnp.where(reading == UNIT, on_circle, clipped)
 
 
 def noisy_action(

@@ -23,9 +23,9 @@ import pandas as pd
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.perception import PerceptionParams
+from mjx_reach.parameters import Choice
 from mjx_reach.sweep import store
-from mjx_reach.sweep.spec import Cell, SweepSpec
+from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
 from mjx_reach.train import (
     Carry,
     Evaluation,
@@ -35,7 +35,7 @@ from mjx_reach.train import (
     WindowMetrics,
     experiment_mask,
 )
-from mjx_reach.world import CONDITIONS, WorldConfig, WorldParams
+from mjx_reach.world import CONDITIONS, WorldConfig
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of replicate-steps just completed."""
@@ -88,18 +88,22 @@ def max_trial_seconds(spec: SweepSpec) -> float:
 
 
 def stack_params(cells: tuple[Cell, ...]) -> Params:
-    """A :class:`Params` whose every leaf is a [B] array, one entry per cell."""
+    """A :class:`Params` whose every leaf is a [B] array, one entry per cell (options as
+    their traced integer codes)."""
+    resolved = [c.resolved()["params"] for c in cells]
 
-    def column(name: str, dtype=jnp.float32):
-        return jnp.asarray([c.resolved()["params"][name] for c in cells], dtype)
+    def column(name: str):
+        declared = DECLARATIONS[name]
+        if not isinstance(declared, Choice):
+            return jnp.asarray([r[name] for r in resolved], jnp.float32)
+        if name == "gating_kind":
+            return jnp.asarray([c.gating_kind for c in cells], jnp.int32)
+        return jnp.asarray([declared.code(r[name]) for r in resolved], jnp.int32)
 
-    agent_fields = {f: column(f) for f in agent_lib.AgentParams._fields if f != "gating_kind"}
-    agent_fields["gating_kind"] = jnp.asarray([c.gating_kind for c in cells], jnp.int32)
-    return Params(
-        world=WorldParams(**{f: column(f) for f in WorldParams._fields}),
-        perception=PerceptionParams(**{f: column(f) for f in PerceptionParams._fields}),
-        agent=agent_lib.AgentParams(**agent_fields),
-    )
+    groups = {
+        group: cls(**{f: column(f) for f in cls._fields}) for group, cls in PARAMETER_TYPES.items()
+    }
+    return Params(**groups)
 
 
 def batch_inputs(batch: Batch, n_devices: int):
@@ -417,6 +421,7 @@ def cells_frame(spec: SweepSpec, batches: list[Batch]) -> pd.DataFrame:
             "n_conditions": len(cell.conditions),
             "n_experts": cell.n_experts,
             "gating": cell.gating,
+            "variant": cell.variant,
             "seed": cell.seed,
             "train_seconds": cell.train_seconds,
             "window_steps": cell.window_steps,

@@ -31,9 +31,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from mjx_reach.agent import GATING_KINDS, AgentParams
+from mjx_reach.parameters import Choice, Declaration, declarations
 from mjx_reach.perception import PerceptionParams
 from mjx_reach.world import CONDITIONS, WorldParams
 
@@ -44,34 +52,21 @@ NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
 }
 """The paper's experiments (Table 1: one condition is the right handle)."""
 
-# Every numeric parameter a sweep may override, with the group it belongs to and its
-# admissible range (inclusive unless marked open).
+PARAMETER_TYPES = {"agent": AgentParams, "world": WorldParams, "perception": PerceptionParams}
+"""The parameter pytrees, by the group name of ``Params``."""
 PARAMETER_GROUPS: dict[str, str] = {
-    **{f: "agent" for f in AgentParams._fields if f != "gating_kind"},
-    **{f: "world" for f in WorldParams._fields},
-    **{f: "perception" for f in PerceptionParams._fields},
+    field: group for group, cls in PARAMETER_TYPES.items() for field in cls._fields
 }
-_RANGES: dict[str, tuple[float, float, bool]] = {  # low, high, low-open
-    "eta_actor_expert": (0.0, float("inf"), False),
-    "eta_critic_expert": (0.0, float("inf"), False),
-    "eta_actor_gate": (0.0, float("inf"), False),
-    "eta_critic_gate": (0.0, float("inf"), False),
-    "gamma": (0.0, 1.0, False),
-    "lam": (0.0, 1.0, False),
-    "rank_base": (1.0, float("inf"), True),
-    "softmax_temperature": (0.0, float("inf"), True),
-    "actor_distance_scale": (0.0, float("inf"), True),
-    "noise_sigma": (0.0, 1.0, True),
-    "noise_max": (0.0, float("inf"), False),
-    "ability_start": (0.0, 1.0, False),
-    "ability_end": (0.0, 1.0, False),
-    "init_gate_scale": (0.0, float("inf"), False),
-    "init_expert_scale": (0.0, float("inf"), False),
-    "actor_gate_critic_mix": (0.0, 1.0, False),
-    "trial_timeout": (0.0, float("inf"), True),
-    "displacement_scale": (0.0, float("inf"), True),
-    "displacement_width": (0.0, float("inf"), True),
+DECLARATIONS: dict[str, Declaration] = {
+    field: declaration
+    for cls in PARAMETER_TYPES.values()
+    for field, declaration in declarations(cls).items()
 }
+"""What each parameter admits, as declared beside it (:mod:`mjx_reach.parameters`)."""
+SETTABLE = tuple(
+    f for f, d in DECLARATIONS.items() if not (isinstance(d, Choice) and not d.settable)
+)
+"""The parameters a sweep's ``overrides`` or ``variants`` may set."""
 
 
 class SpecError(ValueError):
@@ -95,6 +90,8 @@ class TrajectorySpec(BaseModel):
 
 
 Number = float | int
+Setting = Number | str
+"""A parameter's value in a sweep file: a number, or an option's name (``Choice``)."""
 ExperimentEntry = str | list[str]
 
 
@@ -111,7 +108,14 @@ class SweepSpec(BaseModel):
     experiments: Annotated[list[ExperimentEntry], Field(min_length=1)] = ["one"]
     n_experts: Annotated[list[Annotated[int, Field(ge=1, le=64)]], Field(min_length=1)] = [4]
     gating: Annotated[list[Literal["rank", "softmax"]], Field(min_length=1)] = ["rank"]
-    overrides: dict[str, Number | list[Number]] = {}
+    overrides: dict[str, Setting | list[Setting]] = {}
+    variants: dict[
+        Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
+        dict[str, Setting],
+    ] = {}
+    """Named sets of parameter values, one axis: ``[variants.literal-75]`` then ``noise_reading
+    = "literal"`` and ``noise_max = 75`` run every other cell of the sweep once under each
+    set (for settings that a product of ``overrides`` axes would waste cells on)."""
     world: WorldSpec = WorldSpec()
     trajectories: TrajectorySpec = TrajectorySpec()
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
@@ -162,17 +166,38 @@ class SweepSpec(BaseModel):
     @classmethod
     def _known_parameters(cls, value):
         for name, setting in value.items():
-            if name not in PARAMETER_GROUPS:
-                raise ValueError(f"unknown parameter {name!r}")
             values = setting if isinstance(setting, list) else [setting]
             if not values:
                 raise ValueError(f"{name}: empty list")
-            low, high, open_low = _RANGES[name]
+            if len(set(values)) != len(values):
+                raise ValueError(f"{name}: values are repeated")
             for v in values:
-                if isinstance(v, bool) or not (v > low if open_low else v >= low) or v > high:
-                    bracket = "(" if open_low else "["
-                    raise ValueError(f"{name} = {v} is outside {bracket}{low}, {high}]")
+                _check_setting(name, v)
         return value
+
+    @field_validator("variants")
+    @classmethod
+    def _known_variant_parameters(cls, value):
+        seen: dict[tuple, str] = {}
+        for variant, settings in value.items():
+            for name, v in settings.items():
+                try:
+                    _check_setting(name, v)
+                except ValueError as err:
+                    raise ValueError(f"variant {variant!r}: {err}") from None
+            key = tuple(sorted(settings.items()))
+            if key in seen:
+                raise ValueError(f"variants {seen[key]!r} and {variant!r} set the same values")
+            seen[key] = variant
+        return value
+
+    @model_validator(mode="after")
+    def _variants_apart_from_overrides(self):
+        for variant, settings in self.variants.items():
+            both = sorted(set(settings) & set(self.overrides))
+            if both:
+                raise ValueError(f"variant {variant!r} sets {both[0]!r}, which overrides also sets")
+        return self
 
     # ---------------------------------------------------------------- resolution
     @property
@@ -190,34 +215,51 @@ class SweepSpec(BaseModel):
                 out.append(("+".join(conditions), conditions))
         return out
 
-    def override_grid(self) -> list[dict[str, float]]:
+    def override_grid(self) -> list[dict[str, Setting]]:
         names = sorted(self.overrides)
         axes = [
             self.overrides[n] if isinstance(self.overrides[n], list) else [self.overrides[n]]
             for n in names
         ]
         return [
-            {n: float(v) for n, v in zip(names, combo, strict=True)}
+            {n: _canonical(v) for n, v in zip(names, combo, strict=True)}
             for combo in itertools.product(*axes)
         ]
 
+    def variant_list(self) -> list[tuple[str, dict[str, Setting]]]:
+        """(name, settings) of each variant; one unnamed empty variant if there are none."""
+        if not self.variants:
+            return [("", {})]
+        return [(n, {k: _canonical(v) for k, v in s.items()}) for n, s in self.variants.items()]
+
     def cells(self) -> list[Cell]:
-        """Every cell of the sweep, in a fixed order."""
+        """Every cell of the sweep, in a fixed order.
+
+        With one expert every gate is exactly 1 under either gating kind, so rank and
+        softmax would train bitwise the same replicate twice: one-expert cells run once,
+        under the first kind of ``gating``."""
         cells = []
-        for (label, conditions), n_experts, gating, overrides, seed in itertools.product(
+        for (label, conditions), n_experts, gating, (
+            variant,
+            settings,
+        ), overrides, seed in itertools.product(
             self.experiment_list(),
             self.n_experts,
             self.gating,
+            self.variant_list(),
             self.override_grid(),
             self.seed_list,
         ):
+            if n_experts == 1 and gating != self.gating[0]:
+                continue
             cells.append(
                 Cell(
                     experiment=label,
                     conditions=conditions,
                     n_experts=n_experts,
                     gating=gating,
-                    overrides=overrides,
+                    variant=variant,
+                    overrides={**settings, **overrides},
                     seed=seed,
                     train_seconds=self.train_seconds,
                     window_steps=self.window_steps,
@@ -242,7 +284,8 @@ class Cell(BaseModel):
     conditions: tuple[str, ...]
     n_experts: int
     gating: str
-    overrides: dict[str, float]
+    variant: str = ""
+    overrides: dict[str, Setting]
     seed: int
     train_seconds: float
     window_steps: int
@@ -259,14 +302,17 @@ class Cell(BaseModel):
         )
 
     def resolved(self) -> dict[str, Any]:
-        """Every parameter value of the cell, defaults filled in."""
+        """Every parameter value of the cell, defaults filled in (options by name)."""
         params: dict[str, Any] = {}
-        for cls in (AgentParams, WorldParams, PerceptionParams):
+        for cls in PARAMETER_TYPES.values():
             for name, default in cls._field_defaults.items():
-                if name == "gating_kind":
-                    continue
-                params[name] = float(self.overrides.get(name, default))
-        return {
+                declared = DECLARATIONS[name]
+                if isinstance(declared, Choice):
+                    if declared.settable:
+                        params[name] = self.overrides.get(name, declared.name(default))
+                else:
+                    params[name] = float(self.overrides.get(name, default))
+        out = {
             "experiment": self.experiment,
             "conditions": list(self.conditions),
             "n_experts": self.n_experts,
@@ -277,6 +323,9 @@ class Cell(BaseModel):
             "world": dict(sorted(self.world.items())),
             "params": params,
         }
+        if self.variant:
+            out["variant"] = self.variant
+        return out
 
     @property
     def cell_id(self) -> str:
@@ -285,6 +334,22 @@ class Cell(BaseModel):
     @property
     def gating_kind(self) -> int:
         return GATING_KINDS[self.gating]
+
+
+def _check_setting(name: str, value) -> None:
+    """ValueError naming ``name`` unless ``value`` is admissible for that parameter."""
+    if name not in SETTABLE:
+        hint = " (set it with the `gating` axis)" if name in DECLARATIONS else ""
+        raise ValueError(f"unknown parameter {name!r}{hint}")
+    declared = DECLARATIONS[name]
+    if not declared.admits(value):
+        where = "not" if isinstance(declared, Choice) else "outside"
+        raise ValueError(f"{name} = {value!r} is {where} {declared.describe()}")
+
+
+def _canonical(value: Setting) -> Setting:
+    """Numbers as floats (so 75 and 75.0 are one cell), option names as they are."""
+    return value if isinstance(value, str) else float(value)
 
 
 def _hash(obj) -> str:
@@ -325,17 +390,16 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
             message = "required field is missing"
         extra = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
         raise SpecError(f"{source}: field '{field}': {message}{extra}") from None
-    timeouts = spec.overrides.get("trial_timeout", WorldParams().trial_timeout)
-    timeouts = timeouts if isinstance(timeouts, list) else [timeouts]
-    if max(timeouts) > MAX_TRIAL_SECONDS:
-        raise SpecError(
-            f"{source}: field 'overrides.trial_timeout': {max(timeouts)} s exceeds the "
-            f"supported maximum of {MAX_TRIAL_SECONDS} s"
-        )
     try:
-        spec.cells()
+        cells = spec.cells()
     except SpecError as err:
         raise SpecError(f"{source}: {err}") from None
+    longest = max(c.resolved()["params"]["trial_timeout"] for c in cells)
+    if longest > MAX_TRIAL_SECONDS:
+        raise SpecError(
+            f"{source}: field 'overrides.trial_timeout': {longest} s exceeds the "
+            f"supported maximum of {MAX_TRIAL_SECONDS} s"
+        )
     return spec
 
 
