@@ -51,22 +51,18 @@ def measure_training(batch: int, devices, n_experts: int, window_steps: int, rep
     """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from mjx_reach.sweep.runner import replicate_map
+    from mjx_reach.parallel import padded_size, replicate_map, shard_replicates
 
     trainer, params, experiment = _train_setup(n_experts, window_steps)
-    padded = batch + (-batch % len(devices))
-    sharding = NamedSharding(Mesh(np.array(devices), ("r",)), PartitionSpec("r"))
+    padded = padded_size(batch, len(devices))
 
     def batched(tree):  # one copy per replicate, sharded like the sweep runner's inputs
-        return jax.tree.map(
-            lambda x: jax.device_put(jnp.broadcast_to(x, (padded, *jnp.shape(x))), sharding),
-            tree,
+        return shard_replicates(
+            jax.tree.map(lambda x: jnp.broadcast_to(x, (padded, *jnp.shape(x))), tree), devices
         )
 
-    keys = jax.device_put(jax.random.split(jax.random.key(0), padded), sharding)
+    keys = shard_replicates(jax.random.split(jax.random.key(0), padded), devices)
     params, experiment = batched(params), batched(experiment)
     init = replicate_map(trainer.init, devices)
     window = replicate_map(trainer.run_window, devices, donate=True)

@@ -142,7 +142,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     (cell,) = spec.cells()
     table = summarise(trace_cell(cell, args.steps), block=args.block)
     if args.csv:
-        from mjx_reach.sweep.store import atomic_write_bytes
+        from mjx_reach.io import atomic_write_bytes
 
         atomic_write_bytes(Path(args.csv), table.to_csv(index=False).encode())
     with pd_options():
@@ -276,7 +276,7 @@ def _bench(args: argparse.Namespace) -> int:
     table = bench.format_table(result)
     print(table)
     if args.out:
-        from mjx_reach.sweep.store import atomic_write_bytes, atomic_write_json
+        from mjx_reach.io import atomic_write_bytes, atomic_write_json
 
         out = Path(args.out)
         atomic_write_json(out / "bench.json", result)

@@ -49,14 +49,13 @@ def make_tracer(trainer: Trainer):
     def one(carry: Carry, params: Params, draws):
         world = trainer.world_seen(carry, draws)
         obs = trainer.observe(params, world)
-        new_carry, (reward, terminated, _, condition, info, _) = trainer.control_step(
-            carry, params, draws
-        )
+        new_carry, step = trainer.control_step(carry, params, draws)
+        info = step.info
         # The step's actor forward (eq. 14, eqs. 6-7) runs after this step's expert and gate
         # updates, so the weights it used are the updated ones.
         weights = new_carry.agent
         trace = StepTrace(
-            condition=condition,
+            condition=step.condition,
             potentials=gating.potentials(weights.actor_gate_weights, obs.gaze),
             gates=info.actor_gates,
             responsibility=info.actor_responsibility,
@@ -64,7 +63,7 @@ def make_tracer(trainer: Trainer):
             action=info.action,
             executed=info.executed_action,
             posture=trainer.normalised_posture(world.qpos),
-            handle_touch=terminated & (reward == HANDLE_REWARD),
+            handle_touch=step.terminated & (step.reward == HANDLE_REWARD),
         )
         return new_carry, trace
 
@@ -89,7 +88,7 @@ def trace_cell(cell, steps: int = 4000) -> StepTrace:
     """The first ``steps`` control steps of a sweep cell's replicate, exactly as the sweep
     trains it (same key, parameters and run length, hence the same ability schedule), as
     NumPy arrays [steps, ...]."""
-    from mjx_reach.sweep.runner import Batch, stack_params
+    from mjx_reach.sweep.plan import Batch, stack_params
 
     batch = Batch(batch_id="diagnose", cells=(cell,))
     trainer = Trainer(

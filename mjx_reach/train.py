@@ -86,6 +86,21 @@ class StepDraws(NamedTuple):
     noise: jax.Array
 
 
+class Transition(NamedTuple):
+    """What one control step emits (``Trainer.control_step``), for metrics and traces.
+
+    ``reward`` [], ``terminated`` [] (a touch), ``truncated`` [] (the time-out),
+    ``condition`` [] of the trial the step acted in, ``info`` the agent's
+    :class:`~mjx_reach.agent.StepInfo`, ``active`` [] (False past the end of the run)."""
+
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    condition: jax.Array
+    info: agent_lib.StepInfo
+    active: jax.Array
+
+
 class WindowMetrics(NamedTuple):
     """Sums over one log window. Shapes for one replicate.
 
@@ -104,6 +119,47 @@ class WindowMetrics(NamedTuple):
     weights_finite: jax.Array  # [] bool at the end of the window
     first_nonfinite_step: jax.Array  # [] int32: first step with a non-finite TD error,
     # value or action in this window, -1 if none
+
+    @classmethod
+    def zeros(cls, n_experts: int) -> WindowMetrics:
+        zero = jnp.zeros((), jnp.float32)
+        gates = jnp.zeros((N_CONDITIONS, n_experts), jnp.float32)
+        return cls(
+            reward_sum=zero,
+            handle_touches=zero,
+            cup_touches=zero,
+            trials_ended=zero,
+            timeouts=zero,
+            steps=zero,
+            condition_steps=jnp.zeros(N_CONDITIONS, jnp.float32),
+            actor_gate_sum=gates,
+            critic_gate_sum=gates,
+            weights_finite=jnp.ones((), bool),
+            first_nonfinite_step=-jnp.ones((), jnp.int32),
+        )
+
+    def add(self, t: Transition, step: jax.Array) -> WindowMetrics:
+        """The sums with one more control step ``t`` (taken at ``step``) added; a step
+        past the end of the run (``t.active`` False) adds nothing."""
+        on = t.active.astype(jnp.float32)
+        onehot = jax.nn.one_hot(t.condition, N_CONDITIONS, dtype=jnp.float32) * on
+        return WindowMetrics(
+            reward_sum=self.reward_sum + on * t.reward,
+            handle_touches=self.handle_touches + on * (t.terminated & (t.reward == HANDLE_REWARD)),
+            cup_touches=self.cup_touches + on * (t.terminated & (t.reward < 0)),
+            trials_ended=self.trials_ended + on * (t.terminated | t.truncated),
+            timeouts=self.timeouts + on * t.truncated,
+            steps=self.steps + on,
+            condition_steps=self.condition_steps + onehot,
+            actor_gate_sum=self.actor_gate_sum + onehot[:, None] * t.info.actor_gates,
+            critic_gate_sum=self.critic_gate_sum + onehot[:, None] * t.info.critic_gates,
+            weights_finite=self.weights_finite,
+            first_nonfinite_step=jnp.where(
+                (self.first_nonfinite_step < 0) & t.active & _nonfinite(t.info),
+                step,
+                self.first_nonfinite_step,
+            ),
+        )
 
 
 class Evaluation(NamedTuple):
@@ -238,7 +294,9 @@ class Trainer:
         and start posture) if the last one ended, else the carried world."""
         return jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), draws.fresh, carry.world)
 
-    def control_step(self, carry: Carry, params: Params, draws: StepDraws):
+    def control_step(
+        self, carry: Carry, params: Params, draws: StepDraws
+    ) -> tuple[Carry, Transition]:
         """One control period: reset if the last trial ended, agent step, physics.
         ``draws`` is this step's entry of :meth:`draw_steps`.
 
@@ -286,7 +344,7 @@ class Trainer:
             step=carry.step + active.astype(jnp.int32),
             total_steps=carry.total_steps,
         )
-        return new_carry, (reward, terminated, truncated, condition, info, active)
+        return new_carry, Transition(reward, terminated, truncated, condition, info, active)
 
     def next_draws(
         self, carry: Carry, params: Params, experiment: jax.Array, steps: int
@@ -301,49 +359,13 @@ class Trainer:
     ) -> tuple[Carry, WindowMetrics]:
         """Advance one log window (``window_steps`` control steps, fewer at the end of
         training: steps past ``total_steps`` are frozen no-ops) and sum its metrics."""
-        e = self.config.agent.n_experts
 
         def body(state, draws):
             carry, metrics = state
-            new_carry, (reward, terminated, truncated, condition, info, active) = self.control_step(
-                carry, params, draws
-            )
-            on = active.astype(jnp.float32)
-            onehot = jax.nn.one_hot(condition, N_CONDITIONS, dtype=jnp.float32) * on
-            metrics = WindowMetrics(
-                reward_sum=metrics.reward_sum + on * reward,
-                handle_touches=metrics.handle_touches
-                + on * (terminated & (reward == HANDLE_REWARD)),
-                cup_touches=metrics.cup_touches + on * (terminated & (reward < 0)),
-                trials_ended=metrics.trials_ended + on * (terminated | truncated),
-                timeouts=metrics.timeouts + on * truncated,
-                steps=metrics.steps + on,
-                condition_steps=metrics.condition_steps + onehot,
-                actor_gate_sum=metrics.actor_gate_sum + onehot[:, None] * info.actor_gates,
-                critic_gate_sum=metrics.critic_gate_sum + onehot[:, None] * info.critic_gates,
-                weights_finite=metrics.weights_finite,
-                first_nonfinite_step=jnp.where(
-                    (metrics.first_nonfinite_step < 0) & active & _nonfinite(info),
-                    carry.step,
-                    metrics.first_nonfinite_step,
-                ),
-            )
-            return (new_carry, metrics), None
+            new_carry, transition = self.control_step(carry, params, draws)
+            return (new_carry, metrics.add(transition, carry.step)), None
 
-        zero = jnp.zeros((), jnp.float32)
-        metrics = WindowMetrics(
-            zero,
-            zero,
-            zero,
-            zero,
-            zero,
-            zero,
-            jnp.zeros(N_CONDITIONS, jnp.float32),
-            jnp.zeros((N_CONDITIONS, e), jnp.float32),
-            jnp.zeros((N_CONDITIONS, e), jnp.float32),
-            jnp.ones((), bool),
-            -jnp.ones((), jnp.int32),
-        )
+        metrics = WindowMetrics.zeros(self.config.agent.n_experts)
         carry, draws = self.next_draws(carry, params, experiment, self.config.window_steps)
         (carry, metrics), _ = jax.lax.scan(body, (carry, metrics), draws)
         return carry, metrics._replace(weights_finite=all_finite(carry.agent))

@@ -39,8 +39,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from mjx_reach._mjx import mjx
 from mjx_reach.parameters import Range
 
 CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
@@ -208,9 +208,16 @@ class World:
             return dist[self.handle_pair], dist[self.cup_pair]
         hand = data.geom_xpos[self.hand_geom, :2]
         handle = data.geom_xpos[self.handle_geom, :2]
-        cup = data.geom_xpos[self.cup_geom, :2]
-        gap_handle = jnp.linalg.norm(hand - handle) - self.hand_radius - self.handle_radius
-        gap_cup = jnp.linalg.norm(hand - cup) - self.hand_radius - self.cup_radius
+        return self.planar_gaps(hand, handle, data.geom_xpos[self.cup_geom, :2])
+
+    def planar_gaps(self, hand, handle, cup=None):
+        """Hand-handle and hand-cup gaps (m, negative = touching) of hand, handle and cup
+        centres [..., 2] on the plane (the cup by default where the MJCF puts it): centre
+        distance less the two radii. NumPy in, NumPy out; JAX in, JAX out."""
+        xp = np if isinstance(hand, np.ndarray) and isinstance(handle, np.ndarray) else jnp
+        cup = xp.asarray(self.cup_pos[:2], hand.dtype) if cup is None else cup
+        gap_handle = xp.linalg.norm(hand - handle, axis=-1) - self.hand_radius - self.handle_radius
+        gap_cup = xp.linalg.norm(hand - cup, axis=-1) - self.hand_radius - self.cup_radius
         return gap_handle, gap_cup
 
     def _kinematics(self, data: mjx.Data) -> mjx.Data:
@@ -261,12 +268,8 @@ class World:
 
     def planar_touch_gaps(self, qpos: jax.Array, condition: jax.Array):
         """Hand-handle and hand-cup gaps (m) of posture(s) ``qpos`` [..., 2], planar FK."""
-        hand = self.planar_hand_position(qpos)
         handle = jnp.asarray(self.handle_poses[:, :2], jnp.float32)[condition]
-        cup = jnp.asarray(self.cup_pos[:2], jnp.float32)
-        gap_handle = jnp.linalg.norm(hand - handle, axis=-1) - self.hand_radius - self.handle_radius
-        gap_cup = jnp.linalg.norm(hand - cup, axis=-1) - self.hand_radius - self.cup_radius
-        return gap_handle, gap_cup
+        return self.planar_gaps(self.planar_hand_position(qpos), handle)
 
     def random_posture(self, key: jax.Array, condition: jax.Array) -> jax.Array:
         """A posture [2] uniform over the joint ranges, conditioned on not touching the cup
@@ -373,11 +376,7 @@ class World:
             def clearance(q, handle=handle):
                 d.qpos[:] = q
                 mujoco.mj_kinematics(m, d)
-                hand = d.geom_xpos[self.hand_geom, :2]
-                return min(
-                    np.linalg.norm(hand - handle[:2]) - self.hand_radius - self.handle_radius,
-                    np.linalg.norm(hand - self.cup_pos[:2]) - self.hand_radius - self.cup_radius,
-                )
+                return min(self.planar_gaps(d.geom_xpos[self.hand_geom, :2], handle[:2]))
 
             for i, q in enumerate(base):
                 if clearance(q) >= self.config.grid_clearance:

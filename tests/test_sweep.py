@@ -115,7 +115,7 @@ def test_variants_and_named_options():
     """``[variants.NAME]`` tables are one axis of named parameter sets; an option such as
     ``noise_reading`` is set by name and reaches the pytree as its integer code."""
     from mjx_reach.agent import noise
-    from mjx_reach.sweep.runner import stack_params
+    from mjx_reach.sweep.plan import stack_params
 
     spec = parse_spec(
         {

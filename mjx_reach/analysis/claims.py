@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from mjx_reach.analysis import stats
+from mjx_reach.analysis.format import fraction_of_seeds, iqm_ci
 from mjx_reach.analysis.results import Results
 
 SUCCESS_ONE = 0.90  # "both models reach at least 90 %" (one handle)
@@ -26,19 +27,6 @@ def _cells(results: Results, experiment: str, n_experts: int, gating: str = "ran
     return d[
         (d["experiment"] == experiment) & (d["n_experts"] == n_experts) & (d["gating"] == gating)
     ]
-
-
-def _fmt(agg: stats.Aggregate, scale: float = 100.0, unit: str = "%") -> str:
-    if agg.n == 0:
-        return "-"
-    return (
-        f"{scale * agg.iqm:.1f}{unit} [{scale * agg.ci_low:.1f}, {scale * agg.ci_high:.1f}] "
-        f"(n={agg.n})"
-    )
-
-
-def _fraction(mask: pd.Series) -> str:
-    return f"{int(mask.sum())}/{len(mask)} seeds ({100 * mask.mean():.0f}%)"
 
 
 def _verdict(ok: bool | None) -> str:
@@ -99,7 +87,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"one handle, {n_experts} expert(s): test success >= 90%",
                 "IQM success",
-                _fmt(agg),
+                iqm_ci(agg, unit="%"),
                 "100%",
                 bool(agg.iqm >= SUCCESS_ONE),
             )
@@ -113,7 +101,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             "one handle: the 1-expert model learns faster early",
             f"handle touches in the first {100 * EARLY_FRACTION:.1f}% of training, "
             "1E vs 4E; P(1E > 4E)",
-            f"{_fmt(a1, 1, '')} vs {_fmt(a4, 1, '')}; P = {p:.2f}",
+            f"{iqm_ci(a1, 1)} vs {iqm_ci(a4, 1)}; P = {p:.2f}",
             "faster early (Fig. 3)",
             bool(p > 0.5),
         )
@@ -125,7 +113,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"one handle, 4 experts: mainly one {net} expert",
                 f"largest {net} gate in the test (rank gates top out at 0.834)",
-                _fmt(agg, 1, ""),
+                iqm_ci(agg, 1),
                 "one expert (Fig. 6)",
                 bool(agg.iqm >= 0.5),
             )
@@ -138,7 +126,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"two handles, 4 experts: {condition} >= 85%",
                 "IQM success",
-                _fmt(agg),
+                iqm_ci(agg, unit="%"),
                 "98.44% right, 90.62% left",
                 bool(agg.iqm >= SUCCESS_MULTI),
             )
@@ -148,7 +136,7 @@ def claims_table(results: Results) -> pd.DataFrame:
         add(
             "two handles, 1 expert: <= 50% on at least one handle in most seeds",
             "seeds whose worse handle is <= 50%",
-            _fraction(fails),
+            fraction_of_seeds(fails),
             "14.06% right, 82.81% left",
             bool(fails.mean() > 0.5),
         )
@@ -162,7 +150,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"two handles, 4 experts: different {net} experts for the two handles",
                 "seeds whose handles have different top experts",
-                _fraction(separate[net]),
+                fraction_of_seeds(separate[net]),
                 "different (Fig. 6)",
                 bool(separate[net].mean() > 0.5),
             )
@@ -170,7 +158,7 @@ def claims_table(results: Results) -> pd.DataFrame:
         add(
             "two handles, 4 experts: different experts in actor AND critic",
             "seeds separating both networks",
-            _fraction(both),
+            fraction_of_seeds(both),
             "both (Fig. 6)",
             bool(both.mean() > 0.5),
         )
@@ -184,7 +172,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"three handles, 4 experts: {condition} >= 85%",
                 "IQM success",
-                _fmt(agg),
+                iqm_ci(agg, unit="%"),
                 paper[condition],
                 bool(agg.iqm >= SUCCESS_MULTI),
             )
@@ -196,7 +184,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             add(
                 f"three handles, 4 experts: left and centre share one {net} expert, right another",
                 "seeds with that allocation (the paper reports it; no threshold)",
-                _fraction(share.reset_index(drop=True)),
+                fraction_of_seeds(share.reset_index(drop=True)),
                 "yes (one seed)",
                 None,
             )
@@ -208,7 +196,7 @@ def claims_table(results: Results) -> pd.DataFrame:
             "three handles, 4 experts: an early phase with three different actor experts",
             f"seeds whose mean actor gates over the first {100 * EARLY_PHASE_FRACTION:.0f}% "
             "of training pick three different experts",
-            _fraction(distinct),
+            fraction_of_seeds(distinct),
             "yes (Fig. 6, one seed)",
             None,
         )

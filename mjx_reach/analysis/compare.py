@@ -10,9 +10,10 @@ from pathlib import Path
 import pandas as pd
 
 from mjx_reach.analysis import claims, stats
-from mjx_reach.analysis.report import _markdown, _pct
+from mjx_reach.analysis.format import markdown_table
+from mjx_reach.analysis.format import percent as pct
 from mjx_reach.analysis.results import load_results
-from mjx_reach.sweep.store import atomic_write_bytes
+from mjx_reach.io import atomic_write_bytes
 
 
 def claims_side_by_side(a, b, label_a: str, label_b: str) -> pd.DataFrame:
@@ -44,8 +45,8 @@ def success_side_by_side(a, b, label_a: str, label_b: str) -> pd.DataFrame:
         rows.append(
             {
                 **dict(zip(keys, key, strict=True)),
-                f"{label_a} IQM %": _pct(stats.aggregate(sa)),
-                f"{label_b} IQM %": _pct(stats.aggregate(sb)),
+                f"{label_a} IQM %": pct(stats.aggregate(sa)),
+                f"{label_b} IQM %": pct(stats.aggregate(sb)),
                 f"P({label_b} > {label_a})": f"{stats.probability_of_improvement(sb, sa):.2f}",
             }
         )
@@ -78,11 +79,11 @@ def build_comparison(
         "",
         "## The paper's claims",
         "",
-        _markdown(claim_rows),
+        markdown_table(claim_rows),
         "",
         "## Test success of the models both contain",
         "",
-        _markdown(success) if not success.empty else "(no model in common)",
+        markdown_table(success) if not success.empty else "(no model in common)",
         "",
     ]
     atomic_write_bytes(out / "claims_side_by_side.csv", claim_rows.to_csv(index=False).encode())

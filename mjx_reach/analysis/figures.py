@@ -225,7 +225,7 @@ def gate_curves(
 
 def save(fig, directory, name: str) -> list[str]:
     """PNG and PDF of ``fig`` under ``directory``; returns the file names."""
-    from mjx_reach.sweep.store import atomic_write_bytes
+    from mjx_reach.io import atomic_write_bytes
 
     names = []
     for ext in ("png", "pdf"):

@@ -6,12 +6,13 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from mjx_reach.analysis import claims, figures, stats
+from mjx_reach.analysis.format import markdown_table
+from mjx_reach.analysis.format import percent as pct
 from mjx_reach.analysis.results import Results, load_results
-from mjx_reach.sweep.store import atomic_write_bytes
+from mjx_reach.io import atomic_write_bytes
 
 # MODEL.md section 8 (the paper's Table 1), success in %.
 PAPER_TABLE1 = {
@@ -22,22 +23,6 @@ PAPER_TABLE1 = {
     ("three", "left"): {1: None, 4: 90.62},
     ("three", "centre"): {1: None, 4: 98.43},
 }
-
-
-def _pct(agg: stats.Aggregate) -> str:
-    if agg.n == 0:
-        return "-"
-    ci = f" [{100 * agg.ci_low:.1f}, {100 * agg.ci_high:.1f}]" if np.isfinite(agg.ci_low) else ""
-    return f"{100 * agg.iqm:.1f}{ci} (n={agg.n})"
-
-
-def _markdown(frame: pd.DataFrame) -> str:
-    """A GitHub-style table (pandas' to_markdown needs tabulate, which we do not ship)."""
-    columns = [str(c) for c in frame.columns]
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for _, row in frame.iterrows():
-        lines.append("| " + " | ".join(str(v) for v in row.to_list()) + " |")
-    return "\n".join(lines)
 
 
 def table1(results: Results) -> pd.DataFrame:
@@ -56,7 +41,7 @@ def table1(results: Results) -> pd.DataFrame:
             row[f"paper {n_experts}E"] = (
                 "-" if paper[n_experts] is None else f"{paper[n_experts]:.2f}"
             )
-            row[f"ours {n_experts}E"] = _pct(stats.aggregate(values))
+            row[f"ours {n_experts}E"] = pct(stats.aggregate(values))
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -76,7 +61,7 @@ def success_table(results: Results) -> pd.DataFrame:
                 "condition": condition,
                 "seeds": agg.n,
                 "mean %": f"{100 * agg.mean:.1f}",
-                "IQM % [95% CI]": _pct(agg),
+                "IQM % [95% CI]": pct(agg),
                 "seeds >= 85%": int((group["success"] >= 0.85).sum()),
                 "seeds <= 50%": int((group["success"] <= 0.5).sum()),
             }
@@ -145,8 +130,8 @@ def ablation_table(results: Results) -> pd.DataFrame:
                     "experiment": experiment,
                     "experts": n_experts,
                     "condition": condition,
-                    "rank IQM %": _pct(stats.aggregate(rank)),
-                    "softmax IQM %": _pct(stats.aggregate(soft)),
+                    "rank IQM %": pct(stats.aggregate(rank)),
+                    "softmax IQM %": pct(stats.aggregate(soft)),
                     "P(rank > softmax)": f"{stats.probability_of_improvement(rank, soft):.2f}",
                 }
             )
@@ -206,7 +191,7 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
     if done < total:
         missing = results.missing.groupby(["experiment", "n_experts", "gating", "status"]).size()
         lines += ["## Missing cells", "", "This report covers the finished cells only.", ""]
-        lines += [_markdown(missing.rename("cells").reset_index()), ""]
+        lines += [markdown_table(missing.rename("cells").reset_index()), ""]
     if done == 0:
         lines += ["No cell has finished yet: nothing to report."]
         report = out / "report.md"
@@ -218,7 +203,7 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
         "",
         "Paper: one seed. Ours: rank gating, IQM [95% CI] over seeds.",
         "",
-        _markdown(table1(results)),
+        markdown_table(table1(results)),
         "",
     ]
     claim_rows = claims.claims_table(results)
@@ -229,11 +214,11 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
             "Each claim as measured here; 'n/a' = the paper states it for one seed and we "
             "report the fraction of seeds without a threshold.",
             "",
-            _markdown(claim_rows),
+            markdown_table(claim_rows),
             "",
         ]
         atomic_write_bytes(out / "claims.csv", claim_rows.to_csv(index=False).encode())
-    lines += ["## Success per condition", "", _markdown(success_table(results)), ""]
+    lines += ["## Success per condition", "", markdown_table(success_table(results)), ""]
     alloc = allocation_table(results)
     if not alloc.empty:
         lines += [
@@ -243,12 +228,12 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
             "seeds; specialisation = mutual information between condition and gates "
             "(bits); runner-up gate = latent duplication.",
             "",
-            _markdown(alloc),
+            markdown_table(alloc),
             "",
         ]
     ablation = ablation_table(results)
     if not ablation.empty:
-        lines += ["## Gating ablation: rank against softmax", "", _markdown(ablation), ""]
+        lines += ["## Gating ablation: rank against softmax", "", markdown_table(ablation), ""]
 
     lines += ["## Figures", ""]
     for name, title, fig in (

@@ -1,8 +1,9 @@
-"""Sweeps: spec (TOML + pydantic) -> runner (batches, checkpoints) -> store (results
-directory) -> executors (local, Dask)."""
+"""Sweeps: spec (TOML + pydantic) -> plan (batches) -> runner (one batch: windows, tests,
+checkpoints) -> tables -> store (results directory) -> executors (local, Dask)."""
 
 from mjx_reach.sweep.executors import SweepRun, status
-from mjx_reach.sweep.runner import Batch, plan_batches, run_batch
+from mjx_reach.sweep.plan import Batch, plan_batches
+from mjx_reach.sweep.runner import run_batch
 from mjx_reach.sweep.spec import SpecError, SweepSpec, load_spec, parse_spec
 from mjx_reach.sweep.store import ResultsError
 

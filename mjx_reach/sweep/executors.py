@@ -19,7 +19,8 @@ from pathlib import Path
 import jax
 from tqdm.auto import tqdm
 
-from mjx_reach.sweep import runner, store
+from mjx_reach.io import atomic_write_json
+from mjx_reach.sweep import plan, runner, store, tables
 from mjx_reach.sweep.spec import SweepSpec
 
 EXECUTORS = ("local", "dask")
@@ -92,8 +93,8 @@ class SweepRun:
         self.spec_text = spec_text
         self.directory = Path(directory)
         self.resume = resume
-        self.batches = runner.plan_batches(spec)
-        self.cells = runner.cells_frame(spec, self.batches)
+        self.batches = plan.plan_batches(spec)
+        self.cells = tables.cells_frame(spec, self.batches)
 
     # ---------------------------------------------------------------- checks
     def check_directory(self) -> dict | None:
@@ -159,7 +160,7 @@ class SweepRun:
         self.directory.mkdir(parents=True, exist_ok=True)
         with store.exclusive_lock(self.directory):
             started = time.time()
-            store.atomic_write_json(
+            atomic_write_json(
                 self.directory / store.MANIFEST, self.manifest(started, None, "running", old)
             )
             batch_ids = [b.batch_id for b in self.batches]
@@ -190,7 +191,7 @@ class SweepRun:
                 bar.close()
             counts = store.assemble(self.directory, self.cells, batch_ids)
             ended = time.time()
-            store.atomic_write_json(
+            atomic_write_json(
                 self.directory / store.MANIFEST, self.manifest(started, ended, "complete", old)
             )
             tracker.finish()
@@ -220,7 +221,7 @@ class _ProgressFile:
         elapsed = time.time() - self.session_start
         rate = self.session_done / elapsed if elapsed > 0 and self.session_done else None
         remaining = self.total - self.done
-        store.atomic_write_json(
+        atomic_write_json(
             self.directory / "progress.json",
             {
                 "replicate_steps_done": self.done,
@@ -238,7 +239,7 @@ class _ProgressFile:
 
 
 # ---------------------------------------------------------------- dask
-def _dask_task(batch: runner.Batch, spec: SweepSpec, directory: str) -> str:
+def _dask_task(batch: plan.Batch, spec: SweepSpec, directory: str) -> str:
     """A Dask task: one batch, written to its shard by the worker (on its local devices;
     on a CPU worker, ``$MJX_REACH_CPU_DEVICES`` of them)."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")

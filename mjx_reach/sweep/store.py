@@ -13,7 +13,8 @@ Layout::
     DIR/.lock                  held (flock) by the sweep writing here
 
 Every file is written to a temporary name in the same directory and moved into place with
-``os.replace``, so a reader (or a killed writer) never sees half a file.
+``os.replace`` (:mod:`mjx_reach.io`), so a reader (or a killed writer) never sees half a
+file.
 """
 
 from __future__ import annotations
@@ -22,57 +23,20 @@ import contextlib
 import fcntl
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import pandas as pd
 
+from mjx_reach.io import atomic_write_bytes, atomic_write_parquet
+
 MANIFEST = "manifest.json"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-_FILE_MODE = 0o666 & ~_UMASK  # mkstemp makes 0600 files; results are meant to be shared
 TABLES = ("cells", "curves", "eval", "trajectories")
 FORMAT_VERSION = 1
 
 
 class ResultsError(RuntimeError):
     """A results directory that cannot be used as asked (one line for the user)."""
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
-
-
-def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        frame.to_parquet(tmp, index=False)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 @contextlib.contextmanager
@@ -182,7 +146,7 @@ def assemble(directory: Path, cells: pd.DataFrame, batch_ids: list[str]) -> dict
     atomic_write_parquet(directory / "cells.parquet", cells)
     counts = {"cells": len(cells)}
     for name in ("curves", "eval", "trajectories"):
-        frame = pd.concat(parts[name], ignore_index=True) if parts[name] else _empty(name)
+        frame = pd.concat(parts[name], ignore_index=True) if parts[name] else empty_table(name)
         atomic_write_parquet(directory / f"{name}.parquet", frame)
         counts[name] = len(frame)
     return counts
@@ -221,7 +185,8 @@ _SCHEMAS = {
 }
 
 
-def _empty(name: str) -> pd.DataFrame:
+def empty_table(name: str) -> pd.DataFrame:
+    """A table with no rows and the columns and dtypes of a finished one."""
     frame = pd.DataFrame({c: pd.Series(dtype=t) for c, t in _SCHEMAS[name].items()})
     if name == "eval":
         frame["actor_gates"] = pd.Series(dtype=object)
