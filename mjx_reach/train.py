@@ -8,7 +8,10 @@ the carry, ``run_window(carry, params, experiment)`` advances one log window (a
 ``lax.scan`` of ``window_steps`` control steps) and returns its :class:`WindowMetrics`.
 
 An experiment is a boolean mask [3] over the handle conditions (left, centre, right);
-every trial draws its condition uniformly from the mask.
+every trial draws its condition uniformly from the mask. Sequential training (issue 13)
+passes :class:`Phases` instead: up to ``MAX_PHASES`` masks, each in force until its end
+step, traced, so every schedule of phases shares the one compiled program. A plain mask is
+the schedule of one phase (:func:`as_phases`), drawn by the same code.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_reach import agent as agent_lib
 from mjx_reach.agent import noise
@@ -26,6 +30,10 @@ from mjx_reach.perception import PerceptionConfig, PerceptionParams, observe
 from mjx_reach.world import CONDITIONS, HANDLE_REWARD, World, WorldConfig, WorldParams, WorldState
 
 N_CONDITIONS = len(CONDITIONS)
+MAX_PHASES = 8
+"""Phases a sequential-training schedule may have (the static size of :class:`Phases`)."""
+NEVER = jnp.iinfo(jnp.int32).max
+"""The end step of a phase that lasts to the end of the run, however long."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +82,106 @@ class Carry(NamedTuple):
     ended: jax.Array  # [] bool: the last transition ended the trial
     step: jax.Array  # [] int32 control steps done
     total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
+
+
+class Phases(NamedTuple):
+    """Which conditions trials draw from over a run: phase p is in force from control step
+    ``ends[p - 1]`` (0 for the first) up to ``ends[p]``. Shapes for one replicate: ``masks``
+    [MAX_PHASES, 3] bool, ``ends`` [MAX_PHASES] int32 (unused phases repeat the last one and
+    end ``NEVER``), ``ability_per_phase`` [] bool: the ability ``A`` of eq. 14 rises from
+    ``ability_start`` to ``ability_end`` over each phase anew, instead of once over the
+    run (the default)."""
+
+    masks: jax.Array
+    ends: jax.Array
+    ability_per_phase: jax.Array
+
+    def index(self, step: jax.Array) -> jax.Array:
+        """[...] the phase in force at control step(s) ``step`` [...]."""
+        passed = jnp.sum(step[..., None] >= self.ends, axis=-1)
+        return jnp.minimum(passed, MAX_PHASES - 1).astype(jnp.int32)
+
+    def mask_at(self, step: jax.Array) -> jax.Array:
+        """[..., 3] the conditions trials draw from at ``step`` [...]."""
+        return self.masks[self.index(step)]
+
+    def phase_progress(self, step: jax.Array) -> jax.Array:
+        """[] ``(step - start) / (length - 1)`` of the phase in force at ``step``."""
+        p = self.index(step)
+        start = jnp.where(p > 0, self.ends[jnp.maximum(p - 1, 0)], 0)
+        length = self.ends[p] - start
+        return (step - start).astype(jnp.float32) / jnp.maximum(length - 1, 1).astype(jnp.float32)
+
+    @property
+    def union(self) -> jax.Array:
+        """[3] every condition some phase trains."""
+        return jnp.any(self.masks, axis=-2)
+
+
+def single_phase(mask: jax.Array) -> Phases:
+    """The schedule of ordinary training: ``mask`` [3] for the whole run."""
+    mask = jnp.asarray(mask, bool)
+    return Phases(
+        masks=jnp.broadcast_to(mask, (MAX_PHASES, N_CONDITIONS)),
+        ends=jnp.full(MAX_PHASES, NEVER, jnp.int32),
+        ability_per_phase=jnp.zeros((), bool),
+    )
+
+
+def phases_of(schedule: list[tuple[list, int]], ability_per_phase: bool = False) -> Phases:
+    """A schedule from ``[(conditions, control steps), ...]`` (names or indices); the last
+    phase lasts as long as it says and then, past the run, stays in force."""
+    if not 1 <= len(schedule) <= MAX_PHASES:
+        raise ValueError(f"a schedule has 1 to {MAX_PHASES} phases, got {len(schedule)}")
+    masks, ends, end = [], [], 0
+    for conditions, steps in schedule:
+        if steps <= 0:
+            raise ValueError(f"a phase lasts at least one control step, got {steps}")
+        end += int(steps)
+        masks.append(experiment_mask(conditions))
+        ends.append(end)
+    masks += [masks[-1]] * (MAX_PHASES - len(schedule))
+    ends += [NEVER] * (MAX_PHASES - len(schedule))
+    return Phases(jnp.stack(masks), jnp.asarray(ends, jnp.int32), jnp.asarray(ability_per_phase))
+
+
+def as_phases(experiment: jax.Array | Phases) -> Phases:
+    """A :class:`Phases` for either form of the ``experiment`` argument."""
+    return experiment if isinstance(experiment, Phases) else single_phase(experiment)
+
+
+class Knockout(NamedTuple):
+    """Experts removed from the mixtures in a test (issue 13): per condition, which actor
+    and critic experts stay. Shapes [3, E] bool. Build with :meth:`removing`."""
+
+    actor_keep: jax.Array
+    critic_keep: jax.Array
+
+    @classmethod
+    def removing(cls, n_experts: int, actor=None, critic=None) -> Knockout:
+        """Remove ``actor`` / ``critic`` experts: per condition, an expert index, a list
+        of them, or ``None`` for none; a condition whose every expert would be removed is
+        a ValueError naming it. ``actor`` may also be one entry for all conditions."""
+        keeps = []
+        for network, removed in (("actor", actor), ("critic", critic)):
+            if removed is None or isinstance(removed, int | np.integer):
+                removed = [removed] * N_CONDITIONS
+            if len(removed) != N_CONDITIONS:
+                raise ValueError(f"{network}: one entry per condition {CONDITIONS}")
+            keep = np.ones((N_CONDITIONS, n_experts), bool)
+            for c, experts in enumerate(removed):
+                experts = [] if experts is None else np.atleast_1d(experts).tolist()
+                bad = [e for e in experts if not 0 <= int(e) < n_experts]
+                if bad:
+                    raise ValueError(f"{network}: no expert {bad[0]} among {n_experts}")
+                keep[c, experts] = False
+                if not keep[c].any():
+                    raise ValueError(
+                        f"knock-out removes every {network} expert of condition "
+                        f"{CONDITIONS[c]!r}: at least one must stay"
+                    )
+            keeps.append(jnp.asarray(keep))
+        return cls(*keeps)
 
 
 class StepDraws(NamedTuple):
@@ -250,14 +358,15 @@ class Trainer:
 
     @staticmethod
     def draw_condition(key: jax.Array, experiment: jax.Array, shape: tuple = ()) -> jax.Array:
-        """Conditions [*shape], uniform over the experiment's mask [3]."""
+        """Conditions [*shape], uniform over the experiment's mask [3] (or one mask per
+        draw, [*shape, 3])."""
         logits = jnp.where(experiment, 0.0, -jnp.inf)
         return jax.random.categorical(key, logits, shape=shape).astype(jnp.int32)
 
     # ---------------------------------------------------------------- training
     def init(self, key: jax.Array, params: Params, experiment: jax.Array) -> Carry:
         key, k_agent, k_cond, k_reset = jax.random.split(key, 4)
-        condition = self.draw_condition(k_cond, experiment)
+        condition = self.draw_condition(k_cond, as_phases(experiment).masks[0])
         return Carry(
             world=self.world.reset(params.world, k_reset, condition),
             agent=agent_lib.init(self.config.agent, params.agent, k_agent),
@@ -269,11 +378,17 @@ class Trainer:
         )
 
     def draw_steps(
-        self, key: jax.Array, params: Params, experiment: jax.Array, steps: int
+        self,
+        key: jax.Array,
+        params: Params,
+        experiment: jax.Array | Phases,
+        steps: int,
+        first_step: jax.Array | int = 0,
     ) -> StepDraws:
-        """Everything ``steps`` control steps draw at random, in one vectorised call per
-        kind: a candidate trial start for every step (condition uniform over the
-        experiment, start posture uniform and not touching) and the uniform noise draw of
+        """Everything control steps ``first_step`` ... ``first_step + steps - 1`` draw at
+        random, in one vectorised call per kind: a candidate trial start for every step
+        (condition uniform over the conditions of the phase in force at that step, start
+        posture uniform and not touching) and the uniform noise draw of
         eq. 14. A step uses its candidate only if the last trial ended there; since the
         candidates are independent of whether they are used, every trial's condition and
         start are still independent uniform draws (MODEL.md sections 1 and 6). Drawing a
@@ -281,7 +396,8 @@ class Trainer:
         about five small threefry and rejection-sampling kernels per step by three large
         ones per window (docs/bench/README.md). Shapes: [steps, ...]."""
         k_cond, k_start, k_noise = jax.random.split(key, 3)
-        conditions = self.draw_condition(k_cond, experiment, (steps,))
+        masks = as_phases(experiment).mask_at(first_step + jnp.arange(steps, dtype=jnp.int32))
+        conditions = self.draw_condition(k_cond, masks, (steps,))
         postures = jax.vmap(self.world.random_posture)(jax.random.split(k_start, steps), conditions)
         fresh = jax.vmap(self.world.reset_to, in_axes=(None, 0, 0))(
             params.world, postures, conditions
@@ -295,7 +411,11 @@ class Trainer:
         return jax.tree.map(lambda a, b: jnp.where(carry.ended, a, b), draws.fresh, carry.world)
 
     def control_step(
-        self, carry: Carry, params: Params, draws: StepDraws
+        self,
+        carry: Carry,
+        params: Params,
+        draws: StepDraws,
+        phases: Phases | None = None,
     ) -> tuple[Carry, Transition]:
         """One control period: reset if the last trial ended, agent step, physics.
         ``draws`` is this step's entry of :meth:`draw_steps`.
@@ -314,8 +434,13 @@ class Trainer:
         )
         world = self.world_seen(carry, draws)
 
+        progress = noise.training_progress(carry.step, carry.total_steps)
+        if phases is not None:
+            progress = jnp.where(
+                phases.ability_per_phase, phases.phase_progress(carry.step), progress
+            )
         ability = noise.ability_schedule(params.agent.ability_start, params.agent.ability_end)(
-            noise.training_progress(carry.step, carry.total_steps)
+            progress
         )
         agent_state, executed, info = agent_lib.step(
             agent_params,
@@ -347,23 +472,26 @@ class Trainer:
         return new_carry, Transition(reward, terminated, truncated, condition, info, active)
 
     def next_draws(
-        self, carry: Carry, params: Params, experiment: jax.Array, steps: int
+        self, carry: Carry, params: Params, experiment: jax.Array | Phases, steps: int
     ) -> tuple[Carry, StepDraws]:
         """Split the carry's key once: the draws of the next ``steps`` control steps and
         the carry with the key that follows."""
         key, k_window = jax.random.split(carry.key)
-        return carry._replace(key=key), self.draw_steps(k_window, params, experiment, steps)
+        draws = self.draw_steps(k_window, params, experiment, steps, carry.step)
+        return carry._replace(key=key), draws
 
     def run_window(
-        self, carry: Carry, params: Params, experiment: jax.Array
+        self, carry: Carry, params: Params, experiment: jax.Array | Phases
     ) -> tuple[Carry, WindowMetrics]:
         """Advance one log window (``window_steps`` control steps, fewer at the end of
         training: steps past ``total_steps`` are frozen no-ops) and sum its metrics."""
 
         def body(state, draws):
             carry, metrics = state
-            new_carry, transition = self.control_step(carry, params, draws)
+            new_carry, transition = self.control_step(carry, params, draws, phases)
             return (new_carry, metrics.add(transition, carry.step)), None
+
+        phases = as_phases(experiment)
 
         metrics = WindowMetrics.zeros(self.config.agent.n_experts)
         carry, draws = self.next_draws(carry, params, experiment, self.config.window_steps)
@@ -371,7 +499,7 @@ class Trainer:
         return carry, metrics._replace(weights_finite=all_finite(carry.agent))
 
     def train(
-        self, key: jax.Array, params: Params, experiment: jax.Array
+        self, key: jax.Array, params: Params, experiment: jax.Array | Phases
     ) -> tuple[Carry, WindowMetrics]:
         """A whole run in one function. Metrics have a leading [n_windows] axis."""
         carry = self.init(key, params, experiment)
@@ -383,10 +511,15 @@ class Trainer:
 
     # ---------------------------------------------------------------- testing
     def evaluate(
-        self, agent_state: agent_lib.AgentState, params: Params, experiment: jax.Array
+        self,
+        agent_state: agent_lib.AgentState,
+        params: Params,
+        experiment: jax.Array | Phases,
+        knockout: Knockout | None = None,
     ) -> Evaluation:
         """The noise-free grid tests of every condition (learning off, executed EP = the
-        actor's EP).
+        actor's EP), optionally with experts knocked out of the mixtures (``knockout``:
+        removed per condition, their gates 0 and the rest renormalised).
 
         The 3 x 64 test trials are streamed through ``config.eval_slots`` slots: every
         iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
@@ -397,6 +530,46 @@ class Trainer:
         path to rounding (1e-7 m: the forward pass is batched differently;
         ``tests/test_train.py`` compares both)."""
         grid = jnp.asarray(self.world.test_grid(), jnp.float32)  # [3, 64, 2]
+        done = self._stream_test_trials(agent_state, params, grid, knockout)
+        n_starts = grid.shape[1]
+
+        def per_condition(x):
+            return x.reshape(N_CONDITIONS, n_starts, *x.shape[1:])
+
+        actor_gates, critic_gates = jax.vmap(
+            lambda c: self._test_policy(agent_state, params, knockout)(
+                self.world.reset_to(params.world, grid[c, 0], c)
+            )[1:]
+        )(jnp.arange(N_CONDITIONS, dtype=jnp.int32))
+        return Evaluation(
+            success=per_condition(done.success),
+            touch_step=per_condition(jnp.where(done.success, done.end_step, -1)),
+            cup_touch=per_condition(done.cup),
+            actor_gates=actor_gates,
+            critic_gates=critic_gates,
+            in_experiment=as_phases(experiment).union,
+            hand_path=per_condition(_held_after_end(done.path, done.end_step)),
+            end_step=per_condition(done.end_step),
+        )
+
+    def _test_policy(self, agent_state, params: Params, knockout: Knockout | None):
+        """``world -> (action, actor gates, critic gates)`` of the noise-free policy, with
+        the knock-out of the world's condition applied."""
+
+        def act(world: WorldState):
+            keep = (None, None)
+            if knockout is not None:
+                keep = (knockout.actor_keep[world.condition], knockout.critic_keep[world.condition])
+            out = agent_lib.policy(params.agent, agent_state, self.observe(params, world), *keep)
+            return out.action, out.actor_gates, out.critic_gates
+
+        return act
+
+    def _stream_test_trials(
+        self, agent_state, params: Params, grid: jax.Array, knockout: Knockout | None
+    ) -> _TestSlots:
+        """Run the 3 x 64 test trials through the slots; the final :class:`_TestSlots`
+        (trial-indexed results: trial k is condition k // 64, start k % 64)."""
         n_starts = grid.shape[1]
         n_trials = N_CONDITIONS * n_starts
         starts = grid.reshape(n_trials, 2)
@@ -405,14 +578,14 @@ class Trainer:
         horizon = self.config.max_trial_steps
         timeout_steps = jnp.round(params.world.trial_timeout / self.config.world.control_period)
         limit = jnp.minimum(timeout_steps.astype(jnp.int32), horizon)
+        act = self._test_policy(agent_state, params, knockout)
 
         def start(trial):  # the world of ``trial`` (an index past the queue: an idle slot)
             k = jnp.minimum(trial, n_trials - 1)
             return self.world.reset_to(params.world, starts[k], trial_condition[k])
 
         def step_one(world):
-            act = agent_lib.policy(params.agent, agent_state, self.observe(params, world))
-            return self.world.step(params.world, world, self.equilibrium_point(act.action))
+            return self.world.step(params.world, world, self.equilibrium_point(act(world)[0]))
 
         def body(s: _TestSlots) -> _TestSlots:
             live = s.trial < n_trials
@@ -456,39 +629,15 @@ class Trainer:
             end_step=jnp.zeros(n_trials, jnp.int32),
             path=jnp.zeros((n_trials, horizon, 2), jnp.float32),
         )
-        done = jax.lax.while_loop(lambda s: jnp.any(s.trial < n_trials), body, init)
-        # after its end a trial's path holds its last position (the world stood still)
-        t = jnp.arange(horizon)
-        last = jnp.take_along_axis(
-            done.path, jnp.maximum(done.end_step - 1, 0)[:, None, None], axis=1
-        )
-        path = jnp.where((t[None, :] < done.end_step[:, None])[..., None], done.path, last)
-        touch_step = jnp.where(done.success, done.end_step, -1)
+        return jax.lax.while_loop(lambda s: jnp.any(s.trial < n_trials), body, init)
 
-        def per_condition(x):
-            return x.reshape(N_CONDITIONS, n_starts, *x.shape[1:])
 
-        success, touch_step, cup, path, end_step = map(
-            per_condition, (done.success, touch_step, done.cup, path, done.end_step)
-        )
-        conditions = jnp.arange(N_CONDITIONS, dtype=jnp.int32)
-
-        def gates(condition):
-            world = self.world.reset_to(params.world, grid[condition, 0], condition)
-            act = agent_lib.policy(params.agent, agent_state, self.observe(params, world))
-            return act.actor_gates, act.critic_gates
-
-        actor_gates, critic_gates = jax.vmap(gates)(conditions)
-        return Evaluation(
-            success=success,
-            touch_step=touch_step,
-            cup_touch=cup,
-            actor_gates=actor_gates,
-            critic_gates=critic_gates,
-            in_experiment=experiment,
-            hand_path=path,
-            end_step=end_step,
-        )
+def _held_after_end(path: jax.Array, end_step: jax.Array) -> jax.Array:
+    """[K, T, 2] hand paths that hold their last position after the trial's end (the
+    world stood still): entries past ``end_step`` [K] take the last recorded one."""
+    t = jnp.arange(path.shape[1])
+    last = jnp.take_along_axis(path, jnp.maximum(end_step - 1, 0)[:, None, None], axis=1)
+    return jnp.where((t[None, :] < end_step[:, None])[..., None], path, last)
 
 
 def make_train(config: TrainConfig | None = None) -> Trainer:

@@ -233,13 +233,12 @@ def test_shipped_sweeps_are_valid():
     assert {c.resolved()["params"]["actor_gate_critic_mix"] for c in mix.cells()} == {0.5}
     smoke = load_spec(REPO / "sweeps" / "smoke.toml")
     assert smoke.train_seconds <= 60
-    every = {p.name for p in (REPO / "sweeps").glob("*.toml")}
-    assert every == {
-        "paper.toml",
-        "gating_ablation.toml",
-        "critic_mix.toml",
-        "smoke.toml",
-    }
+    # every shipped sweep parses; the search never uses a seed of the confirmation sweeps
+    every = {p.stem: load_spec(p) for p in sorted((REPO / "sweeps").glob("*.toml"))}
+    assert {"paper", "gating_ablation", "critic_mix", "smoke", "readings_search"} <= set(every)
+    search_seeds = set(every["readings_search"].seed_list)
+    for confirmation in ("paper", "gating_ablation"):
+        assert not search_seeds & set(every[confirmation].seed_list), confirmation
 
 
 # ------------------------------------------------------------------ results

@@ -60,6 +60,15 @@ def log_gates(
     )
 
 
+def knocked_out(gates: jax.Array, keep: jax.Array) -> jax.Array:
+    """[E] gates with the experts where ``keep`` [E] is False removed: their gates set to
+    0 and the rest renormalised, ``g_e keep_e / sum_e' g_e' keep_e'`` (ranks are not
+    recomputed: the survivors keep their shares). At least one expert must be kept
+    (``mjx_reach.train.Knockout`` checks that on the host)."""
+    kept = jnp.where(keep, gates, 0.0)
+    return kept / jnp.sum(kept)
+
+
 def posterior(log_gate: jax.Array, log_likelihood: jax.Array) -> jax.Array:
     """[E] posterior responsibilities ``h_e = c_e g_e / sum_e' c_e' g_e'`` (eqs. 7, 9),
     as ``softmax(log g + log c)``: the plain ratio is 0/0 once every ``c`` underflows."""

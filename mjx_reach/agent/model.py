@@ -168,11 +168,23 @@ def _log_gates(params: AgentParams, weights: jax.Array, gaze: jax.Array) -> jax.
     )
 
 
-def policy(params: AgentParams, state: AgentState, observation: Observation) -> Policy:
-    """Noise-free action, gates and value (eqs. 1-3), for tests after training."""
+def policy(
+    params: AgentParams,
+    state: AgentState,
+    observation: Observation,
+    actor_keep: jax.Array | None = None,
+    critic_keep: jax.Array | None = None,
+) -> Policy:
+    """Noise-free action, gates and value (eqs. 1-3), for tests after training.
+
+    ``actor_keep`` / ``critic_keep`` [E] bool knock experts out: a removed expert's gate is
+    forced to 0 and the others are renormalised to sum to 1 (``None``: every expert)."""
     actor_gates = jnp.exp(_log_gates(params, state.actor_gate_weights, observation.gaze))
-    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
-    critic_gates = jnp.exp(log_critic_gates)
+    critic_gates = jnp.exp(_log_gates(params, state.critic_gate_weights, observation.gaze))
+    if actor_keep is not None:
+        actor_gates = gating.knocked_out(actor_gates, actor_keep)
+    if critic_keep is not None:
+        critic_gates = gating.knocked_out(critic_gates, critic_keep)
     action = experts.global_action(
         actor_gates, experts.actor_outputs(state.actor_weights, observation.arm)
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +19,14 @@ from mjx_reach import agent as agent_lib
 from mjx_reach.parallel import padded_size
 from mjx_reach.parameters import Choice
 from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
-from mjx_reach.train import Params, TrainConfig, experiment_mask
+from mjx_reach.train import (
+    Params,
+    Phases,
+    TrainConfig,
+    experiment_mask,
+    phases_of,
+    single_phase,
+)
 from mjx_reach.world import WorldConfig
 
 
@@ -88,11 +96,29 @@ def stack_params(cells: tuple[Cell, ...]) -> Params:
     return Params(**groups)
 
 
+def cell_phases(cell: Cell) -> Phases:
+    """The cell's schedule of conditions: its sequence's phases, or one phase."""
+    if not cell.phases:
+        return single_phase(experiment_mask(cell.conditions))
+    period = cell.world["control_period"]
+    return phases_of(
+        [(list(c), int(round(s / period))) for c, s in cell.phases],
+        ability_per_phase=cell.ability == "phase",
+    )
+
+
+def phase_end_windows(cell: Cell) -> list[int]:
+    """Windows (counted from 1) at whose end a phase of the cell ends, the last excluded."""
+    steps = cell.window_steps * cell.world["control_period"]
+    ends = itertools.accumulate(s for _, s in cell.phases)
+    return [int(round(end / steps)) for end in ends][:-1]
+
+
 def batch_inputs(batch: Batch, n_devices: int):
-    """(keys [B'], params [B'], experiments [B', 3]) padded to a multiple of the device
-    count by repeating the last cell (its copies are dropped from the results)."""
+    """(keys [B'], params [B'], phases [B', ...]) padded to a multiple of the device count
+    by repeating the last cell (its copies are dropped from the results)."""
     cells = list(batch.cells)
     padded = cells + [cells[-1]] * (padded_size(len(cells), n_devices) - len(cells))
     keys = jnp.stack([jax.random.key(c.seed) for c in padded])
-    experiments = jnp.stack([experiment_mask(c.conditions) for c in padded])
-    return keys, stack_params(tuple(padded)), experiments
+    phases = jax.tree.map(lambda *x: jnp.stack(x), *[cell_phases(c) for c in padded])
+    return keys, stack_params(tuple(padded)), phases

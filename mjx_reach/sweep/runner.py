@@ -19,10 +19,10 @@ import numpy as np
 
 from mjx_reach.parallel import replicate_map, shard_replicates
 from mjx_reach.sweep import checkpoint, store
-from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds
+from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds, phase_end_windows
 from mjx_reach.sweep.spec import SweepSpec
 from mjx_reach.sweep.tables import batch_tables
-from mjx_reach.train import Evaluation, TrainConfig, Trainer, WindowMetrics
+from mjx_reach.train import Evaluation, Knockout, TrainConfig, Trainer, WindowMetrics
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of replicate-steps just completed."""
@@ -44,6 +44,7 @@ class _Compiled:
 
     def __init__(self, config: TrainConfig, devices: tuple, shared: _Compiled | None = None):
         self.trainer = Trainer(config, world=shared.trainer.world if shared else None)
+        self.devices = devices
         self.init = replicate_map(self.trainer.init, devices)
         if shared is None:
             self.window = replicate_map(self.trainer.run_window, devices, donate=True)
@@ -83,10 +84,11 @@ def run_batch(
     devices = devices or jax.local_devices()
     config = batch.train_config(max_trial_seconds(spec))
     fns = compiled_for(config, devices)
-    keys, params, experiments = shard_replicates(batch_inputs(batch, len(devices)), devices)
+    keys, params, phases = shard_replicates(batch_inputs(batch, len(devices)), devices)
     ckpt = store.checkpoint_path(directory, batch.batch_id)
+    test_windows = _test_windows(batch, spec, config)
 
-    carry = fns.init(keys, params, experiments)
+    carry = fns.init(keys, params, phases)
     history: dict[str, list] = {name: [] for name in HISTORY_NAMES}
     start_window = 0
     restored = checkpoint.restore(
@@ -97,7 +99,7 @@ def run_batch(
         start_window, history = restored.next_window, restored.history
 
     def record_tests(window: int, final: bool) -> None:
-        tests = jax.device_get(fns.evaluate(carry.agent, params, experiments))
+        tests = jax.device_get(fns.evaluate(carry.agent, params, phases))
         for f in Evaluation._fields:
             # Hand paths ([B, 3, 64, T, 2], 123 KB per replicate) only of the final tests,
             # the only ones written out: kept for every test, they would grow the history
@@ -106,8 +108,10 @@ def run_batch(
                 history[f"eval_{f}"].append(np.asarray(getattr(tests, f)))
         history["eval_window"].append(np.asarray(window))
 
+    if start_window == 0 and 0 in test_windows:
+        record_tests(0, final=False)
     for window in range(start_window, config.n_windows):
-        carry, metrics = fns.window(carry, params, experiments)
+        carry, metrics = fns.window(carry, params, phases)
         for f, value in zip(WindowMetrics._fields, jax.device_get(metrics), strict=True):
             history[f].append(np.asarray(value))
         if progress:
@@ -115,7 +119,7 @@ def run_batch(
         done = window + 1
         if done == config.n_windows:
             break
-        if spec.eval_every and done % spec.eval_every == 0:
+        if done in test_windows:
             record_tests(done, final=False)
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
         if done % spec.checkpoint_every == 0 or stopping:
@@ -123,8 +127,59 @@ def run_batch(
         if stopping:
             return
     record_tests(config.n_windows, final=True)
-    store.write_shard(directory, batch.batch_id, batch_tables(batch, spec, config, history))
+    knockouts = None
+    if spec.knockouts and config.agent.n_experts > 1:
+        knockouts = _knockout_tests(fns, carry.agent, params, phases, history)
+    tables = batch_tables(batch, spec, config, history, knockouts)
+    store.write_shard(directory, batch.batch_id, tables)
     checkpoint.remove(ckpt)
+
+
+def _test_windows(batch: Batch, spec: SweepSpec, config: TrainConfig) -> set[int]:
+    """Windows (counted from 1; 0 = before training) after which the batch is tested,
+    besides the final test: every ``eval_every``-th, and for sequential training the end
+    of every phase and the untrained start (the forgetting and transfer metrics need
+    both)."""
+    windows = (
+        set(range(spec.eval_every, config.n_windows, spec.eval_every)) if spec.eval_every else set()
+    )
+    for cell in batch.cells:
+        if cell.phases:
+            windows |= {0, *phase_end_windows(cell)}
+    return {w for w in windows if w < config.n_windows}
+
+
+def _knockout_tests(fns, agent, params, phases, history) -> dict[str, dict]:
+    """The final tests again with each condition's top actor expert, top critic expert,
+    or both, knocked out (their gates 0, the others renormalised; no retraining). The top
+    experts are those of the intact final test. ``{network: {removed_actor, removed_critic,
+    success, actor_gates, critic_gates}}``, arrays [B', 3, ...]."""
+    top_actor = np.argmax(history["eval_actor_gates"][-1], axis=-1)  # [B', 3]
+    top_critic = np.argmax(history["eval_critic_gates"][-1], axis=-1)
+    n_experts = history["eval_actor_gates"][-1].shape[-1]
+    keep_all = np.ones(top_actor.shape + (n_experts,), bool)
+    drop_actor = np.arange(n_experts) != top_actor[..., None]
+    drop_critic = np.arange(n_experts) != top_critic[..., None]
+    none = np.full(top_actor.shape, -1)
+    out = {}
+    for network, actor_keep, critic_keep, removed_actor, removed_critic in (
+        ("actor", drop_actor, keep_all, top_actor, none),
+        ("critic", keep_all, drop_critic, none, top_critic),
+        ("both", drop_actor, drop_critic, top_actor, top_critic),
+    ):
+        knockout = shard_replicates(
+            Knockout(jax.numpy.asarray(actor_keep), jax.numpy.asarray(critic_keep)),
+            fns.devices,
+        )
+        tests = jax.device_get(fns.evaluate(agent, params, phases, knockout))
+        out[network] = {
+            "removed_actor": removed_actor,
+            "removed_critic": removed_critic,
+            "success": np.asarray(tests.success),
+            "actor_gates": np.asarray(tests.actor_gates),
+            "critic_gates": np.asarray(tests.critic_gates),
+        }
+    return out
 
 
 def _steps_in_window(config: TrainConfig, window: int) -> int:

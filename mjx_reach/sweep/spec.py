@@ -29,7 +29,7 @@ import json
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 from pydantic import (
     BaseModel,
@@ -43,6 +43,7 @@ from pydantic import (
 from mjx_reach.agent import GATING_KINDS, AgentParams
 from mjx_reach.parameters import Choice, Declaration, declarations
 from mjx_reach.perception import PerceptionParams
+from mjx_reach.train import MAX_PHASES
 from mjx_reach.world import CONDITIONS, WorldParams
 
 NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
@@ -63,6 +64,9 @@ DECLARATIONS: dict[str, Declaration] = {
     for field, declaration in declarations(cls).items()
 }
 """What each parameter admits, as declared beside it (:mod:`mjx_reach.parameters`)."""
+GATE_ONLY = ("rank_base", "softmax_temperature", "eta_actor_gate", "eta_critic_gate")
+"""Parameters that act only through the gates (no effect with one expert, whose gate is 1;
+the gate weights still learn, but nothing reads them)."""
 SETTABLE = tuple(
     f for f, d in DECLARATIONS.items() if not (isinstance(d, Choice) and not d.settable)
 )
@@ -80,6 +84,38 @@ class WorldSpec(BaseModel):
     control_period: Annotated[float, Field(gt=0, le=1.0)] = 0.05
     substeps: Annotated[int, Field(ge=1, le=1000)] = 5
     contact_mode: Literal["geometric", "mjx"] = "geometric"
+
+
+class PhaseSpec(BaseModel):
+    """One phase of sequential training: its conditions and how long it lasts."""
+
+    model_config = ConfigDict(extra="forbid")
+    conditions: Annotated[list[str], Field(min_length=1)]
+    seconds: Annotated[float, Field(gt=0, le=1e6)]
+
+    @field_validator("conditions")
+    @classmethod
+    def _known_conditions(cls, value):
+        bad = [c for c in value if c not in CONDITIONS]
+        if bad:
+            raise ValueError(f"unknown condition(s) {bad}; use {list(CONDITIONS)}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"condition repeated in {value}")
+        return value
+
+
+class SequenceSpec(BaseModel):
+    """Sequential training: phases run one after the other in one replicate; ``ability``
+    says whether eq. 14's ability A rises once over the whole run (``"run"``, the default)
+    or anew over each phase (``"phase"``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    phases: Annotated[list[PhaseSpec], Field(min_length=1, max_length=MAX_PHASES)]
+    ability: Literal["run", "phase"] = "run"
+
+    @property
+    def seconds(self) -> float:
+        return float(sum(p.seconds for p in self.phases))
 
 
 class TrajectorySpec(BaseModel):
@@ -105,7 +141,18 @@ class SweepSpec(BaseModel):
     train_seconds: Annotated[float, Field(gt=0, le=1e6)] = 8000.0
     window_steps: Annotated[int, Field(ge=1, le=1_000_000)] = 1000
     seeds: Annotated[int, Field(ge=1, le=100_000)] | list[Annotated[int, Field(ge=0)]] = 1
-    experiments: Annotated[list[ExperimentEntry], Field(min_length=1)] = ["one"]
+    experiments: Annotated[list[ExperimentEntry], Field(min_length=1)] | None = None
+    """Default ``["one"]``, or none at all when the sweep has ``sequences``."""
+    sequences: dict[
+        Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
+        SequenceSpec,
+    ] = {}
+    """Sequential training, an entry of the experiment axis each: ``[sequences.NAME]`` with
+    ``phases = [{conditions = ["left"], seconds = 4000}, ...]``. A sequence's cells train
+    for the sum of its phases (``train_seconds`` is for the experiments)."""
+    knockouts: bool = False
+    """After the final test, test again with each condition's top actor expert, top critic
+    expert, or both knocked out of the mixtures (no retraining): ``knockouts.parquet``."""
     n_experts: Annotated[list[Annotated[int, Field(ge=1, le=64)]], Field(min_length=1)] = [4]
     gating: Annotated[list[Literal["rank", "softmax"]], Field(min_length=1)] = ["rank"]
     overrides: dict[str, Setting | list[Setting]] = {}
@@ -138,7 +185,7 @@ class SweepSpec(BaseModel):
     @field_validator("experiments")
     @classmethod
     def _known_experiments(cls, value):
-        for entry in value:
+        for entry in value or []:
             if isinstance(entry, str):
                 if entry not in NAMED_EXPERIMENTS:
                     raise ValueError(
@@ -204,15 +251,25 @@ class SweepSpec(BaseModel):
     def seed_list(self) -> list[int]:
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
 
-    def experiment_list(self) -> list[tuple[str, tuple[str, ...]]]:
-        """(label, conditions) of each experiment, conditions in canonical order."""
+    def experiment_list(self) -> list[Experiment]:
+        """Every entry of the experiment axis: the experiments, then the sequences;
+        conditions in canonical order."""
+        experiments = self.experiments
+        if experiments is None:
+            experiments = [] if self.sequences else ["one"]
         out = []
-        for entry in self.experiments:
+        for entry in experiments:
             if isinstance(entry, str):
-                out.append((entry, NAMED_EXPERIMENTS[entry]))
+                out.append(Experiment(entry, NAMED_EXPERIMENTS[entry], self.train_seconds))
             else:
-                conditions = tuple(c for c in CONDITIONS if c in entry)
-                out.append(("+".join(conditions), conditions))
+                conditions = _canonical_conditions(entry)
+                out.append(Experiment("+".join(conditions), conditions, self.train_seconds))
+        for name, sequence in self.sequences.items():
+            phases = tuple(
+                (_canonical_conditions(p.conditions), p.seconds) for p in sequence.phases
+            )
+            union = _canonical_conditions([c for conditions, _ in phases for c in conditions])
+            out.append(Experiment(name, union, sequence.seconds, phases, sequence.ability))
         return out
 
     def override_grid(self) -> list[dict[str, Setting]]:
@@ -235,14 +292,17 @@ class SweepSpec(BaseModel):
     def cells(self) -> list[Cell]:
         """Every cell of the sweep, in a fixed order.
 
-        With one expert every gate is exactly 1 under either gating kind, so rank and
-        softmax would train bitwise the same replicate twice: one-expert cells run once,
-        under the first kind of ``gating``."""
+        With one expert every gate is exactly 1 whatever the gating network does, so cells
+        that differ only in how the gates are computed (``gating``, and the ``overrides``
+        axes of ``GATE_ONLY``) would train bitwise the same replicate several times:
+        one-expert cells run once, with the first value of each such axis."""
+        gate_only_first = {
+            name: values[0]
+            for name, values in self.overrides.items()
+            if name in GATE_ONLY and isinstance(values, list)
+        }
         cells = []
-        for (label, conditions), n_experts, gating, (
-            variant,
-            settings,
-        ), overrides, seed in itertools.product(
+        for experiment, n_experts, gating, variant, overrides, seed in itertools.product(
             self.experiment_list(),
             self.n_experts,
             self.gating,
@@ -250,18 +310,24 @@ class SweepSpec(BaseModel):
             self.override_grid(),
             self.seed_list,
         ):
-            if n_experts == 1 and gating != self.gating[0]:
+            if n_experts == 1 and (
+                gating != self.gating[0]
+                or any(overrides[n] != _canonical(v) for n, v in gate_only_first.items())
+            ):
                 continue
+            name, settings = variant
             cells.append(
                 Cell(
-                    experiment=label,
-                    conditions=conditions,
+                    experiment=experiment.label,
+                    conditions=experiment.conditions,
+                    phases=experiment.phases,
+                    ability=experiment.ability,
                     n_experts=n_experts,
                     gating=gating,
-                    variant=variant,
+                    variant=name,
                     overrides={**settings, **overrides},
                     seed=seed,
-                    train_seconds=self.train_seconds,
+                    train_seconds=experiment.seconds,
                     window_steps=self.window_steps,
                     world=self.world.model_dump(),
                 )
@@ -282,6 +348,9 @@ class Cell(BaseModel):
     model_config = ConfigDict(frozen=True)
     experiment: str
     conditions: tuple[str, ...]
+    phases: tuple[tuple[tuple[str, ...], float], ...] = ()
+    """Sequential training: (conditions, seconds) of each phase; () for an experiment."""
+    ability: str = "run"
     n_experts: int
     gating: str
     variant: str = ""
@@ -325,7 +394,15 @@ class Cell(BaseModel):
         }
         if self.variant:
             out["variant"] = self.variant
+        if self.phases:
+            out["phases"] = [{"conditions": list(c), "seconds": s} for c, s in self.phases]
+            out["ability"] = self.ability
         return out
+
+    @property
+    def phase_label(self) -> str:
+        """``"left:4000|right:4000"``; empty for an experiment."""
+        return "|".join(f"{'+'.join(c)}:{s:g}" for c, s in self.phases)
 
     @property
     def cell_id(self) -> str:
@@ -334,6 +411,20 @@ class Cell(BaseModel):
     @property
     def gating_kind(self) -> int:
         return GATING_KINDS[self.gating]
+
+
+class Experiment(NamedTuple):
+    """One entry of a sweep's experiment axis (an experiment or a sequence)."""
+
+    label: str
+    conditions: tuple[str, ...]
+    seconds: float
+    phases: tuple[tuple[tuple[str, ...], float], ...] = ()
+    ability: str = "run"
+
+
+def _canonical_conditions(conditions) -> tuple[str, ...]:
+    return tuple(c for c in CONDITIONS if c in conditions)
 
 
 def _check_setting(name: str, value) -> None:
@@ -390,6 +481,17 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
             message = "required field is missing"
         extra = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
         raise SpecError(f"{source}: field '{field}': {message}{extra}") from None
+    window_seconds = spec.window_steps * spec.world.control_period
+    for name, sequence in spec.sequences.items():
+        for i, phase in enumerate(sequence.phases):
+            windows = phase.seconds / window_seconds
+            if abs(windows - round(windows)) > 1e-6:
+                raise SpecError(
+                    f"{source}: field 'sequences.{name}.phases.{i}.seconds': {phase.seconds:g} s "
+                    f"is not a whole number of windows ({spec.window_steps} steps x "
+                    f"{spec.world.control_period:g} s = {window_seconds:g} s): the tests at a "
+                    "phase's end run between windows"
+                )
     try:
         cells = spec.cells()
     except SpecError as err:

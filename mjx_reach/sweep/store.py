@@ -7,6 +7,8 @@ Layout::
     DIR/curves.parquet         tidy: cell_id, window, step, metric, value
     DIR/eval.parquet           cell_id, window, condition, success, time, gates, ...
     DIR/trajectories.parquet   cell_id, condition, start, step, x, y (chosen replicates)
+    DIR/knockouts.parquet      knock-out tests (sweeps with knockouts = true): cell_id,
+                               condition, network, removed expert(s), success, intact_success
     DIR/progress.json          replicate-steps done / total, rate, ETA (for `status`)
     DIR/shards/<batch>/        what one batch wrote (a worker's output), DONE when complete
     DIR/checkpoints/<batch>.npz  the last checkpoint of an unfinished batch
@@ -31,7 +33,7 @@ import pandas as pd
 from mjx_reach.io import atomic_write_bytes, atomic_write_parquet
 
 MANIFEST = "manifest.json"
-TABLES = ("cells", "curves", "eval", "trajectories")
+TABLES = ("cells", "curves", "eval", "trajectories", "knockouts")
 FORMAT_VERSION = 1
 
 
@@ -145,7 +147,7 @@ def assemble(directory: Path, cells: pd.DataFrame, batch_ids: list[str]) -> dict
             cells.loc[done, column] = values
     atomic_write_parquet(directory / "cells.parquet", cells)
     counts = {"cells": len(cells)}
-    for name in ("curves", "eval", "trajectories"):
+    for name in TABLES[1:]:
         frame = pd.concat(parts[name], ignore_index=True) if parts[name] else empty_table(name)
         atomic_write_parquet(directory / f"{name}.parquet", frame)
         counts[name] = len(frame)
@@ -170,6 +172,20 @@ _SCHEMAS = {
         "n_starts": "int32",
         "mean_time_to_touch": "float64",
         "cup_touches": "int32",
+        "actor_expert": "int32",
+        "critic_expert": "int32",
+    },
+    "knockouts": {
+        "cell_id": "str",
+        "condition": "str",
+        "in_experiment": "bool",
+        "network": "str",
+        "removed_actor_expert": "int32",
+        "removed_critic_expert": "int32",
+        "intact_success": "float64",
+        "success": "float64",
+        "n_success": "int32",
+        "n_starts": "int32",
         "actor_expert": "int32",
         "critic_expert": "int32",
     },

@@ -27,9 +27,14 @@ SCALAR_METRICS = (
 
 
 def batch_tables(
-    batch: Batch, spec: SweepSpec, config: TrainConfig, history: dict
+    batch: Batch,
+    spec: SweepSpec,
+    config: TrainConfig,
+    history: dict,
+    knockouts: dict | None = None,
 ) -> dict[str, pd.DataFrame]:
-    """The batch's rows of every results table."""
+    """The batch's rows of every results table (``knockouts``: the knock-out tests of
+    ``runner._knockout_tests``, if the sweep ran them)."""
     n = batch.size
     h = {k: np.stack(v) for k, v in history.items() if v}
     h = {k: (v[:, :n] if k != "eval_window" else v) for k, v in h.items()}
@@ -51,12 +56,15 @@ def batch_tables(
         [curve_rows(cell, i, h, window_ends, config) for i, cell in enumerate(batch.cells)],
         ignore_index=True,
     ).astype({"window": "int32", "step": "int64", "value": "float64"})
-    return {
+    tables = {
         "cells": cells,
         "curves": curves,
         "eval": eval_rows(batch.cells, h, config.world.control_period),
         "trajectories": trajectory_rows(batch.cells, h, spec.trajectories.seeds),
     }
+    if knockouts is not None:
+        tables["knockouts"] = knockout_rows(batch.cells, h, knockouts)
+    return tables
 
 
 def divergence_steps(h: dict, window_ends: np.ndarray) -> np.ndarray:
@@ -143,6 +151,45 @@ def eval_rows(cells: tuple[Cell, ...], h: dict, control_period: float) -> pd.Dat
     )
 
 
+def knockout_rows(cells: tuple[Cell, ...], h: dict, knockouts: dict) -> pd.DataFrame:
+    """One row per (cell, condition, knocked-out network): the expert(s) removed, the
+    success without them beside the intact final success, and the expert that leads
+    after the removal (the runner-up)."""
+    rows = []
+    intact = h["eval_success"][-1]  # [B, 3, 64]
+    for network, test in knockouts.items():
+        for i, cell in enumerate(cells):
+            for c, condition in enumerate(CONDITIONS):
+                success = test["success"][i, c]
+                rows.append(
+                    {
+                        "cell_id": cell.cell_id,
+                        "condition": condition,
+                        "in_experiment": condition in cell.conditions,
+                        "network": network,
+                        "removed_actor_expert": int(test["removed_actor"][i, c]),
+                        "removed_critic_expert": int(test["removed_critic"][i, c]),
+                        "intact_success": float(intact[i, c].mean()),
+                        "success": float(success.mean()),
+                        "n_success": int(success.sum()),
+                        "n_starts": int(success.size),
+                        "actor_expert": int(np.argmax(test["actor_gates"][i, c])),
+                        "critic_expert": int(np.argmax(test["critic_gates"][i, c])),
+                    }
+                )
+    return pd.DataFrame(rows).astype({k: "int32" for k in KNOCKOUT_INTS})
+
+
+KNOCKOUT_INTS = (
+    "removed_actor_expert",
+    "removed_critic_expert",
+    "n_success",
+    "n_starts",
+    "actor_expert",
+    "critic_expert",
+)
+
+
 def trajectory_rows(cells: tuple[Cell, ...], h: dict, seeds) -> pd.DataFrame:
     """The final test's hand paths of the cells whose seed is in ``seeds`` (Fig. 5)."""
     parts = []
@@ -189,6 +236,8 @@ def cells_frame(spec: SweepSpec, batches: list[Batch]) -> pd.DataFrame:
             "n_experts": cell.n_experts,
             "gating": cell.gating,
             "variant": cell.variant,
+            "phases": cell.phase_label,
+            "ability": cell.ability,
             "seed": cell.seed,
             "train_seconds": cell.train_seconds,
             "window_steps": cell.window_steps,
