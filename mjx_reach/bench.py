@@ -438,12 +438,12 @@ def _substeps() -> int:
 
 
 def _time_sweep(spec_path: str) -> dict:
-    from mjx_reach.sweep import SweepRun, load_spec
+    from mjx_reach.sweep import SweepRun, load_spec, read_spec_text
 
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="mjx-reach-bench-sweep-") as out:
         t0 = time.perf_counter()
-        SweepRun(spec, Path(spec_path).read_text(), Path(out) / "results").run(progress=True)
+        SweepRun(spec, read_spec_text(spec_path), Path(out) / "results").run(progress=True)
         wall = time.perf_counter() - t0
     return {"spec": spec_path, "cells": len(spec.cells()), "wall_s": wall}
 

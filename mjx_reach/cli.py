@@ -1,4 +1,4 @@
-"""The ``mjx-reach`` command line: demo, sweep, status, train, rollout."""
+"""The ``mjx-reach`` command line: argparse only, one function per command."""
 
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ def _fail(message: str) -> int:
 
 # ------------------------------------------------------------------ sweeps
 def _sweep(args: argparse.Namespace) -> int:
-    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
 
     try:
         spec = load_spec(args.spec)
-        run = SweepRun(spec, Path(args.spec).read_text(), Path(args.out), resume=args.resume)
+        run = SweepRun(spec, read_spec_text(args.spec), Path(args.out), resume=args.resume)
         t0 = time.perf_counter()
         counts = run.run(executor=args.executor, scheduler=args.scheduler, progress=not args.quiet)
     except (SpecError, ResultsError) as err:
@@ -219,22 +219,22 @@ def _rollout(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    """The smoke sweep into ``results/smoke`` (resumed if already there), then its summary."""
-    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec
+    """The smoke sweep into ``results/smoke`` (resumed if already there, so a second demo
+    only rewrites the report), its success table, and one line saying where the report is."""
+    from mjx_reach.analysis.report import build_report
+    from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
 
-    spec_path = Path(args.spec)
     out = Path(args.out)
     try:
-        spec = load_spec(spec_path)
+        spec = load_spec(args.spec)
         resume = (out / "manifest.json").exists()
-        SweepRun(spec, spec_path.read_text(), out, resume=resume).run(progress=True)
+        SweepRun(spec, read_spec_text(args.spec), out, resume=resume).run(progress=True)
+        table = summary_table(out)
+        report = build_report(out)
     except (SpecError, ResultsError) as err:
         return _fail(str(err))
-    print(f"smoke sweep -> {out}")
-    print(summary_table(out))
-    from mjx_reach.analysis.report import build_report
-
-    print(f"report -> {build_report(out)}")
+    print(f"\n{spec.description}\n\nnoise-free test success (mean over seeds):\n{table}\n")
+    print(f"report with learning curves and the success table: {report}")
     return 0
 
 
@@ -285,99 +285,220 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+DESCRIPTION = """\
+Train the hierarchical mixture-of-experts actor-critic of Caligiore et al. (2010) to
+reach a cup handle with a simulated 2-DOF arm, many replicates at once, and report
+what it learned. Start with `mjx-reach demo`; a sweep file (sweeps/*.toml) describes a
+study; `mjx-reach COMMAND --help` explains each command."""
+
+
+def _command(sub, name: str, func, summary: str, example: str, details: str = ""):
+    """A subcommand with its one-line summary, a paragraph and an example."""
+    description = summary[0].upper() + summary[1:] + "." + (f"\n\n{details}" if details else "")
+    parser = sub.add_parser(
+        name,
+        help=summary,
+        description=description,
+        epilog=f"example:\n  {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.set_defaults(func=func)
+    return parser
+
+
+def _add_demo(sub) -> None:
+    demo = _command(
+        sub,
+        "demo",
+        _demo,
+        "run the small default sweep and write its report",
+        "mjx-reach demo",
+        "Trains 1 and 4 experts on one and two handles for a few seeds (a few minutes on\n"
+        "2 CPU cores), prints the success table and the path of the report.",
+    )
+    demo.add_argument("--spec", default="sweeps/smoke.toml", help="sweep file to run")
+    demo.add_argument("--out", default="results/smoke", help="results directory")
+
+
+def _add_sweep(sub) -> None:
+    sweep = _command(
+        sub,
+        "sweep",
+        _sweep,
+        "run a sweep file into a results directory",
+        "mjx-reach sweep sweeps/paper.toml --out results/paper",
+        "Cells with the same static shape run as one batch sharded over every local\n"
+        "device. Progress is checkpointed; after a kill, --resume continues.",
+    )
+    sweep.add_argument("spec", help="the sweep file (TOML), e.g. sweeps/paper.toml")
+    sweep.add_argument("--out", required=True, help="results directory to create (or resume)")
+    sweep.add_argument(
+        "--resume", action="store_true", help="continue an interrupted sweep in --out"
+    )
+    sweep.add_argument(
+        "--executor",
+        choices=("local", "dask"),
+        default="local",
+        help="run the batches in this process (local) or as Dask tasks (dask)",
+    )
+    sweep.add_argument(
+        "--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786"
+    )
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_status(sub) -> None:
+    st = _command(
+        sub,
+        "status",
+        _status,
+        "cells done / total and the ETA of a results directory",
+        "mjx-reach status results/paper",
+    )
+    st.add_argument("dir", help="results directory")
+    st.add_argument("--json", action="store_true", help="print the status as JSON")
+
+
+def _add_report(sub) -> None:
+    report = _command(
+        sub,
+        "report",
+        _report,
+        "figures, tables and report.md of a results directory",
+        "mjx-reach report results/paper --out docs/results/paper",
+        "Picks its sections from what the directory holds: Table 1 and the paper's\n"
+        "claims, allocation, gating ablation, readings (sweeps with variants), knock-outs,\n"
+        "sequential training (forgetting, transfer), numbers of experts.",
+    )
+    report.add_argument("dir", help="results directory")
+    report.add_argument("--out", default=None, help="output directory (default DIR/report)")
+
+
+def _add_compare(sub) -> None:
+    compare = _command(
+        sub,
+        "compare",
+        _compare,
+        "two results directories side by side",
+        "mjx-reach compare results/literal results/paper --out cmp --label-a literal",
+    )
+    compare.add_argument("a", help="first results directory")
+    compare.add_argument("b", help="second results directory")
+    compare.add_argument("--out", required=True, help="directory for comparison.md")
+    compare.add_argument("--label-a", default="A", help="name of the first in the tables")
+    compare.add_argument("--label-b", default="B", help="name of the second in the tables")
+
+
+def _one_cell_arguments(parser, experiment: str, seconds: float, seconds_help: str) -> None:
+    parser.add_argument(
+        "--experiment",
+        default=experiment,
+        help="one, two, three, or conditions joined by commas (left,right)",
+    )
+    parser.add_argument("--experts", type=int, default=4, help="number of experts")
+    parser.add_argument("--gating", choices=("rank", "softmax"), default="rank", help="gates")
+    parser.add_argument("--seconds", type=float, default=seconds, help=seconds_help)
+    parser.add_argument(
+        "--window-steps", type=int, default=1000, help="control steps per log window"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the replicate's seed")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="set a parameter, e.g. --set eta_actor_gate=1.0 or --set noise_reading=literal"
+        " (repeatable)",
+    )
+
+
+def _add_train(sub) -> None:
+    train = _command(
+        sub,
+        "train",
+        _train,
+        "train one replicate (a one-cell sweep) and print its test success",
+        "mjx-reach train --experiment two --experts 4 --seconds 2000",
+    )
+    _one_cell_arguments(train, "one", 500.0, "simulated seconds of training")
+    train.add_argument("--out", default=None, help="results directory (default: a temporary one)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_diagnose(sub) -> None:
+    diagnose = _command(
+        sub,
+        "diagnose",
+        _diagnose,
+        "trace one replicate's first steps: actor gates, potentials, distances",
+        "mjx-reach diagnose --experiment two --seed 0 --steps 4000",
+    )
+    _one_cell_arguments(diagnose, "two", 8000.0, "length of the run being diagnosed (s)")
+    diagnose.add_argument("--steps", type=int, default=4000, help="control steps to trace")
+    diagnose.add_argument("--block", type=int, default=500, help="steps per summary row")
+    diagnose.add_argument("--csv", default=None, help="also write the table to this CSV file")
+
+
+def _add_bench(sub) -> None:
+    bench = _command(
+        sub,
+        "bench",
+        _bench,
+        "benchmark: training throughput against the CPU peer, floor kernel, compile, memory",
+        "mjx-reach bench --out docs/bench",
+    )
+    bench.add_argument("--quick", action="store_true", help="reduced version (about a minute)")
+    bench.add_argument("--out", default=None, help="directory for bench.json and bench.txt")
+    bench.add_argument("--sweep", default=None, help="also time this sweep file end to end")
+    bench.add_argument("--experts", type=int, default=4, help="number of experts")
+
+
+def _add_rollout(sub) -> None:
+    rollout = _command(
+        sub,
+        "rollout",
+        _rollout,
+        "random-EP rollout of the world alone (physics throughput)",
+        "mjx-reach rollout --batch 64 --steps 400",
+    )
+    rollout.add_argument("--batch", type=int, default=64, help="replicates")
+    rollout.add_argument("--steps", type=int, default=400, help="control steps")
+    rollout.add_argument("--seed", type=int, default=0, help="random seed")
+    rollout.add_argument(
+        "--contact-mode",
+        choices=("geometric", "mjx"),
+        default="geometric",
+        help="touch detection by distances (geometric) or MJX contacts",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mjx-reach", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="mjx-reach",
+        description=DESCRIPTION,
+        epilog=(
+            "examples:\n  mjx-reach demo\n  mjx-reach sweep sweeps/paper.toml --out results/paper"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument(
         "--devices",
         type=int,
         default=None,
         help="CPU devices to shard over (default: one per core)",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    demo = sub.add_parser("demo", help="run the smoke sweep and print its summary")
-    demo.add_argument("--spec", default="sweeps/smoke.toml")
-    demo.add_argument("--out", default="results/smoke")
-    demo.set_defaults(func=_demo)
-
-    sweep = sub.add_parser("sweep", help="run a sweep file into a results directory")
-    sweep.add_argument("spec")
-    sweep.add_argument("--out", required=True)
-    sweep.add_argument("--resume", action="store_true", help="continue an interrupted sweep")
-    sweep.add_argument("--executor", choices=("local", "dask"), default="local")
-    sweep.add_argument("--scheduler", default=None, help="Dask scheduler address (dask only)")
-    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
-    sweep.set_defaults(func=_sweep)
-
-    st = sub.add_parser("status", help="cells done / total and ETA of a results directory")
-    st.add_argument("dir")
-    st.add_argument("--json", action="store_true")
-    st.set_defaults(func=_status)
-
-    train = sub.add_parser("train", help="train one replicate (a one-cell sweep)")
-    train.add_argument(
-        "--experiment",
-        default="one",
-        help="one, two, three, or conditions joined by commas (left,right)",
-    )
-    train.add_argument("--experts", type=int, default=4)
-    train.add_argument("--gating", choices=("rank", "softmax"), default="rank")
-    train.add_argument("--seconds", type=float, default=500.0)
-    train.add_argument("--window-steps", type=int, default=1000)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument(
-        "--set",
-        action="append",
-        metavar="NAME=VALUE",
-        help="override a numeric parameter (repeatable)",
-    )
-    train.add_argument("--out", default=None)
-    train.add_argument("--quiet", action="store_true")
-    train.set_defaults(func=_train)
-
-    diagnose = sub.add_parser(
-        "diagnose", help="trace one replicate's first steps: gates, potentials, distances"
-    )
-    diagnose.add_argument("--experiment", default="two")
-    diagnose.add_argument("--experts", type=int, default=4)
-    diagnose.add_argument("--gating", choices=("rank", "softmax"), default="rank")
-    diagnose.add_argument(
-        "--seconds", type=float, default=8000.0, help="length of the run being diagnosed"
-    )
-    diagnose.add_argument("--window-steps", type=int, default=1000)
-    diagnose.add_argument("--seed", type=int, default=0)
-    diagnose.add_argument("--set", action="append", metavar="NAME=VALUE")
-    diagnose.add_argument("--steps", type=int, default=4000, help="steps to trace")
-    diagnose.add_argument("--block", type=int, default=500, help="steps per summary row")
-    diagnose.add_argument("--csv", default=None, help="also write the table here")
-    diagnose.set_defaults(func=_diagnose)
-
-    compare = sub.add_parser("compare", help="two results directories side by side")
-    compare.add_argument("a")
-    compare.add_argument("b")
-    compare.add_argument("--out", required=True, help="directory for comparison.md")
-    compare.add_argument("--label-a", default="A")
-    compare.add_argument("--label-b", default="B")
-    compare.set_defaults(func=_compare)
-
-    report = sub.add_parser("report", help="figures, tables and report.md of a results directory")
-    report.add_argument("dir")
-    report.add_argument("--out", default=None, help="output directory (default DIR/report)")
-    report.set_defaults(func=_report)
-
-    bench = sub.add_parser("bench", help="throughput, twin, floor, compile and memory")
-    bench.add_argument("--quick", action="store_true", help="reduced version (about a minute)")
-    bench.add_argument("--out", default=None, help="directory for bench.json")
-    bench.add_argument("--sweep", default=None, help="also time this sweep end to end")
-    bench.add_argument("--experts", type=int, default=4)
-    bench.set_defaults(func=_bench)
-
-    rollout = sub.add_parser("rollout", help="random-EP rollout of the world (throughput)")
-    rollout.add_argument("--batch", type=int, default=64)
-    rollout.add_argument("--steps", type=int, default=400)
-    rollout.add_argument("--seed", type=int, default=0)
-    rollout.add_argument("--contact-mode", choices=("geometric", "mjx"), default="geometric")
-    rollout.set_defaults(func=_rollout)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (
+        _add_demo,
+        _add_sweep,
+        _add_status,
+        _add_report,
+        _add_compare,
+        _add_train,
+        _add_diagnose,
+        _add_bench,
+        _add_rollout,
+    ):
+        add(sub)
     return parser
 
 

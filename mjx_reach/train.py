@@ -97,9 +97,11 @@ class Phases(NamedTuple):
     ability_per_phase: jax.Array
 
     def index(self, step: jax.Array) -> jax.Array:
-        """[...] the phase in force at control step(s) ``step`` [...]."""
+        """[...] the phase in force at control step(s) ``step`` [...] (past the last
+        phase's end, the last phase)."""
         passed = jnp.sum(step[..., None] >= self.ends, axis=-1)
-        return jnp.minimum(passed, MAX_PHASES - 1).astype(jnp.int32)
+        last = jnp.maximum(jnp.sum(self.ends < NEVER) - 1, 0)  # the schedule's last phase
+        return jnp.minimum(passed, last).astype(jnp.int32)
 
     def mask_at(self, step: jax.Array) -> jax.Array:
         """[..., 3] the conditions trials draw from at ``step`` [...]."""

@@ -191,6 +191,38 @@ MALFORMED = {
         "name = 'x'\n[overrides]\nnoise_max = 5.0\n[variants.a]\nnoise_max = 3.0",
         "variant 'a' sets 'noise_max', which overrides also sets",
     ),
+    "phase_zero": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = ['left'], seconds = 0}]",
+        "field 'sequences.a.phases.0.seconds': Input should be greater than 0",
+    ),
+    "phase_negative": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = ['left'], seconds = 50},"
+        " {conditions = ['right'], seconds = -50}]",
+        "field 'sequences.a.phases.1.seconds': Input should be greater than 0",
+    ),
+    "phase_condition": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = ['up'], seconds = 50}]",
+        "field 'sequences.a.phases.0.conditions': Value error, unknown condition(s) ['up']",
+    ),
+    "phase_no_conditions": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = [], seconds = 50}]",
+        "field 'sequences.a.phases.0.conditions'",
+    ),
+    "sequence_no_phases": ("name = 'x'\n[sequences.a]\nphases = []", "field 'sequences.a.phases'"),
+    "phase_field": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = ['left'], secs = 50}]",
+        "field 'sequences.a.phases.0.secs': unknown field",
+    ),
+    "phase_window": (
+        "name = 'x'\n[sequences.a]\nphases = [{conditions = ['left'], seconds = 70}]",
+        "field 'sequences.a.phases.0.seconds': 70 s is not a whole number of windows",
+    ),
+    "ability": (
+        "name = 'x'\n[sequences.a]\nability = 'trial'\nphases = [{conditions = ['left'],"
+        " seconds = 50}]",
+        "field 'sequences.a.ability'",
+    ),
+    "not_utf8": ("name = 'caf\xe9'", "not UTF-8 text"),
 }
 
 
@@ -198,7 +230,7 @@ MALFORMED = {
 def test_malformed_sweep_files_fail_clearly_and_write_nothing(tmp_path, capsys, case):
     text, expected = MALFORMED[case]
     spec = tmp_path / f"{case}.toml"
-    spec.write_text(text)
+    spec.write_bytes(text.encode("latin-1"))
     out = tmp_path / "out"
     code = cli_main(["sweep", str(spec), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err.strip()
@@ -211,6 +243,33 @@ def test_malformed_sweep_files_fail_clearly_and_write_nothing(tmp_path, capsys, 
 def test_missing_spec_file(tmp_path, capsys):
     code = cli_main(["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
     assert code == 2 and "no such sweep file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["binary", "directory", "unreadable"])
+def test_unreadable_sweep_files_are_refused_in_one_line(tmp_path, capsys, kind):
+    """Not text, not a file, not readable: one line naming the file, exit 2, nothing
+    written (every command that reads a sweep file goes through ``load_spec``)."""
+    path = tmp_path / f"{kind}.toml"
+    if kind == "binary":
+        path.write_bytes(bytes(range(256)) * 4)
+        expected = "not UTF-8 text"
+    elif kind == "directory":
+        path.mkdir()
+        expected = "is a directory"
+    else:
+        path.write_text("name = 'x'")
+        path.chmod(0)
+        if os.access(path, os.R_OK):  # root reads anything: make the read fail instead
+            path.chmod(0o644)
+            path.unlink()
+            path.symlink_to(path)  # a link to itself cannot be read
+        expected = "cannot read"
+    out = tmp_path / "out"
+    for argv in (["sweep", str(path), "--out", str(out), "--quiet"], ["bench", "--sweep", str(path)]):
+        assert cli_main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and str(path) in err and expected in err, err
+    assert not out.exists()
 
 
 def test_bad_spec_leaves_existing_results_untouched(tiny_results, tmp_path, capsys):

@@ -1,5 +1,7 @@
 """Training one replicate: invariants, determinism, and a small seeded learning test."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -220,3 +222,122 @@ def test_step_draws_are_fresh_clear_starts_in_the_experiment(trainer):
     assert noise.min() >= -1 and noise.max() <= 1 and noise.std() > 0.5
     assert len(np.unique(np.asarray(draws.fresh.qpos)[:, 0])) == 500
     assert not np.array_equal(np.asarray(draws.fresh.qpos), np.asarray(draws2.fresh.qpos))
+
+
+# ------------------------------------------------------------------ sequential training
+def test_phases_index_and_progress_by_hand():
+    """Phases of 100 and 60 steps: steps 0-99 are phase 0, 100-159 phase 1, and past the
+    run the last phase stays in force; progress within phase 1 at step 130 is 30 / 59."""
+    from mjx_reach.train import MAX_PHASES, phases_of
+
+    phases = phases_of([(["left"], 100), (["right", "centre"], 60)], ability_per_phase=True)
+    assert phases.masks.shape == (MAX_PHASES, 3) and phases.ends.shape == (MAX_PHASES,)
+    steps = jnp.array([0, 99, 100, 159, 160, 10**6])
+    assert np.asarray(phases.index(steps)).tolist() == [0, 0, 1, 1, 1, 1]
+    masks = np.asarray(phases.mask_at(steps))
+    assert masks[0].tolist() == [True, False, False]
+    assert masks[3].tolist() == [False, True, True] and masks[5].tolist() == [False, True, True]
+    assert float(phases.phase_progress(jnp.int32(130))) == pytest.approx(30 / 59)
+    assert float(phases.phase_progress(jnp.int32(99))) == pytest.approx(1.0)
+    assert np.asarray(phases.union).tolist() == [True, True, True]
+    with pytest.raises(ValueError, match="at least one control step"):
+        phases_of([(["left"], 0)])
+    with pytest.raises(ValueError, match="unknown condition"):
+        phases_of([(["up"], 10)])
+
+
+def test_one_phase_equals_ordinary_training_bitwise(trainer, compiled):
+    """A schedule of one phase (the run's conditions, for the whole run) is ordinary
+    training: the carry after three windows is bitwise the same."""
+    from mjx_reach.train import phases_of
+
+    init, window, _ = compiled
+    keys = jax.random.split(jax.random.key(5), 2)
+    params, mask = Params(), experiment_mask(["left", "right"])
+    one_phase = phases_of([(["left", "right"], trainer.config.total_steps)])
+    runs = []
+    for experiment in (mask, one_phase):
+        carry = init(keys, params, experiment)
+        for _ in range(3):
+            carry, _ = window(carry, params, experiment)
+        runs.append(carry)
+    for a, b in zip(jax.tree.leaves(runs[0]), jax.tree.leaves(runs[1]), strict=True):
+        if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a, b = jax.random.key_data(a), jax.random.key_data(b)
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(world):
+    """Two phases of one window each (left, then right): the first window's trials are
+    all left, the second's all right; with the ability per phase, A at the start of the
+    second phase is back at ability_start."""
+    from mjx_reach.agent import noise
+    from mjx_reach.train import phases_of
+
+    config = TrainConfig(agent=agent_lib.AgentConfig(n_experts=2), train_seconds=10.0)
+    trainer = Trainer(dataclasses.replace(config, window_steps=100), world)
+    phases = phases_of([(["left"], 100), (["right"], 100)], ability_per_phase=True)
+    carry = trainer.init(jax.random.key(0), Params(), phases)
+    window = jax.jit(trainer.run_window)
+    carry, first = window(carry, Params(), phases)
+    carry, second = window(carry, Params(), phases)
+    assert float(first.condition_steps[0]) == 100 and float(first.condition_steps[2]) == 0
+    # the second window may finish the last left trial before the first right one starts
+    assert float(second.condition_steps[2]) > 60 and float(second.condition_steps[1]) == 0
+    schedule = noise.ability_schedule(0.1, 0.9)
+    assert float(schedule(phases.phase_progress(jnp.int32(100)))) == pytest.approx(0.1)
+    assert float(schedule(phases.phase_progress(jnp.int32(199)))) == pytest.approx(0.9)
+
+
+# ------------------------------------------------------------------ knock-outs
+def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(trainer, right_handle_run):
+    """Softmax gates with one expert's gate weights far below the others' give that expert
+    a gate of exactly 0: knocking it out leaves every test outcome as it was; knocking out
+    the expert that leads changes the gates and hands the lead to another."""
+    from mjx_reach.train import Knockout
+
+    carry, _ = right_handle_run
+    agent = jax.tree.map(lambda x: x[0], carry.agent)
+    agent = agent._replace(actor_gate_weights=agent.actor_gate_weights.at[3].set(-1e4))
+    params = Params(agent=agent_lib.AgentParams(gating_kind=agent_lib.SOFTMAX))
+    experiment = experiment_mask(["right"])
+    evaluate = jax.jit(trainer.evaluate)
+    intact = evaluate(agent, params, experiment)
+    assert float(np.asarray(intact.actor_gates)[2, 3]) == 0.0
+    same = evaluate(agent, params, experiment, Knockout.removing(4, actor=3))
+    for field in ("success", "touch_step", "cup_touch", "end_step"):
+        assert np.array_equal(np.asarray(getattr(same, field)), np.asarray(getattr(intact, field)))
+    top = int(np.argmax(np.asarray(intact.actor_gates)[2]))
+    removed = evaluate(agent, params, experiment, Knockout.removing(4, actor=top))
+    gates = np.asarray(removed.actor_gates)[2]
+    assert gates[top] == 0.0 and gates.sum() == pytest.approx(1.0, abs=1e-6)
+    assert int(np.argmax(gates)) != top
+
+
+def test_rank_gates_renormalise_over_the_survivors_by_hand():
+    """b = 6, E = 4: gates 0.834, 0.139, 0.023, 0.004; without the top expert the others
+    keep their ratios: 0.139 / 0.166 = 0.837, 0.023 / 0.166 = 0.140, 0.004 / 0.166 = 0.023."""
+    from mjx_reach.agent import gating
+
+    gates = jnp.exp(gating.rank_log_gates(jnp.array([3.0, 2.0, 1.0, 0.0]), 6.0))
+    assert np.allclose(gates, [0.834, 0.139, 0.023, 0.004], atol=1e-3)
+    out = gating.knocked_out(gates, jnp.array([False, True, True, True]))
+    assert np.allclose(out, [0.0, 0.837, 0.140, 0.023], atol=1e-3)
+
+
+def test_removing_every_expert_is_refused():
+    from mjx_reach.train import Knockout
+
+    with pytest.raises(ValueError, match="removes every actor expert of condition 'centre'"):
+        Knockout.removing(2, actor=[None, [0, 1], 0])
+    with pytest.raises(ValueError, match="removes every critic expert of condition 'left'"):
+        Knockout.removing(1, critic=0)
+    with pytest.raises(ValueError, match="no expert 5 among 4"):
+        Knockout.removing(4, actor=5)
+    keep = Knockout.removing(3, actor=[0, None, [1, 2]])
+    assert np.asarray(keep.actor_keep).tolist() == [
+        [False, True, True],
+        [True, True, True],
+        [True, False, False],
+    ]
+    assert np.asarray(keep.critic_keep).all()

@@ -452,15 +452,30 @@ def _field_path(loc: Sequence) -> str:
     return ".".join(str(p) for p in loc) or "(top level)"
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep file; raises :class:`SpecError` with one clear line."""
+def read_spec_text(path: str | Path) -> str:
+    """The text of a sweep file; :class:`SpecError` in one line naming it when it is
+    missing, not a file, unreadable or not UTF-8 text."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except FileNotFoundError:
         raise SpecError(f"{path}: no such sweep file") from None
+    except IsADirectoryError:
+        raise SpecError(f"{path}: is a directory, not a sweep file") from None
     except OSError as err:
-        raise SpecError(f"{path}: cannot read ({err.strerror})") from None
+        raise SpecError(f"{path}: cannot read ({err.strerror or err})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise SpecError(
+            f"{path}: not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}); "
+            "a sweep file is TOML"
+        ) from None
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep file; raises :class:`SpecError` with one clear line."""
+    text = read_spec_text(path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
