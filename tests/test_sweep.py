@@ -53,7 +53,7 @@ def run_sweep(spec_path, out, **kwargs):
 def tables(directory):
     return {
         name: pd.read_parquet(directory / f"{name}.parquet")
-        for name in ("cells", "curves", "eval", "trajectories")
+        for name in ("cells", "curves", "eval", "trajectories", "knockouts")
     }
 
 
@@ -265,7 +265,10 @@ def test_unreadable_sweep_files_are_refused_in_one_line(tmp_path, capsys, kind):
             path.symlink_to(path)  # a link to itself cannot be read
         expected = "cannot read"
     out = tmp_path / "out"
-    for argv in (["sweep", str(path), "--out", str(out), "--quiet"], ["bench", "--sweep", str(path)]):
+    for argv in (
+        ["sweep", str(path), "--out", str(out), "--quiet"],
+        ["bench", "--sweep", str(path)],
+    ):
         assert cli_main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(path) in err and expected in err, err
@@ -557,3 +560,144 @@ def test_diagnose_command(capsys):
     assert "top_expert" in printed and "0-10" in printed and "right" in printed
     assert cli_main(["diagnose", "--set", "nonsense=1", "--steps", "5"]) == 2
     assert "nonsense" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ sequences, knock-outs
+SEQUENCES = """
+name = "seq"
+window_steps = 25
+seeds = 2
+n_experts = [2]
+gating = ["rank", "softmax"]
+experiments = [["right"]]
+train_seconds = 5.0
+knockouts = true
+checkpoint_every = 1
+max_batch = 8
+
+[sequences.right-only]
+phases = [{conditions = ["right"], seconds = 5.0}]
+
+[sequences.left-then-right]
+phases = [{conditions = ["left"], seconds = 2.5}, {conditions = ["right"], seconds = 2.5}]
+"""
+
+
+@pytest.fixture(scope="module")
+def sequence_results(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("seq")
+    spec = tmp / "seq.toml"
+    spec.write_text(SEQUENCES)
+    out = tmp / "results"
+    run_sweep(spec, out)
+    return spec, out
+
+
+def test_a_one_phase_sequence_equals_the_experiment_bitwise(sequence_results):
+    """The sequence of one phase on the right handle and the experiment ["right"] are
+    the same training run: every curve and test value equal, seed by seed."""
+    _, out = sequence_results
+    t = tables(out)
+    cells = t["cells"].set_index("cell_id")
+    assert set(cells.loc[cells["experiment"] == "left-then-right", "phases"]) == {
+        "left:2.5|right:2.5"
+    }
+    for name in ("curves", "eval"):
+        frame = t[name].merge(cells[["experiment", "gating", "seed"]], on="cell_id")
+        frame = frame[frame["window"] > 0] if name == "eval" else frame  # 0: sequences only
+        keys = ["gating", "seed", *(["condition"] if name == "eval" else ["metric"]), "window"]
+        plain = frame[frame["experiment"] == "right"].drop(columns=["cell_id", "experiment"])
+        one = frame[frame["experiment"] == "right-only"].drop(columns=["cell_id", "experiment"])
+        pd.testing.assert_frame_equal(
+            plain.sort_values(keys).reset_index(drop=True),
+            one.sort_values(keys).reset_index(drop=True),
+            check_exact=True,
+        )
+
+
+def test_sequences_are_tested_at_the_start_and_every_phase_end(sequence_results):
+    """Tests after window 0 (untrained), 2 (the end of the 2.5 s left phase: 50 steps),
+    and the final one (4); the left phase's windows draw only left trials."""
+    _, out = sequence_results
+    t = tables(out)
+    assert sorted(t["eval"]["window"].unique()) == [0, 2, 4]
+    seq = t["cells"].loc[t["cells"]["experiment"] == "left-then-right", "cell_id"]
+    curves = t["curves"][t["curves"]["cell_id"].isin(seq)]
+    steps = curves.pivot_table(index=["cell_id", "window"], columns="metric", values="value")
+    first = steps.xs(0, level="window")
+    assert (first["condition_steps/left"] == 25).all() and (
+        first["condition_steps/right"] == 0
+    ).all()
+    last = steps.xs(3, level="window")
+    assert (last["condition_steps/left"] == 0).all()
+
+
+def test_knockout_table(sequence_results):
+    """A row per cell, condition and knocked-out network; the removed expert is the one
+    that led the intact final test, and the success without it is what was measured."""
+    _, out = sequence_results
+    t = tables(out)
+    k = t["knockouts"]
+    assert set(k["network"]) == {"actor", "critic", "both"}
+    assert len(k) == 3 * 3 * len(t["cells"])
+    final = t["eval"][t["eval"]["window"] == 4].set_index(["cell_id", "condition"])
+    actor = k[k["network"] == "actor"].set_index(["cell_id", "condition"])
+    assert (actor["removed_actor_expert"] == final.loc[actor.index, "actor_expert"]).all()
+    assert (actor["removed_critic_expert"] == -1).all()
+    assert (actor["actor_expert"] != actor["removed_actor_expert"]).all()
+    assert np.allclose(actor["intact_success"], final.loc[actor.index, "success"])
+    assert ((k["success"] >= 0) & (k["success"] <= 1)).all()
+
+
+def test_resume_across_a_phase_boundary_equals_the_uninterrupted_run(
+    sequence_results, tmp_path, monkeypatch
+):
+    """Stopped right at the end of the first phase (window 2) and again one window into
+    the second, resumed each time: every table equals the uninterrupted run's."""
+    import functools
+
+    from mjx_reach.sweep import runner
+
+    spec_path, reference = sequence_results
+    out = tmp_path / "resumed"
+    run_batch = runner.run_batch
+    for i, stop in enumerate((2, 1)):
+        monkeypatch.setattr(
+            runner, "run_batch", functools.partial(run_batch, stop_after_windows=stop)
+        )
+        run_sweep(spec_path, out, resume=i > 0)
+        assert not list((out / "shards").glob("*/DONE")) and list(
+            (out / "checkpoints").glob("*.npz")
+        )
+    monkeypatch.setattr(runner, "run_batch", run_batch)
+    run_sweep(spec_path, out, resume=True)
+    assert_same_results(reference, out)
+
+
+def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
+    """A truncated latest checkpoint falls back to the previous one (one line on stderr);
+    one written for another carry is refused by name, never loaded."""
+    from mjx_reach.sweep import checkpoint
+    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+
+    trainer = Trainer(TrainConfig(train_seconds=1.0, window_steps=5))
+    carry = jax.jit(trainer.init)(jax.random.key(0), Params(), experiment_mask(["right"]))
+    path = tmp_path / "b.npz"
+    checkpoint.save(path, carry, 1, {"steps": [np.zeros(2)]})
+    moved = carry._replace(step=carry.step + 7)
+    checkpoint.save(path, moved, 2, {"steps": [np.zeros(2), np.ones(2)]})
+    assert checkpoint.previous_path(path).exists()
+    restored = checkpoint.restore(path, carry, ["steps"])
+    assert restored.next_window == 2 and int(restored.carry.step) == 7
+    path.write_bytes(path.read_bytes()[:100])  # a truncated copy
+    lines = []
+    restored = checkpoint.restore(path, carry, ["steps"], warn=lines.append)
+    assert restored.next_window == 1 and restored.source == checkpoint.previous_path(path)
+    assert len(lines) == 1 and "damaged" in lines[0] and str(path) in lines[0]
+    assert not path.exists()  # moved aside, out of the next save's way
+    other = TrainConfig(agent=TrainConfig().agent.__class__(n_experts=2), train_seconds=1.0)
+    template = Trainer(other, trainer.world).init(
+        jax.random.key(0), Params(), experiment_mask(["right"])
+    )
+    with pytest.raises(checkpoint.CheckpointMismatchError, match="carry.agent.actor_weights"):
+        checkpoint.restore(checkpoint.previous_path(path), template, ["steps"])

@@ -487,7 +487,8 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as err:
-        first = err.errors()[0]
+        # a misspelt field shows as an unknown one and as a missing one: name the typo
+        first = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
         field = _field_path(first["loc"])
         message = first["msg"]
         if first["type"] == "extra_forbidden":
