@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -37,14 +39,18 @@ def _band(matrix: np.ndarray, seed: int = 0):
     mean = matrix.mean(axis=0)
     if matrix.shape[0] < 2 or np.all(matrix == matrix[:1]):
         return mean, mean, mean
-    res = sp_stats.bootstrap(
-        (matrix,),
-        np.mean,
-        axis=0,
-        n_resamples=1000,
-        method="percentile",
-        random_state=np.random.default_rng(seed),
-    )
+    # time points where every seed has the same value (the start) are degenerate: scipy
+    # warns, and the band there is the value itself, which is what it returns
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sp_stats.DegenerateDataWarning)
+        res = sp_stats.bootstrap(
+            (matrix,),
+            np.mean,
+            axis=0,
+            n_resamples=1000,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        )
     return mean, res.confidence_interval.low, res.confidence_interval.high
 
 

@@ -8,14 +8,16 @@ import pandas as pd
 from mjx_reach.analysis.stats import Aggregate
 
 
-def iqm_ci(agg: Aggregate, scale: float = 100.0, unit: str = "", n: bool = True) -> str:
+def iqm_ci(
+    agg: Aggregate, scale: float = 100.0, unit: str = "", n: bool = True, digits: int = 1
+) -> str:
     """``"93.8 [92.1, 95.0] (n=32)"``: IQM and its 95% CI, scaled (percent by default);
     ``"-"`` for no values; the CI left out where it is undefined (one value)."""
     if agg.n == 0:
         return "-"
-    text = f"{scale * agg.iqm:.1f}{unit}"
+    text = f"{scale * agg.iqm:.{digits}f}{unit}"
     if np.isfinite(agg.ci_low) and np.isfinite(agg.ci_high):
-        text += f" [{scale * agg.ci_low:.1f}, {scale * agg.ci_high:.1f}]"
+        text += f" [{scale * agg.ci_low:.{digits}f}, {scale * agg.ci_high:.{digits}f}]"
     return text + (f" (n={agg.n})" if n else "")
 
 

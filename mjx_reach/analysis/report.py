@@ -1,20 +1,36 @@
 """``mjx-reach report DIR``: figures (PNG + PDF), tables and ``report.md`` from a results
-directory. A partial directory reports on its finished cells and lists what is missing."""
+directory. The report picks its sections from what the directory holds; a partial
+directory reports on its finished cells and lists what is missing.
+
+Sections: Table 1 and the paper's claims (sweeps of the paper's models), the readings
+table (sweeps with variants), success per condition, expert allocation, the gating
+ablation (rank and softmax), knock-outs, sequential training (forgetting and transfer),
+numbers of experts and rank bases, and the paper's Figs. 3-6.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 
-from mjx_reach.analysis import claims, figures, stats
+from mjx_reach.analysis import (
+    capacity,
+    claims,
+    continual,
+    figures,
+    knockouts,
+    readings,
+    stats,
+)
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.format import percent as pct
 from mjx_reach.analysis.results import Results, load_results
 from mjx_reach.io import atomic_write_bytes
 
-# MODEL.md section 8 (the paper's Table 1), success in %.
+# docs/model.md section 8 (the paper's Table 1), success in %.
 PAPER_TABLE1 = {
     ("one", "right"): {1: 100.0, 4: 100.0},
     ("two", "right"): {1: 14.06, 4: 98.44},
@@ -28,7 +44,7 @@ PAPER_TABLE1 = {
 def table1(results: Results) -> pd.DataFrame:
     """The paper's Table 1 beside ours (rank gating), IQM [95% CI] over seeds."""
     ev = results.final_eval()
-    ev = ev[ev["gating"] == "rank"]
+    ev = ev[(ev["gating"] == "rank") | (ev["n_experts"] == 1)]
     rows = []
     for (experiment, condition), paper in PAPER_TABLE1.items():
         row = {"experiment": experiment, "condition": condition}
@@ -47,17 +63,17 @@ def table1(results: Results) -> pd.DataFrame:
 
 
 def success_table(results: Results) -> pd.DataFrame:
+    """Per experiment, model and condition: final success over seeds."""
     ev = results.final_eval()
     rows = []
-    for (experiment, n_experts, gating, condition), group in ev.groupby(
-        ["experiment", "n_experts", "gating", "condition"], sort=False
+    for (experiment, model, condition), group in ev.groupby(
+        ["experiment", "model", "condition"], sort=False
     ):
         agg = stats.aggregate(group["success"])
         rows.append(
             {
                 "experiment": experiment,
-                "experts": n_experts,
-                "gating": gating,
+                "model": model,
                 "condition": condition,
                 "seeds": agg.n,
                 "mean %": f"{100 * agg.mean:.1f}",
@@ -78,9 +94,7 @@ def allocation_table(results: Results) -> pd.DataFrame:
     metrics = stats.allocation_metrics(ev)
     config = results.done.set_index("cell_id")
     rows = []
-    for (experiment, n_experts, gating), group in ev.groupby(
-        ["experiment", "n_experts", "gating"], sort=False
-    ):
+    for (experiment, model), group in ev.groupby(["experiment", "model"], sort=False):
         conditions = config.loc[group["cell_id"].iloc[0], "conditions"].split("+")
         ids = set(group["cell_id"])
         for net in ("actor", "critic"):
@@ -90,8 +104,7 @@ def allocation_table(results: Results) -> pd.DataFrame:
             spec = stats.aggregate(m["specialisation_bits"])
             row = {
                 "experiment": experiment,
-                "experts": n_experts,
-                "gating": gating,
+                "model": model,
                 "network": net,
                 "seeds": share["seeds"],
                 "all separate": f"{100 * share['all_separate']:.0f}%",
@@ -108,19 +121,21 @@ def allocation_table(results: Results) -> pd.DataFrame:
 
 
 def ablation_table(results: Results) -> pd.DataFrame:
-    """Rank against softmax gating for every experiment with both: success, probability
-    of improvement, specialisation, runner-up gate, learning speed."""
+    """Rank against softmax gating for every experiment and variant with both: success,
+    probability of improvement, specialisation, runner-up gate, learning speed."""
     ev = results.final_eval()
+    ev = ev[ev["n_experts"] > 1]
     if not {"rank", "softmax"} <= set(ev["gating"]):
         return pd.DataFrame()
     speed = figures.learning_speed(results)
-    metrics = (
-        stats.allocation_metrics(ev[ev["n_experts"] > 1]) if (ev["n_experts"] > 1).any() else None
-    )
+    metrics = stats.allocation_metrics(ev)
     rows = []
-    for (experiment, n_experts), group in ev.groupby(["experiment", "n_experts"], sort=False):
+    for (experiment, n_experts, variant), group in ev.groupby(
+        ["experiment", "n_experts", "variant"], sort=False
+    ):
         if set(group["gating"]) != {"rank", "softmax"}:
             continue
+        label = f"{n_experts}E" + (f" {variant}" if variant else "")
         for condition in [c for c in ("left", "centre", "right") if c in set(group["condition"])]:
             g = group[group["condition"] == condition]
             rank = g[g["gating"] == "rank"].sort_values("seed")["success"]
@@ -128,7 +143,7 @@ def ablation_table(results: Results) -> pd.DataFrame:
             rows.append(
                 {
                     "experiment": experiment,
-                    "experts": n_experts,
+                    "model": label,
                     "condition": condition,
                     "rank IQM %": pct(stats.aggregate(rank)),
                     "softmax IQM %": pct(stats.aggregate(soft)),
@@ -137,20 +152,19 @@ def ablation_table(results: Results) -> pd.DataFrame:
             )
         for gating in ("rank", "softmax"):
             ids = set(group.loc[group["gating"] == gating, "cell_id"])
-            row = {"experiment": experiment, "experts": n_experts, "condition": f"({gating})"}
+            row = {"experiment": experiment, "model": label, "condition": f"({gating})"}
             s = stats.aggregate(speed.reindex(list(ids)).dropna())
             row["seconds to half final touch rate, IQM [CI]"] = (
                 f"{s.iqm:.0f} [{s.ci_low:.0f}, {s.ci_high:.0f}]" if s.n else "-"
             )
-            if metrics is not None and not metrics.empty:
-                m = metrics[metrics["cell_id"].isin(ids) & (metrics["network"] == "actor")]
-                if not m.empty:
-                    row["actor specialisation bits (IQM)"] = (
-                        f"{stats.iqm(m['specialisation_bits']):.2f}"
-                    )
-                    row["actor runner-up gate (latent duplication)"] = (
-                        f"{m['runner_up_gate'].mean():.3f}"
-                    )
+            m = metrics[metrics["cell_id"].isin(ids) & (metrics["network"] == "actor")]
+            if not m.empty:
+                row["actor specialisation bits (IQM)"] = (
+                    f"{stats.iqm(m['specialisation_bits']):.2f}"
+                )
+                row["actor runner-up gate (latent duplication)"] = (
+                    f"{m['runner_up_gate'].mean():.3f}"
+                )
             rows.append(row)
     return pd.DataFrame(rows).fillna("")
 
@@ -162,6 +176,198 @@ def _code_line(code: dict | None) -> str:
     return f"commit {code['commit'][:12]}" + (" with uncommitted changes" if code["dirty"] else "")
 
 
+# ------------------------------------------------------------------ sections
+class _Report:
+    """The lines of report.md and the files beside it, section by section."""
+
+    def __init__(self, results: Results, out: Path):
+        self.results, self.out, self.lines = results, out, []
+
+    def add(self, *lines: str) -> None:
+        self.lines += list(lines)
+
+    def table(self, frame: pd.DataFrame, csv: str | None = None) -> None:
+        self.add(markdown_table(frame), "")
+        if csv:
+            atomic_write_bytes(self.out / csv, frame.to_csv(index=False).encode())
+
+    def figure(self, name: str, title: str, fig) -> None:
+        files = figures.save(fig, self.out, name)
+        self.add(f"### {title}", "", f"![{title}]({files[0]})", f"([PDF]({files[1]}))", "")
+
+
+def _has_variants(results: Results) -> bool:
+    return results.done["variant"].nunique() > 1
+
+
+def _paper_models(report: _Report) -> None:
+    results = report.results
+    if (
+        _has_variants(results)
+        or results.done["experiment"].isin(["one", "two", "three"]).sum() == 0
+    ):
+        return
+    report.add(
+        "## Table 1: test success (%) against the paper",
+        "",
+        "Paper: one seed. Ours: rank gating, IQM [95% CI] over seeds.",
+        "",
+    )
+    report.table(table1(results))
+    rows = claims.claims_table(results)
+    if not rows.empty:
+        report.add(
+            "## The paper's claims (docs/model.md section 8), across seeds",
+            "",
+            "Each claim as measured here; 'n/a' = the paper states it for one seed and we "
+            "report the fraction of seeds without a threshold.",
+            "",
+        )
+        report.table(rows, "claims.csv")
+
+
+def _readings(report: _Report) -> None:
+    results = report.results
+    if not _has_variants(results):
+        return
+    table = readings.readings_table(results)
+    ranked = readings.choose_reading(table)
+    report.add(
+        "## Readings: which open choice decides what",
+        "",
+        "A row per variant and gating kind of the multi-expert models; a column per claim of "
+        "docs/model.md section 8: the fraction of seeds where the claim holds seed by seed "
+        "(a claim on a mean shows its IQM), `+` where the claim holds (in most seeds, or on "
+        "the IQM), `-` where it does not. `claims held` counts the claims with a threshold.",
+        "",
+    )
+    report.table(readings.public(table), "readings.csv")
+    if not ranked.empty:
+        order = ", ".join(
+            f"{r['variant']} ({r['claims held']}, mean fraction {r['_mean_fraction']:.2f})"
+            for _, r in ranked.iterrows()
+        )
+        report.add(
+            "Ranked by the criterion (most claims held; then the mean fraction of seeds over "
+            f"the claims judged seed by seed; then N^max = 10), rank gating: {order}.",
+            "",
+        )
+    if results.done["noise_max"].nunique() > 1:
+        report.figure(
+            "sensitivity_noise_max",
+            "Sensitivity: success against N^max, per reading",
+            readings.sensitivity_figure(results),
+        )
+    report.figure(
+        "performance_profiles",
+        "Performance profiles: fraction of seeds whose worst handle exceeds a threshold",
+        readings.performance_profiles(results),
+    )
+
+
+def _success_and_allocation(report: _Report) -> None:
+    report.add("## Success per condition", "")
+    report.table(success_table(report.results), "summary.csv")
+    alloc = allocation_table(report.results)
+    if not alloc.empty:
+        report.add(
+            "## Expert allocation",
+            "",
+            "Which expert each condition uses (argmax of the noise-free gates), across "
+            "seeds; specialisation = mutual information between condition and gates "
+            "(bits); runner-up gate = latent duplication.",
+            "",
+        )
+        report.table(alloc)
+    ablation = ablation_table(report.results)
+    if not ablation.empty:
+        report.add("## Gating ablation: rank against softmax", "")
+        report.table(ablation)
+
+
+def _knockouts(report: _Report) -> None:
+    table = knockouts.knockout_table(report.results)
+    if table.empty:
+        return
+    report.add(
+        "## Knock-outs: does a runner-up expert take over?",
+        "",
+        "The final test again with each condition's top expert removed from the mixture "
+        "(its gate 0, the others renormalised; no retraining). `kept` = knocked-out / "
+        "intact success per seed (seeds with intact success 0 left out).",
+        "",
+    )
+    report.table(table, "knockouts.csv")
+    report.figure(
+        "knockouts_actor",
+        "Intact against top actor expert removed",
+        knockouts.knockout_figure(report.results),
+    )
+
+
+def _sequential(report: _Report) -> None:
+    table = continual.continual_table(report.results)
+    if table.empty:
+        return
+    report.add(
+        "## Sequential training: forgetting and forward transfer",
+        "",
+        "Continual World's metrics: F = success at the end of the skill's phase minus at "
+        "the end of training; FT = (AUC - AUC_b) / (1 - AUC_b) against the same model "
+        "trained on the skill alone for as long. IQM [95% CI] over seeds. Ability "
+        "schedule: "
+        + ", ".join(sorted(set(report.results.done["ability"])))
+        + " ('run' = A rises once over the whole run).",
+        "",
+    )
+    report.table(table, "continual.csv")
+    report.add("Success (%) after each phase, mean over seeds:", "")
+    report.table(continual.phase_matrix(report.results), "phase_matrix.csv")
+    report.figure(
+        "forgetting", "Forgetting per skill and model", continual.forgetting_figure(report.results)
+    )
+
+
+def _capacity(report: _Report) -> None:
+    done = report.results.done
+    if done["n_experts"].nunique() < 3 and done["rank_base"].nunique() < 2:
+        return
+    report.add(
+        "## How many experts, and how sharp a gate",
+        "",
+        "Against the paper's E = 4 and b = 6. Experts in use = distinct top experts across "
+        "the experiment's handles (per seed).",
+        "",
+    )
+    report.table(capacity.capacity_table(report.results), "capacity.csv")
+    report.figure(
+        "capacity", "Success and experts in use against E", capacity.capacity_figure(report.results)
+    )
+
+
+def _paper_figures(report: _Report) -> None:
+    results = report.results
+    report.add("## Figures", "")
+    for name, title, build in (
+        ("fig3_cumulative_reward", "Fig. 3: cumulative reward", figures.cumulative_reward),
+        ("fig4_success", "Fig. 4: test success per condition", figures.success_bars),
+        ("fig5_trajectories", "Fig. 5: hand trajectories", figures.trajectories),
+        ("fig6_gates", "Fig. 6: gate activations over training", figures.gate_curves),
+    ):
+        report.figure(name, title, build(results))
+
+
+SECTIONS: tuple[Callable[[_Report], None], ...] = (
+    _paper_models,
+    _readings,
+    _success_and_allocation,
+    _knockouts,
+    _sequential,
+    _capacity,
+    _paper_figures,
+)
+
+
 def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
     """Write the figures and ``report.md``; returns the path of ``report.md``."""
     results = load_results(directory)
@@ -169,7 +375,8 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     spec = results.manifest["spec"]
     done, total = len(results.done), len(results.cells)
-    lines = [
+    report = _Report(results, out)
+    report.add(
         f"# Report: sweep `{spec['name']}`",
         "",
         f"{spec.get('description', '')}".strip(),
@@ -187,65 +394,16 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
         "",
         "Statistics are over seeds: IQM = interquartile mean, [95% bootstrap CI], n = seeds.",
         "",
-    ]
+    )
     if done < total:
-        missing = results.missing.groupby(["experiment", "n_experts", "gating", "status"]).size()
-        lines += ["## Missing cells", "", "This report covers the finished cells only.", ""]
-        lines += [markdown_table(missing.rename("cells").reset_index()), ""]
+        missing = results.missing.groupby(["experiment", "model", "status"]).size()
+        report.add("## Missing cells", "", "This report covers the finished cells only.", "")
+        report.table(missing.rename("cells").reset_index())
     if done == 0:
-        lines += ["No cell has finished yet: nothing to report."]
-        report = out / "report.md"
-        atomic_write_bytes(report, ("\n".join(lines) + "\n").encode())
-        return report
-
-    lines += [
-        "## Table 1: test success (%) against the paper",
-        "",
-        "Paper: one seed. Ours: rank gating, IQM [95% CI] over seeds.",
-        "",
-        markdown_table(table1(results)),
-        "",
-    ]
-    claim_rows = claims.claims_table(results)
-    if not claim_rows.empty:
-        lines += [
-            "## The paper's claims (MODEL.md section 8), across seeds",
-            "",
-            "Each claim as measured here; 'n/a' = the paper states it for one seed and we "
-            "report the fraction of seeds without a threshold.",
-            "",
-            markdown_table(claim_rows),
-            "",
-        ]
-        atomic_write_bytes(out / "claims.csv", claim_rows.to_csv(index=False).encode())
-    lines += ["## Success per condition", "", markdown_table(success_table(results)), ""]
-    alloc = allocation_table(results)
-    if not alloc.empty:
-        lines += [
-            "## Expert allocation",
-            "",
-            "Which expert each condition uses (argmax of the noise-free gates), across "
-            "seeds; specialisation = mutual information between condition and gates "
-            "(bits); runner-up gate = latent duplication.",
-            "",
-            markdown_table(alloc),
-            "",
-        ]
-    ablation = ablation_table(results)
-    if not ablation.empty:
-        lines += ["## Gating ablation: rank against softmax", "", markdown_table(ablation), ""]
-
-    lines += ["## Figures", ""]
-    for name, title, fig in (
-        ("fig3_cumulative_reward", "Fig. 3: cumulative reward", figures.cumulative_reward(results)),
-        ("fig4_success", "Fig. 4: test success per condition", figures.success_bars(results)),
-        ("fig5_trajectories", "Fig. 5: hand trajectories", figures.trajectories(results)),
-        ("fig6_gates", "Fig. 6: gate activations over training", figures.gate_curves(results)),
-    ):
-        files = figures.save(fig, out, name)
-        lines += [f"### {title}", "", f"![{title}]({files[0]})", f"([PDF]({files[1]}))", ""]
-    csv = success_table(results).to_csv(index=False).encode()
-    atomic_write_bytes(out / "summary.csv", csv)
-    report = out / "report.md"
-    atomic_write_bytes(report, ("\n".join(lines) + "\n").encode())
-    return report
+        report.add("No cell has finished yet: nothing to report.")
+    else:
+        for section in SECTIONS:
+            section(report)
+    path = out / "report.md"
+    atomic_write_bytes(path, ("\n".join(report.lines) + "\n").encode())
+    return path

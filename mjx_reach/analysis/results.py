@@ -1,4 +1,9 @@
-"""Loading a results directory for analysis (finished cells only)."""
+"""Loading a results directory for analysis (finished cells only).
+
+Every cell gets a ``model`` label: its number of experts and gating kind, its variant,
+and the value of every parameter that differs between the sweep's cells (say ``4E rank
+calibrated-20`` or ``2E rank rank_base=20``), so that tables and figures can group by
+model whatever axes the sweep had."""
 
 from __future__ import annotations
 
@@ -8,8 +13,40 @@ from pathlib import Path
 import pandas as pd
 
 from mjx_reach.sweep import store
+from mjx_reach.sweep.spec import DECLARATIONS
 
-MODEL_COLUMNS = ["experiment", "n_experts", "gating"]
+MODEL_COLUMNS = ["experiment", "n_experts", "gating", "variant", "model"]
+CONFIG_COLUMNS = ["cell_id", *MODEL_COLUMNS, "seed", "conditions", "n_conditions", "phases"]
+
+
+def last_tests(evals: pd.DataFrame) -> pd.DataFrame:
+    """The rows of each cell's last test (the final one, for a finished cell)."""
+    if evals.empty:
+        return evals
+    last = evals.groupby("cell_id")["window"].transform("max")
+    return evals[evals["window"] == last]
+
+
+def model_labels(cells: pd.DataFrame) -> pd.Series:
+    """``"4E rank"`` plus the variant and every swept parameter (``name=value``) of each
+    cell; parameters a variant sets are named by the variant."""
+    swept = [
+        name for name in DECLARATIONS if name in cells and cells[name].nunique(dropna=False) > 1
+    ]
+    if (cells["variant"] != "").any():
+        by_variant = cells.groupby("variant")
+        swept = [n for n in swept if by_variant[n].nunique(dropna=False).max() > 1]
+
+    def label(row) -> str:
+        parts = [f"{row['n_experts']}E {row['gating']}"]
+        if row["variant"]:
+            parts.append(row["variant"])
+        parts += [
+            f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}" for n in swept
+        ]
+        return " ".join(parts)
+
+    return cells.apply(label, axis=1) if len(cells) else pd.Series(dtype=str)
 
 
 @dataclasses.dataclass
@@ -22,6 +59,16 @@ class Results:
     curves: pd.DataFrame
     evals: pd.DataFrame
     trajectories: pd.DataFrame
+    knockouts: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+
+    def __post_init__(self) -> None:
+        cells = self.cells.copy()
+        for column, default in (("variant", ""), ("phases", ""), ("ability", "run")):
+            if column not in cells:  # results written before these columns existed
+                cells[column] = default
+        if "model" not in cells:
+            cells["model"] = model_labels(cells)
+        self.cells = cells
 
     @property
     def done(self) -> pd.DataFrame:
@@ -31,17 +78,34 @@ class Results:
     def missing(self) -> pd.DataFrame:
         return self.cells[self.cells["status"] != "done"]
 
+    def where(self, **columns) -> Results:
+        """The same results restricted to the cells whose columns have these values."""
+        keep = pd.Series(True, index=self.cells.index)
+        for column, value in columns.items():
+            keep &= self.cells[column] == value
+        ids = set(self.cells.loc[keep, "cell_id"])
+
+        def only(frame: pd.DataFrame) -> pd.DataFrame:
+            return frame[frame["cell_id"].isin(ids)] if "cell_id" in frame else frame
+
+        return Results(
+            directory=self.directory,
+            manifest=self.manifest,
+            cells=self.cells[keep],
+            curves=only(self.curves),
+            evals=only(self.evals),
+            trajectories=only(self.trajectories),
+            knockouts=only(self.knockouts),
+        )
+
     def final_eval(self, in_experiment: bool = True) -> pd.DataFrame:
-        """The last evaluation of every done cell, joined with its config columns."""
-        ev = self.evals
+        """The last test of every done cell, joined with its config columns."""
+        ev = last_tests(self.evals)
         if ev.empty:
             return ev
-        last = ev.groupby("cell_id")["window"].transform("max")
-        ev = ev[ev["window"] == last]
         if in_experiment:
             ev = ev[ev["in_experiment"]]
-        columns = ["cell_id", *MODEL_COLUMNS, "seed", "conditions", "n_conditions"]
-        return ev.merge(self.done[columns], on="cell_id")
+        return ev.merge(self.done[CONFIG_COLUMNS], on="cell_id")
 
     def curve(self, metric: str) -> pd.DataFrame:
         """[window x cell] wide table of one metric, with the step as index."""
@@ -53,6 +117,10 @@ class Results:
     def control_period(self) -> float:
         return float(self.manifest["spec"]["world"]["control_period"])
 
+    @property
+    def window_seconds(self) -> float:
+        return float(self.manifest["spec"]["window_steps"]) * self.control_period
+
 
 def load_results(directory: str | Path) -> Results:
     """Read a results directory; :class:`store.ResultsError` if missing or foreign."""
@@ -62,14 +130,17 @@ def load_results(directory: str | Path) -> Results:
     if cells.empty:
         raise store.ResultsError(f"{directory}: no cells table yet")
     done_ids = set(cells.loc[cells["status"] == "done", "cell_id"])
-    evals = store.read_table(directory, "eval")
-    if not evals.empty:
-        evals = evals[evals["cell_id"].isin(done_ids)]
+
+    def finished(name: str) -> pd.DataFrame:
+        frame = store.read_table(directory, name)
+        return frame[frame["cell_id"].isin(done_ids)] if not frame.empty else frame
+
     return Results(
         directory=directory,
         manifest=manifest,
         cells=cells,
         curves=store.read_table(directory, "curves"),
-        evals=evals,
+        evals=finished("eval"),
         trajectories=store.read_table(directory, "trajectories"),
+        knockouts=finished("knockouts"),
     )

@@ -1,0 +1,207 @@
+"""The analysis of studies on small hand-made tables: forgetting and forward transfer,
+the readings table and its criterion, knock-outs, experts in use."""
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reach.analysis import capacity, continual, knockouts, readings
+from mjx_reach.analysis.results import Results
+
+MANIFEST = {"spec": {"world": {"control_period": 0.05}, "window_steps": 1000}}  # 50 s windows
+
+
+def _cell(cell_id, experiment, conditions, seed, n_experts=4, gating="rank", **extra):
+    row = {
+        "cell_id": cell_id,
+        "experiment": experiment,
+        "conditions": conditions,
+        "n_conditions": conditions.count("+") + 1,
+        "n_experts": n_experts,
+        "gating": gating,
+        "seed": seed,
+        "status": "done",
+        "variant": "",
+        "phases": "",
+        "ability": "run",
+        "noise_reading": "calibrated",
+        "noise_max": 10.0,
+        "rank_base": 6.0,
+    }
+    row.update(extra)
+    return row
+
+
+def _test(cell_id, window, condition, success, actor=0, critic=0, n_experts=4, **extra):
+    gates = list(np.eye(n_experts)[actor] * 0.834)
+    row = {
+        "cell_id": cell_id,
+        "window": window,
+        "condition": condition,
+        "in_experiment": True,
+        "success": success,
+        "actor_expert": actor,
+        "critic_expert": critic,
+        "actor_gates": gates,
+        "critic_gates": list(np.eye(n_experts)[critic] * 0.834),
+    }
+    row.update(extra)
+    return row
+
+
+def _results(cells, evals, knockout_rows=()):
+    return Results(
+        directory=Path("."),
+        manifest=MANIFEST,
+        cells=pd.DataFrame(cells),
+        curves=pd.DataFrame(columns=["cell_id", "window", "step", "metric", "value"]),
+        evals=pd.DataFrame(evals),
+        trajectories=pd.DataFrame(),
+        knockouts=pd.DataFrame(list(knockout_rows)),
+    )
+
+
+# ------------------------------------------------------------------ continual learning
+def test_phase_auc_and_transfer_by_hand():
+    # 0 -> 0.4 -> 0.8 over 0, 50, 100 s: (0.2 * 50 + 0.6 * 50) / 100 = 0.4
+    assert continual.phase_auc([0, 50, 100, 150], [0, 0.4, 0.8, 0.2], 0, 100) == pytest.approx(0.4)
+    assert np.isnan(continual.phase_auc([0], [1.0], 0, 100))
+    assert continual.forward_transfer(0.5, 0.325) == pytest.approx(0.175 / 0.675)
+    assert np.isnan(continual.forward_transfer(0.9, 1.0))
+    assert continual.forgetting(0.8, 0.5) == pytest.approx(0.3)
+    assert continual.parse_phases("left:4000|right+centre:2000") == [
+        (("left",), 4000.0),
+        (("right", "centre"), 2000.0),
+    ]
+
+
+def test_forgetting_and_transfer_on_a_small_table():
+    """A left-then-right sequence (100 s each, tests every 50 s) and the right handle
+    trained alone for 100 s (two seeds): F_left = 0.8 - 0.5 = 0.3, F_right = 0; AUC_right
+    over [100, 200] = (0.3 * 50 + 0.7 * 50) / 100 = 0.5; the baselines' AUCs are 0.25 and
+    0.4 (mean 0.325), so FT_right = (0.5 - 0.325) / 0.675 = 0.259; no left baseline: FT_left
+    is undefined."""
+    cells = [
+        _cell("s", "left-then-right", "left+right", 0, phases="left:100|right:100"),
+        _cell("b0", "right-alone", "right", 0, phases="right:100"),
+        _cell("b1", "right-alone", "right", 1, phases="right:100"),
+    ]
+    left = [0.0, 0.4, 0.8, 0.6, 0.5]
+    right = [0.0, 0.0, 0.1, 0.5, 0.9]
+    evals = [_test("s", w, "left", p) for w, p in enumerate(left)]
+    evals += [_test("s", w, "right", p) for w, p in enumerate(right)]
+    evals += [_test("b0", w, "right", p) for w, p in enumerate([0.0, 0.2, 0.6])]
+    evals += [_test("b1", w, "right", p) for w, p in enumerate([0.0, 0.4, 0.8])]
+    rows = continual.transfer_rows(_results(cells, evals)).set_index("condition")
+    assert rows.loc["left", "forgetting"] == pytest.approx(0.3)
+    assert rows.loc["right", "forgetting"] == pytest.approx(0.0)
+    assert rows.loc["left", "auc"] == pytest.approx(0.4)
+    assert rows.loc["right", "auc"] == pytest.approx(0.5)
+    assert rows.loc["right", "baseline_auc"] == pytest.approx(0.325)
+    assert rows.loc["right", "forward_transfer"] == pytest.approx(0.175 / 0.675)
+    assert np.isnan(rows.loc["left", "forward_transfer"])
+    matrix = continual.phase_matrix(_results(cells, evals)).set_index("after phase")
+    assert matrix.loc["1 (left)", "left"] == 80.0 and matrix.loc["2 (right)", "right"] == 90.0
+    table = continual.continual_table(_results(cells, evals))
+    assert list(table["skill"]) == ["left", "right"]
+    assert table.iloc[0]["forgetting F (points), IQM [CI]"] == "30.0 [30.0, 30.0]"
+
+
+# ------------------------------------------------------------------ readings
+def _two_handle_variant(variant, noise_max, both_good: bool):
+    """Two seeds of 4E and 1E on two handles under one variant."""
+    cells, evals = [], []
+    for seed in (0, 1):
+        for n_experts in (1, 4):
+            cid = f"{variant}{n_experts}{seed}"
+            cells.append(
+                _cell(
+                    cid, "two", "left+right", seed, n_experts, variant=variant, noise_max=noise_max
+                )
+            )
+            good = both_good and n_experts == 4
+            for c, condition in enumerate(("left", "right")):
+                expert = c if good else 0
+                success = 0.95 if good else (0.9 if condition == "right" else 0.3)
+                evals.append(_test(cid, 3, condition, success, expert, expert, n_experts))
+    return cells, evals
+
+
+def test_readings_table_and_its_criterion():
+    """Variant 'a' (N^max 20) has both handles >= 85% with separate actor experts in 2/2
+    seeds, 'b' and 'c' in 0/2; 'b' and 'c' tie on every claim, and 'c' keeps N^max = 10:
+    the ranking is a, c, b."""
+    cells, evals = [], []
+    for variant, noise_max, good in (("a", 20.0, True), ("b", 15.0, False), ("c", 10.0, False)):
+        c, e = _two_handle_variant(variant, noise_max, good)
+        cells += c
+        evals += e
+    table = readings.readings_table(_results(cells, evals)).set_index("variant")
+    assert table.loc["a", "two 4E both >= 85%"] == "100% +"
+    assert table.loc["b", "two 4E both >= 85%"] == "0% -"
+    assert table.loc["a", "two 4E actors differ"] == "100% +"
+    assert table.loc["a", "two 1E <= 50% on one"] == "100% +"
+    # 'b': right >= 85% (IQM 0.9) and "1E <= 50% on one handle" hold, five others do not
+    assert table.loc["a", "claims held"] == "7/7" and table.loc["b", "claims held"] == "2/7"
+    ranked = readings.choose_reading(table.reset_index())
+    assert list(ranked["variant"]) == ["a", "c", "b"]
+
+
+# ------------------------------------------------------------------ knock-outs, capacity
+def test_knockout_fraction_kept_by_hand():
+    """Rank keeps 0.5 / 1.0 and 0.3 / 0.6 of the intact success (0.5 each), softmax 0
+    and 0.2 / 0.8 = 0.25: P(rank keeps more) = 1; a seed with intact success 0 is left out."""
+    cells = [_cell(f"r{s}", "one", "right", s) for s in (0, 1)]
+    cells += [_cell(f"s{s}", "one", "right", s, gating="softmax") for s in (0, 1, 2)]
+    rows = []
+    for cid, intact, knocked in (
+        ("r0", 1.0, 0.5),
+        ("r1", 0.6, 0.3),
+        ("s0", 0.8, 0.0),
+        ("s1", 0.8, 0.2),
+        ("s2", 0.0, 0.0),
+    ):
+        rows.append(
+            {
+                "cell_id": cid,
+                "condition": "right",
+                "in_experiment": True,
+                "network": "actor",
+                "removed_actor_expert": 0,
+                "removed_critic_expert": -1,
+                "intact_success": intact,
+                "success": knocked,
+            }
+        )
+    results = _results(cells, [], rows)
+    frame = knockouts.knockout_frame(results).set_index("cell_id")
+    assert frame.loc["r0", "kept"] == pytest.approx(0.5) and np.isnan(frame.loc["s2", "kept"])
+    table = knockouts.knockout_table(results).set_index("model")
+    assert table.loc["4E rank", "kept, IQM [CI]"].startswith("0.5")
+    assert table.loc["4E rank", "P(rank keeps more than softmax)"] == "1.00"
+
+
+def test_experts_in_use_and_effective_number():
+    assert capacity.effective_experts([1.0, 0.0, 0.0]) == pytest.approx(1.0)
+    assert capacity.effective_experts([0.5, 0.5]) == pytest.approx(2.0)
+    rank6 = np.array([36, 6, 1, 1 / 6]) / (36 + 6 + 1 + 1 / 6)
+    assert capacity.effective_experts(rank6) == pytest.approx(1.706, abs=0.001)
+    cells = [
+        _cell("x", "three", "left+centre+right", 0),
+        _cell("y", "three", "left+centre+right", 1),
+    ]
+    evals = [
+        _test("x", 3, "left", 0.9, actor=1),
+        _test("x", 3, "centre", 0.8, actor=1),
+        _test("x", 3, "right", 0.7, actor=2),
+        _test("y", 3, "left", 0.9, actor=0),
+        _test("y", 3, "centre", 0.9, actor=0),
+        _test("y", 3, "right", 0.9, actor=0),
+    ]
+    seeds = capacity.per_seed(_results(cells, evals)).set_index("cell_id")
+    assert (
+        seeds.loc["x", "actor experts in use"] == 2 and seeds.loc["y", "actor experts in use"] == 1
+    )
+    assert seeds.loc["x", "worst"] == pytest.approx(0.7)
