@@ -1,6 +1,6 @@
 """Diagnosing expert allocation: what the actor gate sees over the first steps of training.
 
-The early probe (../shared/notes/early-probe.md) saw the 4-expert actor gates hand every
+An early probe of the model (before this package) saw the 4-expert actor gates hand every
 handle to one expert within about 2000 control steps. This module traces one replicate
 step by step and summarises, per block of steps and per condition:
 

@@ -1,4 +1,4 @@
-"""Population-coded inputs (MODEL.md section 2; paper section 3.1).
+"""Population-coded inputs (docs/model.md section 2; paper section 3.1).
 
 Every map is a 21 x 21 grid of units with Gaussian tuning ``exp(-d^2 / 2)``, ``d`` the
 distance in grid spacings between a unit's preferred value and the encoded value. A 2-D
@@ -57,7 +57,7 @@ class PerceptionConfig:
 
 
 class PerceptionParams(NamedTuple):
-    """Numeric parameters of the displacement code (traced; MODEL.md section 2)."""
+    """Numeric parameters of the displacement code (traced; docs/model.md section 2)."""
 
     displacement_scale: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 0.5
     """D (m): the preferred displacements u_k are D east, north, west, south and zero.

@@ -2,7 +2,7 @@
 time: the check of the JAX implementation and the speed baseline of ``mjx-reach bench``.
 
 Written the way a researcher without JAX would write it: one class for the agent, one for
-the world, one loop. It follows MODEL.md sections 2-7 line by line and shares no code with
+the world, one loop. It follows docs/model.md sections 2-7 line by line and shares no code with
 the JAX package except the MJCF, the world's fixed geometry (handle poses, map ranges,
 test grid) and the default parameter values.
 """
@@ -69,7 +69,7 @@ def softmax(z):
 
 @dataclass
 class NumpyAgent:
-    """The mixture-of-experts actor-critic of MODEL.md sections 3-6, float64."""
+    """The mixture-of-experts actor-critic of docs/model.md sections 3-6, float64."""
 
     n_experts: int
     params: AgentParams = field(default_factory=AgentParams)
@@ -106,7 +106,7 @@ class NumpyAgent:
         return gates, expert_values, float(gates @ expert_values)
 
     def step(self, x, gaze, reward, trial_ended, posture, uniform_draw, ability):
-        """One control step in the order of MODEL.md section 5; returns the executed
+        """One control step in the order of docs/model.md section 5; returns the executed
         action in [0, 1]^2 and a dict of what it computed."""
         p = self.params
         gamma_lambda = p.gamma * p.lam

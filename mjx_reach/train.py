@@ -1,5 +1,5 @@
 """Training one replicate: world + perception + agent as one pure JAX function
-(MODEL.md sections 1, 5, 7), in the style of purejaxrl.
+(docs/model.md sections 1, 5, 7), in the style of purejaxrl.
 
 ``make_train(config)`` returns a :class:`Trainer` whose ``train(key, params, experiment)``
 runs a whole replicate; ``jit(vmap(train))`` runs many. For progress bars and
@@ -273,7 +273,7 @@ class WindowMetrics(NamedTuple):
 
 
 class Evaluation(NamedTuple):
-    """Noise-free tests from the 8 x 8 grid starts, learning off (MODEL.md section 7).
+    """Noise-free tests from the 8 x 8 grid starts, learning off (docs/model.md section 7).
 
     Shapes: [3, 64] per condition and start (conditions outside the experiment are run
     too, and flagged by ``in_experiment`` [3]); gates [3, E]; ``hand_path`` [3, 64, T, 2].
@@ -393,7 +393,7 @@ class Trainer:
         posture uniform and not touching) and the uniform noise draw of
         eq. 14. A step uses its candidate only if the last trial ended there; since the
         candidates are independent of whether they are used, every trial's condition and
-        start are still independent uniform draws (MODEL.md sections 1 and 6). Drawing a
+        start are still independent uniform draws (docs/model.md sections 1 and 6). Drawing a
         window's worth at once, rather than a reset and a noise draw per step, replaces
         about five small threefry and rejection-sampling kernels per step by three large
         ones per window (docs/bench/README.md). Shapes: [steps, ...]."""

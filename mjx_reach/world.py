@@ -1,4 +1,4 @@
-"""The reaching world of Caligiore et al. (2010), section 2, in MuJoCo MJX (MODEL.md section 1).
+"""The reaching world of Caligiore et al. (2010) in MuJoCo MJX (docs/model.md section 1).
 
 A planar 2-DOF arm driven by PD "muscles" (MuJoCo ``position`` actuators) must touch the
 handle of a cup fixed on the plane. The handle sits at one of three poses (the condition):
@@ -12,7 +12,7 @@ The environment is pure, in the style of gymnax / mujoco_playground::
     state, reward, terminated, truncated = world.step(params, state, equilibrium_point)
 
 ``terminated`` is a touch (of the handle, +1, or of the cup, -0.2), ``truncated`` the
-trial time-out (MODEL.md: it ends the trial with r = 0). The state carries only what the
+trial time-out (docs/model.md: it ends the trial with r = 0). The state carries only what the
 physics needs (joint angles and velocities, since position actuators have no activation
 state); an ``mjx.Data`` is rebuilt around it from a template each step.
 
@@ -49,7 +49,7 @@ CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
 HANDLE_REWARD = 1.0
 CUP_REWARD = -0.2
 GRID_SIZE = 8
-"""The test grid is GRID_SIZE x GRID_SIZE start postures (MODEL.md section 7)."""
+"""The test grid is GRID_SIZE x GRID_SIZE start postures (docs/model.md section 7)."""
 
 
 def default_model_path() -> str:
@@ -62,7 +62,7 @@ class WorldConfig:
     """Static (shape- and program-setting) world configuration.
 
     Attributes:
-      control_period: seconds between two actions of the agent (MODEL.md: 50 ms).
+      control_period: seconds between two actions of the agent (docs/model.md: 50 ms).
       substeps: MJX steps per control period (10 ms each by default); the MJCF timestep
         is overwritten with ``control_period / substeps``.
       contact_mode: ``"geometric"`` or ``"mjx"`` (see the module docstring).
@@ -92,7 +92,7 @@ class WorldParams(NamedTuple):
     """Numeric world parameters (a pytree: a sweep may vmap over them)."""
 
     trial_timeout: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 4.0
-    """Seconds of simulated time after which a trial is truncated (MODEL.md section 1)."""
+    """Seconds of simulated time after which a trial is truncated (docs/model.md section 1)."""
 
 
 class WorldState(NamedTuple):
@@ -299,7 +299,7 @@ class World:
         return qpos
 
     def reset(self, params: WorldParams, key: jax.Array, condition: jax.Array) -> WorldState:
-        """A trial from a random start posture at rest (MODEL.md section 1)."""
+        """A trial from a random start posture at rest (docs/model.md section 1)."""
         return self.reset_to(params, self.random_posture(key, condition), condition)
 
     def step(
@@ -357,7 +357,7 @@ class World:
 
     # ----------------------------------------------------------------- the test grid
     def _build_test_grid(self) -> np.ndarray:
-        """[3, 64, 2] start postures of the noise-free tests (MODEL.md section 7).
+        """[3, 64, 2] start postures of the noise-free tests (docs/model.md section 7).
 
         The 8 x 8 vertices of a regular grid over the joint ranges. With any cup big enough
         to carry a handle, a few vertices fall inside its touch zone (the early probe had 3
@@ -444,7 +444,7 @@ class World:
     @functools.cached_property
     def max_hand_target_distance(self) -> float:
         """Largest hand-to-handle distance over the workspace and the three conditions (m):
-        the default scale D of the displacement code (MODEL.md section 2)."""
+        the default scale D of the displacement code (docs/model.md section 2)."""
         m = self.mj_model
         d = mujoco.MjData(m)
         best = 0.0

@@ -1,4 +1,4 @@
-"""Population codes (MODEL.md section 2)."""
+"""Population codes (docs/model.md section 2)."""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,4 @@
-"""Actor and critic experts and their mixture (paper eqs. 2-3; MODEL.md section 3).
+"""Actor and critic experts and their mixture (paper eqs. 2-3; docs/model.md section 3).
 
 Every expert is a single layer over the arm-posture code ``x`` [N]: actor experts output
 two sigmoid units (shoulder, elbow) in (0, 1), critic experts one linear value.

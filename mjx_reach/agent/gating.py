@@ -1,4 +1,4 @@
-"""Gating networks of the actor and the critic (paper eq. 1; MODEL.md section 3).
+"""Gating networks of the actor and the critic (paper eq. 1; docs/model.md section 3).
 
 A gating network maps the eye-posture code ``x^G`` [G] to one gate per expert [E]:
 potentials ``p_e = sum_i w_ei x^G_i``, then either the paper's rank-based competition or,

@@ -1,4 +1,4 @@
-"""Learning signals and updates (paper eqs. 4-13; MODEL.md sections 4-5).
+"""Learning signals and updates (paper eqs. 4-13; docs/model.md sections 4-5).
 
 Pure functions of arrays, one per equation. Shapes: E experts, N arm-posture units, G
 gaze units.
@@ -31,7 +31,7 @@ def actor_log_likelihood(
     executed_action: jax.Array, expert_actions: jax.Array, distance_scale: jax.Array | float
 ) -> jax.Array:
     """[E] eq. 6 in log space: ``log c^A_e = -0.5 (k D_e)^2``, ``D_e = |a^n - a_e|`` in
-    actor output units, ``k = actor_distance_scale`` (MODEL.md section 4)."""
+    actor output units, ``k = actor_distance_scale`` (docs/model.md section 4)."""
     distance_sq = jnp.sum((executed_action[None, :] - expert_actions) ** 2, axis=-1)
     return -0.5 * distance_scale**2 * distance_sq
 
@@ -98,7 +98,7 @@ def actor_traces_update(
     expert_actions: jax.Array,
     arm_code: jax.Array,
 ) -> jax.Array:
-    """[E, 2, N] replacing eligibility traces of the actor experts (MODEL.md section 5.6).
+    """[E, 2, N] replacing eligibility traces of the actor experts (docs/model.md section 5.6).
 
     ``e_new = h^A_e (a^n_j - a_ej) a_ej (1 - a_ej) x_i`` and ``e_old = gamma lambda e``;
     the trace keeps whichever is larger in magnitude (``decay`` = gamma lambda)."""

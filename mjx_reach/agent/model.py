@@ -1,7 +1,7 @@
-"""The hierarchical mixture-of-experts actor-critic (MODEL.md sections 3-6), as pure
+"""The hierarchical mixture-of-experts actor-critic (docs/model.md sections 3-6), as pure
 ``init`` / ``step`` functions over NamedTuple state, in the style of optax.
 
-One call of :func:`step` is one control step of MODEL.md section 5. Because a trial's last
+One call of :func:`step` is one control step of docs/model.md section 5. Because a trial's last
 learning step needs no observation of the state it ended in (``s = r - v(t-1)``), the
 training loop resets the world first and hands :func:`step` the *next* trial's first
 observation together with the ended trial's last reward; :func:`step` then learns from the
@@ -204,7 +204,7 @@ def step(
     uniform_draw: jax.Array,
     ability: jax.Array,
 ) -> tuple[AgentState, jax.Array, StepInfo]:
-    """One control step (MODEL.md section 5). Returns the new state, the executed action
+    """One control step (docs/model.md section 5). Returns the new state, the executed action
     ``a^n`` [2] in [0, 1] and a :class:`StepInfo`.
 
     Args:

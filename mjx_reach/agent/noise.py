@@ -1,4 +1,4 @@
-"""Exploration noise and the actor's ability (paper eq. 14; MODEL.md section 6).
+"""Exploration noise and the actor's ability (paper eq. 14; docs/model.md section 6).
 
 Actions live in "neural units": a joint's range maps onto the 21-unit grid, so one unit is
 1/20 of the range and an actor output ``a`` in (0, 1) spans 20 units. The noise is a
@@ -84,7 +84,7 @@ def ability_schedule(
     ability_start: jax.Array | float, ability_end: jax.Array | float
 ) -> optax.Schedule:
     """``A`` as a linear optax schedule over the training progress in [0, 1]:
-    ``ability_start`` at the first control step, ``ability_end`` at the last (MODEL.md
+    ``ability_start`` at the first control step, ``ability_end`` at the last (docs/model.md
     section 6: 0.1 to 0.9). Indexing by progress rather than by step keeps the run length
     out of the compiled program, so runs of any length share one compilation."""
     return optax.linear_schedule(ability_start, ability_end, transition_steps=1)
