@@ -205,3 +205,23 @@ def test_experts_in_use_and_effective_number():
         seeds.loc["x", "actor experts in use"] == 2 and seeds.loc["y", "actor experts in use"] == 1
     )
     assert seeds.loc["x", "worst"] == pytest.approx(0.7)
+
+
+def test_initial_allocation_is_the_untrained_agents(world):
+    """The step-0 top actor expert per handle recomputed from the seed equals the one of
+    the agent that training initialises (same key split as ``Trainer.init``)."""
+    import jax
+
+    from mjx_reach.analysis.allocation import initial_allocation
+    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+
+    trainer = Trainer(TrainConfig(train_seconds=1.0), world)
+    cells = pd.DataFrame([_cell(f"c{s}", "three", "left+centre+right", s) for s in range(6)])
+    got = initial_allocation(cells, world)
+    for seed in range(6):
+        carry = trainer.init(jax.random.key(seed), Params(), experiment_mask(["left"]))
+        for c, condition in enumerate(("left", "centre", "right")):
+            state = world.reset_to(Params().world, world.test_grid(c)[0], c)
+            gaze = trainer.observe(Params(), state).gaze
+            top = int(np.argmax(np.asarray(carry.agent.actor_gate_weights @ gaze)))
+            assert got.loc[f"c{seed}", condition] == top

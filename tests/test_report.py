@@ -18,12 +18,64 @@ from mjx_reach.sweep import SweepRun, load_spec
 REPO = Path(__file__).resolve().parents[1]
 
 
+SMOKE = """
+name = "smoke"
+description = "one and two handles, 1 and 4 experts, 2 seeds, 20 s"
+train_seconds = 20.0
+window_steps = 100
+seeds = 2
+experiments = ["one", "two"]
+n_experts = [1, 4]
+gating = ["rank"]
+eval_every = 2
+[trajectories]
+seeds = [0]
+"""
+
+STUDY = """
+name = "study"
+description = "every kind of study at once, tiny: variants, knock-outs, sequences"
+train_seconds = 10.0
+window_steps = 100
+seeds = 2
+experiments = ["one", "two"]
+n_experts = [1, 4]
+gating = ["rank", "softmax"]
+knockouts = true
+eval_every = 1
+[variants.calibrated]
+noise_reading = "calibrated"
+[variants.literal-75]
+noise_reading = "literal"
+noise_max = 75
+[sequences.left-then-right]
+phases = [{ conditions = ["left"], seconds = 5.0 }, { conditions = ["right"], seconds = 5.0 }]
+[sequences.right-alone]
+phases = [{ conditions = ["right"], seconds = 5.0 }]
+[trajectories]
+seeds = [0]
+"""
+# Both specs share the window of 100 steps and the experts of the shipped smoke sweep, so
+# their compiled programs are shared through JAX's persistent cache.
+
+
+def _run(tmp_path_factory, name: str, text: str) -> Path:
+    directory = tmp_path_factory.mktemp(name)
+    spec = directory / f"{name}.toml"
+    spec.write_text(text)
+    out = directory / "results"
+    SweepRun(load_spec(spec), text, out).run(progress=False)
+    return out
+
+
 @pytest.fixture(scope="session")
 def smoke_results(tmp_path_factory):
-    out = tmp_path_factory.mktemp("smoke") / "results"
-    spec = REPO / "sweeps" / "smoke.toml"
-    SweepRun(load_spec(spec), spec.read_text(), out).run(progress=False)
-    return out
+    return _run(tmp_path_factory, "smoke", SMOKE)
+
+
+@pytest.fixture(scope="session")
+def study_results(tmp_path_factory):
+    return _run(tmp_path_factory, "study", STUDY)
 
 
 # ------------------------------------------------------------------ statistics
@@ -84,6 +136,32 @@ def test_report_from_smoke_results(smoke_results, tmp_path):
     assert any(claims["claim"].str.contains("different actor experts for the two handles"))
     assert not any(claims["claim"].str.startswith("three handles"))
     assert set(claims["verdict"]) <= {"holds", "does NOT hold", "n/a"}
+
+
+def test_report_picks_its_sections_from_what_the_results_hold(study_results, tmp_path):
+    """A sweep with variants, knock-outs and sequences gets the readings table (and no
+    Table 1: its rows would mix readings), knock-outs, and sequential training."""
+    out = tmp_path / "report"
+    assert cli_main(["report", str(study_results), "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    assert "Table 1" not in text
+    for heading in (
+        "## Readings: which open choice decides what",
+        "## Knock-outs: does a runner-up expert take over?",
+        "## Sequential training: forgetting and forward transfer",
+        "## Gating ablation: rank against softmax",
+    ):
+        assert heading in text, heading
+    readings = pd.read_csv(out / "readings.csv")
+    assert set(readings["variant"]) == {"calibrated", "literal-75"}
+    assert set(readings["gating"]) == {"rank", "softmax"}
+    assert (out / "performance_profiles.png").stat().st_size > 5000
+    assert (out / "sensitivity_noise_max.png").stat().st_size > 5000
+    knockouts = pd.read_csv(out / "knockouts.csv")
+    assert set(knockouts["removed"]) == {"actor", "critic", "both"}
+    continual = pd.read_csv(out / "continual.csv")
+    assert set(continual["skill"]) == {"left", "right"}
+    assert (out / "forgetting.png").exists() and (out / "knockouts_actor.png").exists()
 
 
 def test_claims_on_hand_made_results():
@@ -168,7 +246,7 @@ def test_partial_results_report_what_is_missing(smoke_results, tmp_path):
     report = build_report(partial)
     text = report.read_text()
     assert "Missing cells" in text and "cells finished: 4 of 8" in text
-    assert "| one | 4 | rank | pending | 2 |" in text
+    assert "| one | 4E rank | pending | 2 |" in text
 
 
 def test_missing_or_foreign_directory(tmp_path, capsys):
@@ -184,11 +262,15 @@ def test_missing_or_foreign_directory(tmp_path, capsys):
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 
 
-def test_three_notebooks_are_committed_without_outputs():
+def test_notebooks_are_committed_without_outputs():
     assert [p.name for p in NOTEBOOKS] == [
         "01_paper_reproduction.ipynb",
         "02_gating_ablation.ipynb",
         "03_seed_robustness.ipynb",
+        "04_readings.ipynb",
+        "05_knockouts.ipynb",
+        "06_sequential.ipynb",
+        "07_capacity.ipynb",
     ]
     for path in NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)
@@ -199,8 +281,8 @@ def test_three_notebooks_are_committed_without_outputs():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs_against_smoke_results(path, smoke_results, monkeypatch):
-    monkeypatch.setenv("MJX_REACH_RESULTS", str(smoke_results))
+def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
+    monkeypatch.setenv("MJX_REACH_RESULTS", str(study_results))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(
@@ -211,4 +293,4 @@ def test_notebook_runs_against_smoke_results(path, smoke_results, monkeypatch):
         o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"
     ]
     assert not errors
-    assert os.environ["MJX_REACH_RESULTS"] == str(smoke_results)
+    assert os.environ["MJX_REACH_RESULTS"] == str(study_results)

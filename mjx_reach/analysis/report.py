@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from mjx_reach.analysis import (
+    allocation,
     capacity,
     claims,
     continual,
@@ -279,6 +280,15 @@ def _success_and_allocation(report: _Report) -> None:
             "",
         )
         report.table(alloc)
+        separation = allocation.separation_table(report.results)
+        if not separation.empty:
+            report.add(
+                "What decides whether a seed's actor gates keep the handles apart: the top "
+                "actor expert of each handle under the initial gate weights (step 0, from "
+                "the seed) against the final test's.",
+                "",
+            )
+            report.table(separation, "separation.csv")
     ablation = ablation_table(report.results)
     if not ablation.empty:
         report.add("## Gating ablation: rank against softmax", "")
