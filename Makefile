@@ -3,24 +3,29 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+INSTALL_LOG := $(VENV)/install.log
 
 .PHONY: demo test lint clean
 
-# Reinstall when pyproject.toml is newer than the last install.
+# Reinstall when pyproject.toml is newer than the last install. The installer's output
+# goes to $(INSTALL_LOG); on failure its last lines are shown.
 $(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	@echo "setting up $(VENV) (pip's output: $(INSTALL_LOG))"
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@( $(BIN)/python -m pip install --upgrade pip && \
+	   $(BIN)/python -m pip install -e '.[dev]' ) > $(INSTALL_LOG) 2>&1 \
+	   || { tail -n 30 $(INSTALL_LOG); echo "install failed: see $(INSTALL_LOG)"; exit 1; }
+	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mjx-reach demo
+	@$(BIN)/mjx-reach demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check mjx_reach tests
+	$(BIN)/ruff check mjx_reach tests notebooks
+	$(BIN)/ruff format --check mjx_reach tests notebooks
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -36,23 +36,14 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def summary_table(directory: Path) -> str:
-    """Final noise-free test success per experiment, model and condition (mean over seeds)."""
-    from mjx_reach.sweep import store
+    """Final noise-free test success per experiment, model and condition (over seeds)."""
+    from mjx_reach.analysis.results import load_results
 
-    cells = store.read_table(directory, "cells")
-    evals = store.read_table(directory, "eval")
-    if evals.empty:
+    final = load_results(directory).final_eval()
+    if final.empty:
         return "(no finished cells yet)"
-    columns = ["cell_id", "experiment", "n_experts", "gating", "seed", "status"]
-    by = ["experiment", "n_experts", "gating", "condition"]
-    if "variant" in cells and (cells["variant"] != "").any():
-        columns.append("variant")
-        by.insert(0, "variant")
-    final = evals[evals["in_experiment"]].merge(cells[columns], on="cell_id")
-    last = final.groupby("cell_id")["window"].transform("max")
-    final = final[final["window"] == last]
     table = (
-        final.groupby(by)["success"]
+        final.groupby(["experiment", "model", "condition"], sort=False)["success"]
         .agg(["mean", "min", "max", "count"])
         .rename(columns={"mean": "success_mean", "count": "seeds"})
     )

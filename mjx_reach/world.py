@@ -78,14 +78,22 @@ class WorldConfig:
     grid_clearance: float = 0.005
 
     def __post_init__(self) -> None:
-        if self.contact_mode not in ("geometric", "mjx"):
-            raise ValueError(
-                f"contact_mode must be 'geometric' or 'mjx', got {self.contact_mode!r}"
-            )
-        if self.substeps < 1:
-            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
-        if not self.control_period > 0:
-            raise ValueError(f"control_period must be > 0, got {self.control_period}")
+        for name in ("control_period", "substeps", "contact_mode"):
+            check_world_setting(name, getattr(self, name))
+
+
+CONTACT_MODES = ("geometric", "mjx")
+
+
+def check_world_setting(name: str, value) -> None:
+    """ValueError unless ``value`` is admissible for the ``WorldConfig`` field ``name``
+    (the sweep file's ``[world]`` table is checked by the same function)."""
+    if name == "contact_mode" and value not in CONTACT_MODES:
+        raise ValueError(f"contact_mode must be one of {CONTACT_MODES}, got {value!r}")
+    if name == "substeps" and not 1 <= value <= 1000:
+        raise ValueError(f"substeps must be in [1, 1000], got {value}")
+    if name == "control_period" and not 0 < value <= 1.0:
+        raise ValueError(f"control_period must be in (0, 1] s, got {value}")
 
 
 class WorldParams(NamedTuple):

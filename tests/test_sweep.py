@@ -369,6 +369,22 @@ def test_results_directory_schema(tiny_results):
     assert np.array_equal(n_success.to_numpy(), expected.to_numpy())
 
 
+def test_rank_and_softmax_cells_share_a_batch_and_each_gets_its_own_gates(tiny_results):
+    """The tiny sweep's first batch holds rank and softmax cells (gating is traced): the
+    rank cells' final gates are exactly eq. 1's for two experts with b = 6 (6/7, 1/7),
+    the softmax cells' are not."""
+    _, out = tiny_results
+    cells = pd.read_parquet(out / "cells.parquet")
+    first = cells[cells["batch_id"] == cells["batch_id"].iloc[0]]
+    assert set(first["gating"]) == {"rank", "softmax"}
+    ev = pd.read_parquet(out / "eval.parquet").merge(first[["cell_id", "gating"]], on="cell_id")
+    final = ev[ev["window"] == ev["window"].max()]
+    for _, row in final.iterrows():
+        gates = np.sort(np.asarray(row["actor_gates"]))
+        rank_pattern = np.allclose(gates, [1 / 7, 6 / 7], atol=1e-6)
+        assert rank_pattern == (row["gating"] == "rank"), (row["gating"], gates)
+
+
 def test_same_spec_twice_is_bitwise_identical(tiny_results, tmp_path):
     spec, out = tiny_results
     again = tmp_path / "again"

@@ -131,14 +131,22 @@ def test_reward_cases(world, condition):
 
 
 def test_a_moving_hand_touches_in_the_middle_of_a_period(world):
-    """A fast sweep through the handle is caught by the substep checks."""
+    """A fast sweep across the right handle: the hand is clear of the handle at both ends
+    of the period in which it touches it (only a substep's check sees the touch), and at
+    the period's end it is on the cup: the first touch of the period, the handle, decides
+    the reward (+1, not -0.2)."""
     c = 2
     target = _touching_posture(world, c, "handle")
     start = target + np.array([-0.35, 0.0])
     state = world.reset_to(PARAMS, jnp.asarray(start, jnp.float32), c)
-    _, _, out = _rollout(world, state, [target + np.array([0.6, 0.0])] * 10)
-    rewards = [o[0] for o in out if o[1]]
-    assert rewards and rewards[0] in (1.0, -0.2)
+    _, qs, out = _rollout(world, state, [target + np.array([0.6, 0.0])] * 10)
+    k = next(i for i, o in enumerate(out) if o[1])
+    assert out[k] == (1.0, True, False)
+    before = start if k == 0 else qs[k - 1]
+    gap_handle_before, _ = world.planar_touch_gaps(jnp.asarray(before, jnp.float32), c)
+    gap_handle_after, gap_cup_after = world.planar_touch_gaps(jnp.asarray(qs[k], jnp.float32), c)
+    assert float(gap_handle_before) > 0 and float(gap_handle_after) > 0
+    assert float(gap_cup_after) < 0
 
 
 def test_geometric_and_mjx_touch_detection_agree(world):

@@ -44,7 +44,7 @@ from mjx_reach.agent import GATING_KINDS, AgentParams
 from mjx_reach.parameters import Choice, Declaration, declarations
 from mjx_reach.perception import PerceptionParams
 from mjx_reach.train import MAX_PHASES
-from mjx_reach.world import CONDITIONS, WorldParams
+from mjx_reach.world import CONDITIONS, WorldConfig, WorldParams, check_world_setting
 
 NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "one": ("right",),
@@ -78,12 +78,19 @@ class SpecError(ValueError):
 
 
 class WorldSpec(BaseModel):
-    """Static world settings (they set the compiled program)."""
+    """Static world settings (they set the compiled program), checked by the world's own
+    ``check_world_setting``."""
 
     model_config = ConfigDict(extra="forbid")
-    control_period: Annotated[float, Field(gt=0, le=1.0)] = 0.05
-    substeps: Annotated[int, Field(ge=1, le=1000)] = 5
-    contact_mode: Literal["geometric", "mjx"] = "geometric"
+    control_period: float = WorldConfig.control_period
+    substeps: int = WorldConfig.substeps
+    contact_mode: str = WorldConfig.contact_mode
+
+    @field_validator("control_period", "substeps", "contact_mode")
+    @classmethod
+    def _admissible(cls, value, info):
+        check_world_setting(info.field_name, value)
+        return value
 
 
 class PhaseSpec(BaseModel):
