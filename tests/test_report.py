@@ -55,7 +55,7 @@ phases = [{ conditions = ["right"], seconds = 5.0 }]
 [trajectories]
 seeds = [0]
 """
-# Both specs share the window of 100 steps and the experts of the shipped smoke sweep, so
+# Both specs have windows of 100 steps and 1 and 4 experts, so
 # their compiled programs are shared through JAX's persistent cache.
 
 

@@ -294,7 +294,7 @@ def test_shipped_sweeps_are_valid():
     mix = load_spec(REPO / "sweeps" / "critic_mix.toml")
     assert {c.resolved()["params"]["actor_gate_critic_mix"] for c in mix.cells()} == {0.5}
     smoke = load_spec(REPO / "sweeps" / "smoke.toml")
-    assert smoke.train_seconds <= 60
+    assert smoke.train_seconds <= 2000 and len(smoke.cells()) <= 12  # the demo: minutes
     # every shipped sweep parses; the search never uses a seed of the confirmation sweeps
     every = {p.stem: load_spec(p) for p in sorted((REPO / "sweeps").glob("*.toml"))}
     assert {"paper", "gating_ablation", "critic_mix", "smoke", "readings_search"} <= set(every)

@@ -57,6 +57,8 @@ def readings_table(results: Results) -> pd.DataFrame:
                 mark = {"holds": " +", "does NOT hold": " -"}.get(c.verdict, "")
                 if np.isfinite(c.seed_fraction):
                     row[c.key] = f"{100 * c.seed_fraction:.0f}%{mark}"
+                elif "P = " in c.ours:  # a comparison of two models: its probability
+                    row[c.key] = "P=" + c.ours.rsplit("P = ", 1)[1] + mark
                 else:
                     row[c.key] = c.ours.split(" (n=")[0] + mark
                 if c.verdict in ("holds", "does NOT hold"):
