@@ -3,6 +3,9 @@ memory, measured in one run on one machine, written as JSON and printed as a tab
 
 - full training loop (world substeps, perception, agent, learning; float32):
   replicate-steps/s per batch size, on one device and sharded over all local devices;
+- the strong CPU peer (``mjx_reach.peer``): the same model batched over replicates in
+  NumPy float32 with native MuJoCo physics for the whole batch, on one process and on one
+  process per core, at every batch size: the comparison a user would make;
 - the NumPy / native-MuJoCo twin (``mjx_reach.reference``), one replicate: steps/s;
 - the world alone: MJX ``World.step`` (all substeps, touch checks) per batch size against
   native MuJoCo stepping the same MJCF from Python, in control steps/s;
@@ -111,6 +114,19 @@ def measure_floor(batch: int, n_experts: int, steps: int) -> float:
         }, None
 
     return batch * steps / _timed_scan(body, state, steps)
+
+
+def peer_steps(batch: int, quick: bool) -> int:
+    """Control steps the peer runs at ``batch``: about 20k replicate-steps, 50-400 steps."""
+    return 20 if quick else max(50, min(400, 20_000 // batch))
+
+
+def measure_peer(batch: int, n_experts: int, processes: int, quick: bool) -> float:
+    """Replicate-steps/s of the batched NumPy/MuJoCo peer: ``batch`` replicates split over
+    ``processes`` worker processes (one core each)."""
+    from mjx_reach import peer
+
+    return peer.measure_peer(batch, n_experts, peer_steps(batch, quick), processes)
 
 
 def measure_twin(seconds: float, n_experts: int) -> float:
@@ -379,7 +395,9 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         "window_steps": window_steps,
         "training": [],
         "floor": [],
+        "peer": [],
     }
+    n_cores = os.cpu_count() or 1
     for batch in batches:
         one, one_busy = measure_training(batch, devices[:1], n_experts, window_steps, repeats)
         all_, all_busy = measure_training(batch, devices, n_experts, window_steps, repeats)
@@ -395,6 +413,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
             }
         )
         result["floor"].append({"batch": batch, "replicate_steps_per_s": floor})
+        result["peer"].append(
+            {
+                "batch": batch,
+                "one_process": measure_peer(batch, n_experts, 1, quick),
+                "all_cores": measure_peer(batch, n_experts, min(n_cores, batch), quick),
+                "processes": min(n_cores, batch),
+                "steps": peer_steps(batch, quick),
+            }
+        )
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
     world_steps = 50 if quick else 1000
     result["world"] = {
@@ -415,9 +442,24 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         for b in ((16,) if quick else (16, 64, 256, 1024))
     ]
     best = max(result["training"], key=lambda r: max(r["one_device"], r["all_devices"]))
+    best_peer = max(result["peer"], key=lambda r: max(r["one_process"], r["all_cores"]))
+    best_one = max(result["training"], key=lambda r: r["one_device"])
+    best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
+    floor_64 = [f for f in result["floor"] if f["batch"] == 64]
+    step_64 = [t for t in result["training"] if t["batch"] == 64]
     result["summary"] = {
         "best_batch": best["batch"],
         "best_replicate_steps_per_s": max(best["one_device"], best["all_devices"]),
+        "best_peer_batch": best_peer["batch"],
+        "best_peer_replicate_steps_per_s": max(best_peer["one_process"], best_peer["all_cores"]),
+        "speedup_over_peer": max(best["one_device"], best["all_devices"])
+        / max(best_peer["one_process"], best_peer["all_cores"]),
+        "speedup_over_peer_one_core": best_one["one_device"] / best_peer_one["one_process"],
+        "step_time_over_floor_batch_64_one_device": (
+            floor_64[0]["replicate_steps_per_s"] / step_64[0]["one_device"]
+            if floor_64 and step_64
+            else None
+        ),
         "speedup_over_twin": max(best["one_device"], best["all_devices"])
         / result["twin_steps_per_s"],
         "all_devices_over_one": best["all_devices"] / best["one_device"],
@@ -453,12 +495,13 @@ def format_table(result: dict) -> str:
         f"mjx-reach bench ({'quick' if result['quick'] else 'full'}), {result['date']}, "
         f"{result['machine']['platform']} x {len(result['machine']['devices'])} devices, "
         f"{result['n_experts']} experts",
-        f"{'batch':>6} {'1 device rs/s':>14} {'all devices':>12} {'floor rs/s':>12} "
-        f"{'cores busy 1 / all':>19}",
+        f"{'batch':>6} {'1 device rs/s':>14} {'all devices':>12} {'peer 1 core':>12} "
+        f"{'peer all':>10} {'floor rs/s':>12} {'cores busy 1 / all':>19}",
     ]
-    for t, f in zip(result["training"], result["floor"], strict=True):
+    for t, f, p in zip(result["training"], result["floor"], result["peer"], strict=True):
         lines.append(
             f"{t['batch']:>6} {t['one_device']:>14,.0f} {t['all_devices']:>12,.0f} "
+            f"{p['one_process']:>12,.0f} {p['all_cores']:>10,.0f} "
             f"{f['replicate_steps_per_s']:>12,.0f} "
             f"{t['cores_busy_one_device']:>9.2f} / {t['cores_busy_all_devices']:.2f}"
         )
@@ -482,6 +525,9 @@ def format_table(result: dict) -> str:
             f"B={m['batch']}: {m['mb_per_replicate']:.2f} MB/replicate" for m in result["memory"]
         ),
         f"best: {s['best_replicate_steps_per_s']:,.0f} rs/s at batch {s['best_batch']} = "
+        f"{s['speedup_over_peer']:.2f}x the peer's best "
+        f"({s['best_peer_replicate_steps_per_s']:,.0f} at batch {s['best_peer_batch']}); "
+        f"one core against one core: {s['speedup_over_peer_one_core']:.2f}x; "
         f"{s['speedup_over_twin']:.1f}x the twin; all devices / one = "
         f"{s['all_devices_over_one']:.2f}; floor / step = {s['step_time_over_floor']:.2f}",
     ]

@@ -25,8 +25,13 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
         "memory",
         "summary",
         "breakdown",
+        "peer",
     ):
         assert key in result
+    peer = result["peer"][0]
+    assert set(peer) == {"batch", "one_process", "all_cores", "processes", "steps"}
+    assert "peer all" in printed and "the peer's best" in printed
+    assert result["summary"]["speedup_over_peer"] > 0
     assert result["quick"] is True and len(result["machine"]["devices"]) >= 1
     row = result["training"][0]
     assert set(row) == {
