@@ -60,6 +60,7 @@ class Results:
     evals: pd.DataFrame
     trajectories: pd.DataFrame
     knockouts: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+    _curves_by_metric: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         cells = self.cells.copy()
@@ -108,10 +109,15 @@ class Results:
         return ev.merge(self.done[CONFIG_COLUMNS], on="cell_id")
 
     def curve(self, metric: str) -> pd.DataFrame:
-        """[window x cell] wide table of one metric, with the step as index."""
-        c = self.curves[self.curves["metric"] == metric]
-        c = c[c["cell_id"].isin(self.done["cell_id"])]
-        return c.pivot(index="step", columns="cell_id", values="value").sort_index()
+        """[window x cell] wide table of one metric, with the step as index (computed once
+        per metric)."""
+        if metric not in self._curves_by_metric:
+            c = self.curves[self.curves["metric"] == metric]
+            c = c[c["cell_id"].isin(self.done["cell_id"])]
+            self._curves_by_metric[metric] = c.pivot(
+                index="step", columns="cell_id", values="value"
+            ).sort_index()
+        return self._curves_by_metric[metric]
 
     @property
     def control_period(self) -> float:

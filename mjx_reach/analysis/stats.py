@@ -37,6 +37,11 @@ def iqm(values: Sequence[float]) -> float:
     return float(stats.trim_mean(values, 0.25)) if values.size else float("nan")
 
 
+def interquartile_mean(values, axis=-1):
+    """The IQM along ``axis`` (vectorised over the others: the bootstrap's resamples)."""
+    return stats.trim_mean(values, 0.25, axis=axis)
+
+
 def bootstrap_ci(
     values: Sequence[float],
     statistic=np.mean,
@@ -44,8 +49,9 @@ def bootstrap_ci(
     n_resamples: int = 2000,
     seed: int = 0,
 ) -> tuple[float, float]:
-    """Bootstrap confidence interval of ``statistic``; (v, v) when every value equals v,
-    (nan, nan) for fewer than two values."""
+    """Bootstrap confidence interval of ``statistic`` (vectorised: it takes an ``axis``
+    keyword, as ``np.mean`` and ``interquartile_mean`` do); (v, v) when every value
+    equals v, (nan, nan) for fewer than two values."""
     values = np.asarray(values, np.float64)
     values = values[np.isfinite(values)]
     if values.size == 0:
@@ -57,7 +63,7 @@ def bootstrap_ci(
     rng = np.random.default_rng(seed)
 
     def stat(sample, axis=-1):
-        return np.apply_along_axis(statistic, axis, sample)
+        return statistic(sample, axis=axis)
 
     for method in ("BCa", "percentile"):
         # BCa is undefined for nearly constant samples (scipy warns and returns nan): the
@@ -83,7 +89,7 @@ def aggregate(values: Sequence[float], seed: int = 0) -> Aggregate:
     """n, mean, IQM and the 95% bootstrap CI of the IQM."""
     values = np.asarray(values, np.float64)
     values = values[np.isfinite(values)]
-    low, high = bootstrap_ci(values, statistic=lambda v: stats.trim_mean(v, 0.25), seed=seed)
+    low, high = bootstrap_ci(values, statistic=interquartile_mean, seed=seed)
     mean = float(values.mean()) if values.size else float("nan")
     return Aggregate(int(values.size), mean, iqm(values), low, high)
 
