@@ -50,8 +50,8 @@ noise_reading = "literal"
 noise_max = 75
 [sequences.left-then-right]
 phases = [{ conditions = ["left"], seconds = 5.0 }, { conditions = ["right"], seconds = 5.0 }]
-[sequences.right-alone]
-phases = [{ conditions = ["right"], seconds = 5.0 }]
+[sequences.right-alone]  # as long as the others: one batch per number of experts
+phases = [{ conditions = ["right"], seconds = 10.0 }]
 [trajectories]
 seeds = [0]
 """

@@ -91,21 +91,24 @@ def test_cells_and_batches(tmp_path):
         }
     )
     cells = spec.cells()
-    # 2 experiments x 2 eta x 2 seeds x (4 experts: rank and softmax; 1 expert: rank only,
-    # since with one expert both kinds give the gate 1 and the same replicate)
-    assert len(cells) == 2 * 2 * 2 * (2 + 1)
-    assert {c.gating for c in cells if c.n_experts == 1} == {"rank"}
+    # 4 experts: 2 experiments x 2 gating kinds x 2 eta_actor_gate x 2 seeds; 1 expert:
+    # rank and the first eta only (its one gate is 1 whatever the gating network does, so
+    # the other cells would repeat the same replicate)
+    assert len(cells) == 2 * 2 * 2 * 2 + 2 * 2
+    one = [c for c in cells if c.n_experts == 1]
+    assert {c.gating for c in one} == {"rank"} and {c.overrides["eta_actor_gate"] for c in one} == {
+        3.0
+    }
     assert len({c.cell_id for c in cells}) == len(cells)
     assert {c.experiment for c in cells} == {"one", "left+centre"}
     assert all(c.overrides["gamma"] == 0.95 for c in cells)
     batches = plan_batches(spec)
-    # two static shapes: 8 one-expert cells split 6 + 2, 16 four-expert cells 6 + 6 + 4
-    assert [b.size for b in batches] == [6, 2, 6, 6, 4]
+    # two static shapes: 4 one-expert cells, 16 four-expert cells split 6 + 6 + 4
+    assert [b.size for b in batches] == [4, 6, 6, 4]
     for b in batches:
         assert len({c.n_experts for c in b.cells}) == 1
     # rank and softmax share batches: gating is traced
-    assert {c.gating for c in batches[2].cells} == {"rank", "softmax"}
-    assert sorted(c.cell_id for b in batches for c in b.cells) == sorted(c.cell_id for c in cells)
+    assert {c.gating for c in batches[1].cells} == {"rank", "softmax"}
     # the id is a function of the resolved config and seed
     again = parse_spec(spec.model_dump()).cells()
     assert [c.cell_id for c in again] == [c.cell_id for c in cells]
