@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pandas as pd
+from scipy import stats as sp_stats
 
 from mjx_reach import agent as agent_lib
 from mjx_reach.analysis.results import Results
@@ -71,6 +72,11 @@ def separation_table(results: Results) -> pd.DataFrame:
         apart_start = start.nunique(axis=1) == len(conditions)
         apart_end = end.nunique(axis=1) == len(conditions)
         same = (start == end).all(axis=1)
+        table = [
+            [int((apart_start & apart_end).sum()), int((apart_start & ~apart_end).sum())],
+            [int((~apart_start & apart_end).sum()), int((~apart_start & ~apart_end).sum())],
+        ]
+        fisher = sp_stats.fisher_exact(table).pvalue
         rows.append(
             {
                 "experiment": experiment,
@@ -82,6 +88,76 @@ def separation_table(results: Results) -> pd.DataFrame:
                 "merged at step 0, apart at the end": f"{int((~apart_start & apart_end).sum())}/"
                 f"{int((~apart_start).sum())}",
                 "final top experts = step 0's": f"{int(same.sum())}/{len(same)}",
+                "Fisher's exact p (start vs end)": f"{fisher:.3f}",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def allocation_timeline(results: Results, experiment: str = "two") -> pd.DataFrame:
+    """Per multi-expert cell of ``experiment``: the top actor expert of each handle window
+    by window (mean gates over the window's steps of that handle), how many windows the
+    handles share a top expert, the first window where they do, the last window where the
+    allocation changed, and whether the final test keeps them apart."""
+    cells = results.done[
+        (results.done["experiment"] == experiment) & (results.done["n_experts"] > 1)
+    ]
+    final = results.final_eval()
+    rows = []
+    for _, cell in cells.iterrows():
+        conditions = cell["conditions"].split("+")
+        tops = []
+        for condition in conditions:
+            gates = np.stack(
+                [
+                    results.curve(f"actor_gate/{condition}/{k}")[cell["cell_id"]].to_numpy()
+                    for k in range(int(cell["n_experts"]))
+                ]
+            )  # [E, W]
+            tops.append(np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0))
+        tops = np.stack(tops)  # [C, W]
+        shared = np.all(tops == tops[:1], axis=0)
+        changes = np.flatnonzero(np.any(tops[:, 1:] != tops[:, :-1], axis=0))
+        end = final[final["cell_id"] == cell["cell_id"]]
+        rows.append(
+            {
+                "cell_id": cell["cell_id"],
+                "model": cell["model"],
+                "seed": cell["seed"],
+                "windows_shared": float(shared.mean()),
+                "first_shared_window": int(np.argmax(shared)) if shared.any() else -1,
+                "last_change_window": int(changes[-1] + 1) if changes.size else 0,
+                "apart_at_end": end["actor_expert"].nunique() == len(conditions),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def timeline_table(results: Results, experiment: str = "two") -> pd.DataFrame:
+    """Per model: when the actor allocation of ``experiment``'s handles settles (the last
+    window whose top experts changed, in simulated seconds, median over seeds) and how
+    long the handles shared a top expert, for the seeds that end apart and those that
+    end merged."""
+    t = allocation_timeline(results, experiment)
+    if t.empty:
+        return t
+    seconds = results.window_seconds
+
+    def share(group: pd.DataFrame) -> str:
+        return f"{100 * group['windows_shared'].median():.0f}%" if len(group) else "-"
+
+    rows = []
+    for model, g in t.groupby("model", sort=False):
+        apart, merged = g[g["apart_at_end"]], g[~g["apart_at_end"]]
+        settled = g["last_change_window"].median() * seconds
+        rows.append(
+            {
+                "experiment": experiment,
+                "model": model,
+                "seeds apart / merged at the end": f"{len(apart)} / {len(merged)}",
+                "last change of the allocation (s, median)": f"{settled:.0f}",
+                "time sharing a top expert, apart seeds": share(apart),
+                "time sharing a top expert, merged seeds": share(merged),
             }
         )
     return pd.DataFrame(rows)

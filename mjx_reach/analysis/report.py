@@ -289,6 +289,15 @@ def _success_and_allocation(report: _Report) -> None:
                 "",
             )
             report.table(separation, "separation.csv")
+        timeline = allocation.timeline_table(report.results)
+        if not timeline.empty:
+            report.add(
+                "When the two-handle allocation settles: the last log window whose top actor "
+                "experts changed, and the share of windows in which both handles had the "
+                "same top actor expert.",
+                "",
+            )
+            report.table(timeline, "allocation_timeline.csv")
     ablation = ablation_table(report.results)
     if not ablation.empty:
         report.add("## Gating ablation: rank against softmax", "")
