@@ -225,3 +225,29 @@ def test_initial_allocation_is_the_untrained_agents(world):
             gaze = trainer.observe(Params(), state).gaze
             top = int(np.argmax(np.asarray(carry.agent.actor_gate_weights @ gaze)))
             assert got.loc[f"c{seed}", condition] == top
+
+
+def test_allocation_timeline_by_hand():
+    """Two handles, 2 experts, 4 windows: left's top expert is 0, 0, 1, 1 and right's 1,
+    0, 0, 0 window by window: they share a top expert only in window 1 (1/4 of the time,
+    first shared window 1); the allocation last changes entering window 2; the final test
+    keeps them apart."""
+    from mjx_reach.analysis.allocation import allocation_timeline
+
+    cells = [_cell("x", "two", "left+right", 0, n_experts=2)]
+    left = [(0.9, 0.1), (0.8, 0.2), (0.3, 0.7), (0.2, 0.8)]
+    right = [(0.2, 0.8), (0.6, 0.4), (0.7, 0.3), (0.9, 0.1)]
+    curves = []
+    for condition, gates in (("left", left), ("right", right)):
+        for w, pair in enumerate(gates):
+            for k, g in enumerate(pair):
+                curves.append(("x", w, (w + 1) * 1000, f"actor_gate/{condition}/{k}", g))
+    results = _results(
+        cells,
+        [_test("x", 4, "left", 0.9, 1, 0, 2), _test("x", 4, "right", 0.9, 0, 0, 2)],
+    )
+    results.curves = pd.DataFrame(curves, columns=["cell_id", "window", "step", "metric", "value"])
+    row = allocation_timeline(results).iloc[0]
+    assert row["windows_shared"] == pytest.approx(0.25)
+    assert row["first_shared_window"] == 1 and row["last_change_window"] == 2
+    assert bool(row["apart_at_end"])
