@@ -319,10 +319,15 @@ def test_rank_gates_renormalise_over_the_survivors_by_hand():
     keep their ratios: 0.139 / 0.166 = 0.837, 0.023 / 0.166 = 0.140, 0.004 / 0.166 = 0.023."""
     from mjx_reach.agent import gating
 
-    gates = jnp.exp(gating.rank_log_gates(jnp.array([3.0, 2.0, 1.0, 0.0]), 6.0))
-    assert np.allclose(gates, [0.834, 0.139, 0.023, 0.004], atol=1e-3)
-    out = gating.knocked_out(gates, jnp.array([False, True, True, True]))
+    log_gates = gating.rank_log_gates(jnp.array([3.0, 2.0, 1.0, 0.0]), 6.0)
+    assert np.allclose(jnp.exp(log_gates), [0.834, 0.139, 0.023, 0.004], atol=1e-3)
+    out = gating.knocked_out(log_gates, jnp.array([False, True, True, True]))
     assert np.allclose(out, [0.0, 0.837, 0.140, 0.023], atol=1e-3)
+    # saturated softmax gates: the survivors' gates are 0.0 in float32, their ratios not
+    log_soft = gating.softmax_log_gates(jnp.array([0.0, -200.0, -300.0, -400.0]), 1.0)
+    assert float(jnp.exp(log_soft)[1]) == 0.0
+    out = gating.knocked_out(log_soft, jnp.array([False, True, True, True]))
+    assert np.all(np.isfinite(out)) and np.allclose(out, [0.0, 1.0, 0.0, 0.0])
 
 
 def test_removing_every_expert_is_refused():

@@ -60,13 +60,15 @@ def log_gates(
     )
 
 
-def knocked_out(gates: jax.Array, keep: jax.Array) -> jax.Array:
-    """[E] gates with the experts where ``keep`` [E] is False removed: their gates set to
-    0 and the rest renormalised, ``g_e keep_e / sum_e' g_e' keep_e'`` (ranks are not
-    recomputed: the survivors keep their shares). At least one expert must be kept
-    (``mjx_reach.train.Knockout`` checks that on the host)."""
-    kept = jnp.where(keep, gates, 0.0)
-    return kept / jnp.sum(kept)
+def knocked_out(log_gate: jax.Array, keep: jax.Array) -> jax.Array:
+    """[E] gates, from log gates [E], with the experts where ``keep`` [E] is False
+    removed: their gates set to 0 and the rest renormalised, ``g_e keep_e / sum_e' g_e'
+    keep_e'`` (ranks are not recomputed: the survivors keep their shares). In log space,
+    because saturated softmax gates of the survivors may all be 0.0 in float32 while their
+    ratios are not. At least one expert must be kept (``mjx_reach.train.Knockout`` checks
+    that on the host)."""
+    kept = jnp.where(keep, log_gate, -jnp.inf)
+    return jnp.exp(kept - jax.nn.logsumexp(kept))
 
 
 def posterior(log_gate: jax.Array, log_likelihood: jax.Array) -> jax.Array:

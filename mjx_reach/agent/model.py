@@ -179,12 +179,13 @@ def policy(
 
     ``actor_keep`` / ``critic_keep`` [E] bool knock experts out: a removed expert's gate is
     forced to 0 and the others are renormalised to sum to 1 (``None``: every expert)."""
-    actor_gates = jnp.exp(_log_gates(params, state.actor_gate_weights, observation.gaze))
-    critic_gates = jnp.exp(_log_gates(params, state.critic_gate_weights, observation.gaze))
+    log_actor_gates = _log_gates(params, state.actor_gate_weights, observation.gaze)
+    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
+    actor_gates, critic_gates = jnp.exp(log_actor_gates), jnp.exp(log_critic_gates)
     if actor_keep is not None:
-        actor_gates = gating.knocked_out(actor_gates, actor_keep)
+        actor_gates = gating.knocked_out(log_actor_gates, actor_keep)
     if critic_keep is not None:
-        critic_gates = gating.knocked_out(critic_gates, critic_keep)
+        critic_gates = gating.knocked_out(log_critic_gates, critic_keep)
     action = experts.global_action(
         actor_gates, experts.actor_outputs(state.actor_weights, observation.arm)
     )
