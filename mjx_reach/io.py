@@ -5,6 +5,7 @@ reader, or a writer killed midway, sees either the old file or the new one."""
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import tempfile
@@ -54,5 +55,7 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
 
 
 def atomic_write_parquet(path: str | Path, frame: pd.DataFrame) -> None:
-    with _temporary_beside(Path(path)) as tmp:
-        frame.to_parquet(tmp, index=False)
+    """A table as Parquet, through :func:`atomic_write_bytes` (so flushed like the rest)."""
+    buffer = io.BytesIO()
+    frame.to_parquet(buffer, index=False)
+    atomic_write_bytes(path, buffer.getvalue())

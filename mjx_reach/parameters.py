@@ -31,6 +31,8 @@ class Range:
     def admits(self, value) -> bool:
         if isinstance(value, bool) or not isinstance(value, int | float):
             return False
+        if not math.isfinite(value):  # TOML has inf and nan; no parameter takes them
+            return False
         above = value > self.low if self.low_open else value >= self.low
         return above and value <= self.high
 

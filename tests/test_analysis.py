@@ -106,7 +106,7 @@ def test_forgetting_and_transfer_on_a_small_table():
     assert matrix.loc["1 (left)", "left"] == 80.0 and matrix.loc["2 (right)", "right"] == 90.0
     table = continual.continual_table(_results(cells, evals))
     assert list(table["skill"]) == ["left", "right"]
-    assert table.iloc[0]["forgetting F (points), IQM [CI]"] == "30.0 [30.0, 30.0]"
+    assert table.iloc[0]["forgetting F (points), IQM [CI]"] == "30.0"  # one seed: no CI
 
 
 # ------------------------------------------------------------------ readings

@@ -226,6 +226,26 @@ MALFORMED = {
         "field 'sequences.a.ability'",
     ),
     "not_utf8": ("name = 'caf\xe9'", "not UTF-8 text"),
+    "infinite": ("name = 'x'\n[overrides]\nrank_base = inf", "rank_base = inf is outside"),
+    "not_a_number": ("name = 'x'\n[overrides]\nnoise_max = nan", "noise_max = nan is outside"),
+    "bool_for_number": (
+        "name = 'x'\n[overrides]\neta_actor_gate = true",
+        "field 'overrides.eta_actor_gate': Input should be a valid number",
+    ),
+    "bool_for_seeds": (
+        "name = 'x'\nseeds = true",
+        "field 'seeds': Input should be a valid integer",
+    ),
+    "too_short": ("name = 'x'\ntrain_seconds = 0.01", "field 'train_seconds': 0.01 s is shorter"),
+    "sequence_named_like_experiment": (
+        "name = 'x'\nexperiments = ['one']\n[sequences.one]\n"
+        "phases = [{conditions = ['left'], seconds = 50}]",
+        "field 'sequences.one': the name of an experiment too",
+    ),
+    "variant_timeout": (
+        "name = 'x'\n[variants.a]\ntrial_timeout = 20.0",
+        "field 'variants.a.trial_timeout': 20.0 s exceeds",
+    ),
 }
 
 
@@ -720,3 +740,7 @@ def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
     )
     with pytest.raises(checkpoint.CheckpointMismatchError, match="carry.agent.actor_weights"):
         checkpoint.restore(checkpoint.previous_path(path), template, ["steps"])
+    # the command line reports it in one line (a results directory that cannot be resumed)
+    from mjx_reach.sweep.store import ResultsError
+
+    assert issubclass(checkpoint.CheckpointMismatchError, ResultsError)

@@ -40,7 +40,7 @@ NOISE_READINGS = {"literal": LITERAL, "calibrated": CALIBRATED, "unit": UNIT}
 def stationary_rms_length(noise_sigma: jax.Array | float) -> jax.Array:
     """``rho = sqrt(2 sigma / (3 (2 - sigma)))``: the rms length of ``N^b`` once the filter
     has forgotten its start (each component has variance ``sigma^2 (1/3) / (1 - (1 -
-    sigma)^2)``; two components). 0.1313 for sigma = 0.05."""
+    sigma)^2)``; two components). 0.1307 for sigma = 0.05."""
     return jnp.sqrt(2.0 * noise_sigma / (3.0 * (2.0 - noise_sigma)))
 
 

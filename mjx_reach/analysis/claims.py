@@ -68,8 +68,16 @@ def _per_seed(key, claim, measure, mask: pd.Series, paper: str, threshold=True) 
 def early_handle_touches(results: Results, cell_ids, fraction: float = EARLY_FRACTION):
     """Per cell: handle touches in the first ``fraction`` of training."""
     touches = results.curve("handle_touches")[list(cell_ids)]
-    n = max(1, int(round(len(touches) * fraction)))
-    return touches.iloc[:n].sum()
+    out = {}
+    for cell_id in touches.columns:
+        own = touches[cell_id].dropna()  # the cell's own windows (others may run longer)
+        out[cell_id] = own.iloc[: max(1, int(round(len(own) * fraction)))].sum()
+    return pd.Series(out)
+
+
+def _last_step(results: Results, cell_id: str) -> int:
+    """The cell's last control step (its run length)."""
+    return int(results.curve("steps")[cell_id].dropna().index[-1])
 
 
 def early_actor_allocation(results: Results, cell_ids, conditions, fraction=EARLY_PHASE_FRACTION):
@@ -83,6 +91,7 @@ def early_actor_allocation(results: Results, cell_ids, conditions, fraction=EARL
             means = []
             for k in range(n_experts):
                 c = results.curve(f"actor_gate/{condition}/{k}")[cell_id]
+                c = c.loc[: _last_step(results, cell_id)]  # the cell's own windows
                 n = max(1, int(round(len(c) * fraction)))
                 means.append(np.nanmean(c.iloc[:n].to_numpy()))
             row[condition] = int(np.nanargmax(means))

@@ -51,8 +51,8 @@ def phase_auc(seconds: np.ndarray, success: np.ndarray, start: float, end: float
     t, p = seconds[inside], success[inside]
     order = np.argsort(t)
     t, p = t[order], p[order]
-    if t.size < 2 or end <= start:
-        return float("nan")
+    if end <= start or t.size < 2 or not (np.isclose(t[0], start) and np.isclose(t[-1], end)):
+        return float("nan")  # without a test at both ends the area is not the phase's
     return float(np.sum(np.diff(t) * (p[1:] + p[:-1]) / 2) / (end - start))
 
 
@@ -122,6 +122,8 @@ def baseline_auc(results: Results, model: dict, condition: str, seconds: float) 
     ``condition`` alone (a one-phase sequence or experiment of that condition)."""
     d = results.done
     keep = (d["conditions"] == condition) & (d["phases"].str.count(r"\|") == 0)
+    # as long as the phase: its ability schedule is then the one a fresh start gets
+    keep &= np.isclose(d["train_seconds"].astype(float), seconds)
     for key, value in model.items():
         keep &= d[key] == value
     ids = set(d.loc[keep, "cell_id"])
@@ -144,9 +146,9 @@ def transfer_rows(results: Results) -> pd.DataFrame:
     cache: dict[tuple, float] = {}
     baselines = []
     for _, row in skills.iterrows():
-        key = (*(row[k] for k in MODEL_KEYS), row["condition"], row["phase_seconds"])
+        key = (row["model"], row["condition"], row["phase_seconds"])
         if key not in cache:
-            model = {k: row[k] for k in MODEL_KEYS}
+            model = {k: row[k] for k in [*MODEL_KEYS, "model"]}
             cache[key] = baseline_auc(results, model, row["condition"], row["phase_seconds"])
         baselines.append(cache[key])
     skills["baseline_auc"] = baselines

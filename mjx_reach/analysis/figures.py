@@ -249,11 +249,11 @@ def learning_speed(results: Results, fraction: float = 0.5) -> pd.Series:
     """Per cell: simulated seconds until the per-window handle-touch count first reaches
     ``fraction`` of its mean over the last tenth of training (NaN if never)."""
     touches = results.curve("handle_touches")
-    tail = max(1, len(touches) // 10)
-    target = touches.iloc[-tail:].mean() * fraction
     out = {}
     for cell_id in touches.columns:
-        reached = np.flatnonzero(touches[cell_id].to_numpy() >= target[cell_id])
-        ok = target[cell_id] > 0 and reached.size
-        out[cell_id] = touches.index[reached[0]] * results.control_period if ok else np.nan
+        own = touches[cell_id].dropna()  # the cell's own windows (others may run longer)
+        target = own.iloc[-max(1, len(own) // 10) :].mean() * fraction
+        reached = np.flatnonzero(own.to_numpy() >= target)
+        ok = target > 0 and reached.size
+        out[cell_id] = own.index[reached[0]] * results.control_period if ok else np.nan
     return pd.Series(out, name="seconds_to_half_final_touch_rate")

@@ -47,8 +47,10 @@ def knockout_table(results: Results) -> pd.DataFrame:
     if k.empty:
         return pd.DataFrame()
     rows = []
-    keys = ["experiment", "n_experts", "variant", "condition", "network"]
-    for (experiment, _, _, condition, network), group in k.groupby(keys, sort=False):
+    # rank and softmax of the same model side by side
+    k = k.assign(pair=k["model"].str.replace(r" (rank|softmax)", "", regex=True))
+    keys = ["experiment", "pair", "condition", "network"]
+    for (experiment, _, condition, network), group in k.groupby(keys, sort=False):
         by_gating = {g: grp for g, grp in group.groupby("gating")}
         for gating, g in by_gating.items():
             row = {

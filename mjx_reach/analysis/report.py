@@ -131,12 +131,10 @@ def ablation_table(results: Results) -> pd.DataFrame:
     speed = figures.learning_speed(results)
     metrics = stats.allocation_metrics(ev)
     rows = []
-    for (experiment, n_experts, variant), group in ev.groupby(
-        ["experiment", "n_experts", "variant"], sort=False
-    ):
+    ev = ev.assign(pair=ev["model"].str.replace(r" (rank|softmax)", "", regex=True))
+    for (experiment, label), group in ev.groupby(["experiment", "pair"], sort=False):
         if set(group["gating"]) != {"rank", "softmax"}:
             continue
-        label = f"{n_experts}E" + (f" {variant}" if variant else "")
         for condition in [c for c in ("left", "centre", "right") if c in set(group["condition"])]:
             g = group[group["condition"] == condition]
             rank = g[g["gating"] == "rank"].sort_values("seed")["success"]
@@ -201,12 +199,17 @@ def _has_variants(results: Results) -> bool:
     return results.done["variant"].nunique() > 1
 
 
+def _one_model_per_kind(results: Results) -> bool:
+    """Each (experiment, experts, gating) holds one model (no other swept axis): Table 1
+    and the claims would otherwise pool models."""
+    models = results.done.groupby(["experiment", "n_experts", "gating"])["model"].nunique()
+    return bool((models <= 1).all())
+
+
 def _paper_models(report: _Report) -> None:
     results = report.results
-    if (
-        _has_variants(results)
-        or results.done["experiment"].isin(["one", "two", "three"]).sum() == 0
-    ):
+    paper_experiments = results.done["experiment"].isin(["one", "two", "three"])
+    if _has_variants(results) or not paper_experiments.any() or not _one_model_per_kind(results):
         return
     report.add(
         "## Table 1: test success (%) against the paper",

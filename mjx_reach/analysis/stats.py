@@ -54,12 +54,10 @@ def bootstrap_ci(
     equals v, (nan, nan) for fewer than two values."""
     values = np.asarray(values, np.float64)
     values = values[np.isfinite(values)]
-    if values.size == 0:
+    if values.size < 2:
         return float("nan"), float("nan")
     if np.all(values == values[0]):
         return float(values[0]), float(values[0])
-    if values.size < 2:
-        return float("nan"), float("nan")
     rng = np.random.default_rng(seed)
 
     def stat(sample, axis=-1):

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from mjx_reach.io import atomic_write_bytes
+from mjx_reach.sweep.store import ResultsError
 from mjx_reach.train import Carry
 
 CARRY_PREFIX = "carry"
@@ -29,8 +30,9 @@ FORMAT = 2
 """Version of the file layout (1: leaves stored by position, which this module refuses)."""
 
 
-class CheckpointMismatchError(RuntimeError):
-    """A readable checkpoint whose carry is not the one this program builds."""
+class CheckpointMismatchError(ResultsError):
+    """A readable checkpoint whose carry is not the one this program builds (a results
+    directory that cannot be resumed: one line for the user)."""
 
 
 class Restored(NamedTuple):

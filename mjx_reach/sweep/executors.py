@@ -217,6 +217,12 @@ class _ProgressFile:
         if time.time() - self._last_write > 1.0:
             self._write()
 
+    def restored(self, steps: int) -> None:
+        """Steps a resumed batch had done before its checkpoint: done, but not at this
+        session's rate."""
+        self.done += steps
+        self.bar.update(steps)
+
     def _write(self) -> None:
         elapsed = time.time() - self.session_start
         rate = self.session_done / elapsed if elapsed > 0 and self.session_done else None

@@ -97,6 +97,9 @@ def run_batch(
     if restored is not None:
         carry = shard_replicates(restored.carry, devices)
         start_window, history = restored.next_window, restored.history
+        if progress and hasattr(progress, "restored"):  # done before, not this session
+            steps = sum(_steps_in_window(config, w) for w in range(start_window))
+            progress.restored(steps * batch.size)
 
     def record_tests(window: int, final: bool) -> None:
         tests = jax.device_get(fns.evaluate(carry.agent, params, phases))

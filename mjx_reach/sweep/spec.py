@@ -35,6 +35,9 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    StrictFloat,
+    StrictInt,
+    StrictStr,
     ValidationError,
     field_validator,
     model_validator,
@@ -64,7 +67,14 @@ DECLARATIONS: dict[str, Declaration] = {
     for field, declaration in declarations(cls).items()
 }
 """What each parameter admits, as declared beside it (:mod:`mjx_reach.parameters`)."""
-GATE_ONLY = ("rank_base", "softmax_temperature", "eta_actor_gate", "eta_critic_gate")
+GATE_ONLY = (
+    "rank_base",
+    "softmax_temperature",
+    "eta_actor_gate",
+    "eta_critic_gate",
+    "actor_gate_critic_mix",
+    "init_gate_scale",
+)
 """Parameters that act only through the gates (no effect with one expert, whose gate is 1;
 the gate weights still learn, but nothing reads them)."""
 SETTABLE = tuple(
@@ -132,8 +142,8 @@ class TrajectorySpec(BaseModel):
     seeds: list[Annotated[int, Field(ge=0)]] = [0]
 
 
-Number = float | int
-Setting = Number | str
+Number = StrictFloat | StrictInt
+Setting = Number | StrictStr
 """A parameter's value in a sweep file: a number, or an option's name (``Choice``)."""
 ExperimentEntry = str | list[str]
 
@@ -147,7 +157,9 @@ class SweepSpec(BaseModel):
     description: str = ""
     train_seconds: Annotated[float, Field(gt=0, le=1e6)] = 8000.0
     window_steps: Annotated[int, Field(ge=1, le=1_000_000)] = 1000
-    seeds: Annotated[int, Field(ge=1, le=100_000)] | list[Annotated[int, Field(ge=0)]] = 1
+    seeds: (
+        Annotated[StrictInt, Field(ge=1, le=100_000)] | list[Annotated[StrictInt, Field(ge=0)]]
+    ) = 1
     experiments: Annotated[list[ExperimentEntry], Field(min_length=1)] | None = None
     """Default ``["one"]``, or none at all when the sweep has ``sequences``."""
     sequences: dict[
@@ -455,8 +467,20 @@ def _hash(obj) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+_UNION_TAGS = {"float", "int", "str", "bool", "list", "dict"}
+
+
 def _field_path(loc: Sequence) -> str:
-    return ".".join(str(p) for p in loc) or "(top level)"
+    """The field's dotted path, without the tags pydantic adds for the branches of a union
+    (``seeds.constrained-int``, ``overrides.gamma.float``)."""
+    parts = [
+        str(p)
+        for p in loc
+        if not (
+            isinstance(p, str) and (p in _UNION_TAGS or p.startswith("constrained-") or "[" in p)
+        )
+    ]
+    return ".".join(parts) or "(top level)"
 
 
 def read_spec_text(path: str | Path) -> str:
@@ -515,16 +539,34 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
                     f"{spec.world.control_period:g} s = {window_seconds:g} s): the tests at a "
                     "phase's end run between windows"
                 )
+    labels = [e.label for e in spec.experiment_list()]
+    repeated = sorted({label for label in labels if labels.count(label) > 1})
+    if repeated:
+        raise SpecError(
+            f"{source}: field 'sequences.{repeated[0]}': the name of an experiment too; "
+            "give the sequence another name"
+        )
+    if spec.train_seconds < spec.world.control_period and (spec.experiments or not spec.sequences):
+        raise SpecError(
+            f"{source}: field 'train_seconds': {spec.train_seconds:g} s is shorter than one "
+            f"control period ({spec.world.control_period:g} s)"
+        )
     try:
         cells = spec.cells()
     except SpecError as err:
         raise SpecError(f"{source}: {err}") from None
-    longest = max(c.resolved()["params"]["trial_timeout"] for c in cells)
-    if longest > MAX_TRIAL_SECONDS:
-        raise SpecError(
-            f"{source}: field 'overrides.trial_timeout': {longest} s exceeds the "
-            f"supported maximum of {MAX_TRIAL_SECONDS} s"
-        )
+    for cell in cells:
+        timeout = cell.resolved()["params"]["trial_timeout"]
+        if timeout > MAX_TRIAL_SECONDS:
+            field = (
+                f"variants.{cell.variant}.trial_timeout"
+                if "trial_timeout" in spec.variants.get(cell.variant, {})
+                else "overrides.trial_timeout"
+            )
+            raise SpecError(
+                f"{source}: field '{field}': {timeout} s exceeds the supported maximum of "
+                f"{MAX_TRIAL_SECONDS} s"
+            )
     return spec
 
 
