@@ -29,6 +29,7 @@ def _cell(cell_id, experiment, conditions, seed, n_experts=4, gating="rank", **e
         "noise_reading": "calibrated",
         "noise_max": 10.0,
         "rank_base": 6.0,
+        "train_seconds": 200.0,
     }
     row.update(extra)
     return row
@@ -85,8 +86,10 @@ def test_forgetting_and_transfer_on_a_small_table():
     is undefined."""
     cells = [
         _cell("s", "left-then-right", "left+right", 0, phases="left:100|right:100"),
-        _cell("b0", "right-alone", "right", 0, phases="right:100"),
-        _cell("b1", "right-alone", "right", 1, phases="right:100"),
+        _cell("b0", "right-alone", "right", 0, phases="right:100", train_seconds=100.0),
+        _cell("b1", "right-alone", "right", 1, phases="right:100", train_seconds=100.0),
+        # the right handle alone for longer is no baseline for a 100 s phase
+        _cell("long", "right-long", "right", 2, phases="right:200", train_seconds=200.0),
     ]
     left = [0.0, 0.4, 0.8, 0.6, 0.5]
     right = [0.0, 0.0, 0.1, 0.5, 0.9]
@@ -94,6 +97,7 @@ def test_forgetting_and_transfer_on_a_small_table():
     evals += [_test("s", w, "right", p) for w, p in enumerate(right)]
     evals += [_test("b0", w, "right", p) for w, p in enumerate([0.0, 0.2, 0.6])]
     evals += [_test("b1", w, "right", p) for w, p in enumerate([0.0, 0.4, 0.8])]
+    evals += [_test("long", w, "right", 1.0) for w in range(5)]
     rows = continual.transfer_rows(_results(cells, evals)).set_index("condition")
     assert rows.loc["left", "forgetting"] == pytest.approx(0.3)
     assert rows.loc["right", "forgetting"] == pytest.approx(0.0)
