@@ -118,7 +118,7 @@ def allocation_table(results: Results) -> pd.DataFrame:
             if "left=centre!=right" in share:
                 row["left=centre!=right"] = f"{100 * share['left=centre!=right']:.0f}%"
             rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows).fillna("")
 
 
 def ablation_table(results: Results) -> pd.DataFrame:
