@@ -60,7 +60,7 @@ def knockout_table(results: Results) -> pd.DataFrame:
                 "removed": network,
                 "intact %": iqm_ci(stats.aggregate(g["intact_success"]), n=False),
                 "knocked out %": iqm_ci(stats.aggregate(g["success"]), n=False),
-                "kept, IQM [CI]": iqm_ci(stats.aggregate(g["kept"].dropna()), 1.0),
+                "kept, IQM [CI]": iqm_ci(stats.aggregate(g["kept"].dropna()), 1.0, digits=2),
             }
             if gating == "rank" and "softmax" in by_gating:
                 p = stats.probability_of_improvement(
