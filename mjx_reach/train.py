@@ -22,18 +22,42 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mjx_reach import agent as agent_lib
 from mjx_reach.agent import noise
+from mjx_reach.evaluate import Evaluation, Knockout, grid_tests
 from mjx_reach.perception import PerceptionConfig, PerceptionParams, observe
-from mjx_reach.world import CONDITIONS, HANDLE_REWARD, World, WorldConfig, WorldParams, WorldState
+from mjx_reach.phases import (
+    MAX_PHASES,
+    N_CONDITIONS,
+    NEVER,
+    Phases,
+    as_phases,
+    experiment_mask,
+    phases_of,
+    single_phase,
+)
+from mjx_reach.world import HANDLE_REWARD, World, WorldConfig, WorldParams, WorldState
 
-N_CONDITIONS = len(CONDITIONS)
-MAX_PHASES = 8
-"""Phases a sequential-training schedule may have (the static size of :class:`Phases`)."""
-NEVER = jnp.iinfo(jnp.int32).max
-"""The end step of a phase that lasts to the end of the run, however long."""
+__all__ = [  # the training API, and what it re-exports from its parts
+    "MAX_PHASES",
+    "NEVER",
+    "Carry",
+    "Evaluation",
+    "Knockout",
+    "Params",
+    "Phases",
+    "StepDraws",
+    "TrainConfig",
+    "Trainer",
+    "Transition",
+    "WindowMetrics",
+    "as_phases",
+    "experiment_mask",
+    "make_train",
+    "phases_of",
+    "single_phase",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,108 +106,6 @@ class Carry(NamedTuple):
     ended: jax.Array  # [] bool: the last transition ended the trial
     step: jax.Array  # [] int32 control steps done
     total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
-
-
-class Phases(NamedTuple):
-    """Which conditions trials draw from over a run: phase p is in force from control step
-    ``ends[p - 1]`` (0 for the first) up to ``ends[p]``. Shapes for one replicate: ``masks``
-    [MAX_PHASES, 3] bool, ``ends`` [MAX_PHASES] int32 (unused phases repeat the last one and
-    end ``NEVER``), ``ability_per_phase`` [] bool: the ability ``A`` of eq. 14 rises from
-    ``ability_start`` to ``ability_end`` over each phase anew, instead of once over the
-    run (the default)."""
-
-    masks: jax.Array
-    ends: jax.Array
-    ability_per_phase: jax.Array
-
-    def index(self, step: jax.Array) -> jax.Array:
-        """[...] the phase in force at control step(s) ``step`` [...] (past the last
-        phase's end, the last phase)."""
-        passed = jnp.sum(step[..., None] >= self.ends, axis=-1)
-        last = jnp.maximum(jnp.sum(self.ends < NEVER) - 1, 0)  # the schedule's last phase
-        return jnp.minimum(passed, last).astype(jnp.int32)
-
-    def mask_at(self, step: jax.Array) -> jax.Array:
-        """[..., 3] the conditions trials draw from at ``step`` [...]."""
-        return self.masks[self.index(step)]
-
-    def phase_progress(self, step: jax.Array) -> jax.Array:
-        """[] ``(step - start) / (length - 1)`` of the phase in force at ``step``."""
-        p = self.index(step)
-        start = jnp.where(p > 0, self.ends[jnp.maximum(p - 1, 0)], 0)
-        length = self.ends[p] - start
-        return (step - start).astype(jnp.float32) / jnp.maximum(length - 1, 1).astype(jnp.float32)
-
-    @property
-    def union(self) -> jax.Array:
-        """[3] every condition some phase trains."""
-        return jnp.any(self.masks, axis=-2)
-
-
-def single_phase(mask: jax.Array) -> Phases:
-    """The schedule of ordinary training: ``mask`` [3] for the whole run."""
-    mask = jnp.asarray(mask, bool)
-    return Phases(
-        masks=jnp.broadcast_to(mask, (MAX_PHASES, N_CONDITIONS)),
-        ends=jnp.full(MAX_PHASES, NEVER, jnp.int32),
-        ability_per_phase=jnp.zeros((), bool),
-    )
-
-
-def phases_of(schedule: list[tuple[list, int]], ability_per_phase: bool = False) -> Phases:
-    """A schedule from ``[(conditions, control steps), ...]`` (names or indices); the last
-    phase lasts as long as it says and then, past the run, stays in force."""
-    if not 1 <= len(schedule) <= MAX_PHASES:
-        raise ValueError(f"a schedule has 1 to {MAX_PHASES} phases, got {len(schedule)}")
-    masks, ends, end = [], [], 0
-    for conditions, steps in schedule:
-        if steps <= 0:
-            raise ValueError(f"a phase lasts at least one control step, got {steps}")
-        end += int(steps)
-        masks.append(experiment_mask(conditions))
-        ends.append(end)
-    masks += [masks[-1]] * (MAX_PHASES - len(schedule))
-    ends += [NEVER] * (MAX_PHASES - len(schedule))
-    return Phases(jnp.stack(masks), jnp.asarray(ends, jnp.int32), jnp.asarray(ability_per_phase))
-
-
-def as_phases(experiment: jax.Array | Phases) -> Phases:
-    """A :class:`Phases` for either form of the ``experiment`` argument."""
-    return experiment if isinstance(experiment, Phases) else single_phase(experiment)
-
-
-class Knockout(NamedTuple):
-    """Experts removed from the mixtures in a test (issue 13): per condition, which actor
-    and critic experts stay. Shapes [3, E] bool. Build with :meth:`removing`."""
-
-    actor_keep: jax.Array
-    critic_keep: jax.Array
-
-    @classmethod
-    def removing(cls, n_experts: int, actor=None, critic=None) -> Knockout:
-        """Remove ``actor`` / ``critic`` experts: per condition, an expert index, a list
-        of them, or ``None`` for none; a condition whose every expert would be removed is
-        a ValueError naming it. ``actor`` may also be one entry for all conditions."""
-        keeps = []
-        for network, removed in (("actor", actor), ("critic", critic)):
-            if removed is None or isinstance(removed, int | np.integer):
-                removed = [removed] * N_CONDITIONS
-            if len(removed) != N_CONDITIONS:
-                raise ValueError(f"{network}: one entry per condition {CONDITIONS}")
-            keep = np.ones((N_CONDITIONS, n_experts), bool)
-            for c, experts in enumerate(removed):
-                experts = [] if experts is None else np.atleast_1d(experts).tolist()
-                bad = [e for e in experts if not 0 <= int(e) < n_experts]
-                if bad:
-                    raise ValueError(f"{network}: no expert {bad[0]} among {n_experts}")
-                keep[c, experts] = False
-                if not keep[c].any():
-                    raise ValueError(
-                        f"knock-out removes every {network} expert of condition "
-                        f"{CONDITIONS[c]!r}: at least one must stay"
-                    )
-            keeps.append(jnp.asarray(keep))
-        return cls(*keeps)
 
 
 class StepDraws(NamedTuple):
@@ -270,46 +192,6 @@ class WindowMetrics(NamedTuple):
                 self.first_nonfinite_step,
             ),
         )
-
-
-class Evaluation(NamedTuple):
-    """Noise-free tests from the 8 x 8 grid starts, learning off (docs/model.md section 7).
-
-    Shapes: [3, 64] per condition and start (conditions outside the experiment are run
-    too, and flagged by ``in_experiment`` [3]); gates [3, E]; ``hand_path`` [3, 64, T, 2].
-    """
-
-    success: jax.Array
-    touch_step: jax.Array  # control steps to the handle touch, -1 if none
-    cup_touch: jax.Array
-    actor_gates: jax.Array
-    critic_gates: jax.Array
-    in_experiment: jax.Array
-    hand_path: jax.Array
-    end_step: jax.Array  # [3, 64] control steps the trial lasted (path entries that count)
-
-
-class _TestSlots(NamedTuple):
-    """The state of ``Trainer.evaluate``'s stream of test trials: P slots, K trials, T
-    steps of path per trial."""
-
-    trial: jax.Array  # [P] trial index, >= K when the slot is idle
-    world: WorldState  # [P, ...]
-    steps: jax.Array  # [P] control steps the slot's trial has run
-    queued: jax.Array  # [] next trial of the queue
-    success: jax.Array  # [K] bool
-    cup: jax.Array  # [K] bool
-    end_step: jax.Array  # [K] int32
-    path: jax.Array  # [K, T, 2]
-
-
-def experiment_mask(conditions) -> jax.Array:
-    """[3] bool mask of a list of condition names or indices."""
-    names = [CONDITIONS[c] if isinstance(c, int) else c for c in conditions]
-    unknown = sorted(set(names) - set(CONDITIONS))
-    if unknown:
-        raise ValueError(f"unknown condition(s) {unknown}; expected some of {CONDITIONS}")
-    return jnp.array([c in names for c in CONDITIONS])
 
 
 def all_finite(state: agent_lib.AgentState) -> jax.Array:
@@ -519,127 +401,9 @@ class Trainer:
         experiment: jax.Array | Phases,
         knockout: Knockout | None = None,
     ) -> Evaluation:
-        """The noise-free grid tests of every condition (learning off, executed EP = the
-        actor's EP), optionally with experts knocked out of the mixtures (``knockout``:
-        removed per condition, their gates 0 and the rest renormalised).
-
-        The 3 x 64 test trials are streamed through ``config.eval_slots`` slots: every
-        iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
-        (a touch, or the time-out) takes the next trial of the queue. So the work is the
-        sum of the trials' lengths rather than 192 trials x the longest trial (about 40 %
-        of that in the paper sweep's tests, estimated: docs/bench/README.md). Every
-        trial's outcome, length and touch step are those of the trial run alone; its hand
-        path to rounding (1e-7 m: the forward pass is batched differently;
-        ``tests/test_train.py`` compares both)."""
-        grid = jnp.asarray(self.world.test_grid(), jnp.float32)  # [3, 64, 2]
-        done = self._stream_test_trials(agent_state, params, grid, knockout)
-        n_starts = grid.shape[1]
-
-        def per_condition(x):
-            return x.reshape(N_CONDITIONS, n_starts, *x.shape[1:])
-
-        actor_gates, critic_gates = jax.vmap(
-            lambda c: self._test_policy(agent_state, params, knockout)(
-                self.world.reset_to(params.world, grid[c, 0], c)
-            )[1:]
-        )(jnp.arange(N_CONDITIONS, dtype=jnp.int32))
-        return Evaluation(
-            success=per_condition(done.success),
-            touch_step=per_condition(jnp.where(done.success, done.end_step, -1)),
-            cup_touch=per_condition(done.cup),
-            actor_gates=actor_gates,
-            critic_gates=critic_gates,
-            in_experiment=as_phases(experiment).union,
-            hand_path=per_condition(_held_after_end(done.path, done.end_step)),
-            end_step=per_condition(done.end_step),
-        )
-
-    def _test_policy(self, agent_state, params: Params, knockout: Knockout | None):
-        """``world -> (action, actor gates, critic gates)`` of the noise-free policy, with
-        the knock-out of the world's condition applied."""
-
-        def act(world: WorldState):
-            keep = (None, None)
-            if knockout is not None:
-                keep = (knockout.actor_keep[world.condition], knockout.critic_keep[world.condition])
-            out = agent_lib.policy(params.agent, agent_state, self.observe(params, world), *keep)
-            return out.action, out.actor_gates, out.critic_gates
-
-        return act
-
-    def _stream_test_trials(
-        self, agent_state, params: Params, grid: jax.Array, knockout: Knockout | None
-    ) -> _TestSlots:
-        """Run the 3 x 64 test trials through the slots; the final :class:`_TestSlots`
-        (trial-indexed results: trial k is condition k // 64, start k % 64)."""
-        n_starts = grid.shape[1]
-        n_trials = N_CONDITIONS * n_starts
-        starts = grid.reshape(n_trials, 2)
-        trial_condition = jnp.repeat(jnp.arange(N_CONDITIONS, dtype=jnp.int32), n_starts)
-        slots = min(self.config.eval_slots, n_trials)
-        horizon = self.config.max_trial_steps
-        timeout_steps = jnp.round(params.world.trial_timeout / self.config.world.control_period)
-        limit = jnp.minimum(timeout_steps.astype(jnp.int32), horizon)
-        act = self._test_policy(agent_state, params, knockout)
-
-        def start(trial):  # the world of ``trial`` (an index past the queue: an idle slot)
-            k = jnp.minimum(trial, n_trials - 1)
-            return self.world.reset_to(params.world, starts[k], trial_condition[k])
-
-        def step_one(world):
-            return self.world.step(params.world, world, self.equilibrium_point(act(world)[0]))
-
-        def body(s: _TestSlots) -> _TestSlots:
-            live = s.trial < n_trials
-            world, reward, terminated, _ = jax.vmap(step_one)(s.world)
-            steps = s.steps + 1
-            ended = live & (terminated | (steps >= limit))
-            recorded = jnp.where(live, s.trial, n_trials)  # out of range: dropped
-            path = s.path.at[recorded, s.steps].set(world.hand_pos, mode="drop")
-            finished = jnp.where(ended, s.trial, n_trials)
-            success = s.success.at[finished].set(
-                terminated & (reward == HANDLE_REWARD), mode="drop"
-            )
-            cup = s.cup.at[finished].set(terminated & (reward < 0), mode="drop")
-            end_step = s.end_step.at[finished].set(steps, mode="drop")
-            trial = jnp.where(ended, s.queued + jnp.cumsum(ended) - 1, s.trial)
-            fresh = jax.vmap(start)(trial)
-            world = jax.tree.map(
-                lambda a, b: jnp.where(ended.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                fresh,
-                world,
-            )
-            return _TestSlots(
-                trial=trial,
-                world=world,
-                steps=jnp.where(ended, 0, steps),
-                queued=s.queued + jnp.sum(ended).astype(jnp.int32),
-                success=success,
-                cup=cup,
-                end_step=end_step,
-                path=path,
-            )
-
-        first = jnp.arange(slots, dtype=jnp.int32)
-        init = _TestSlots(
-            trial=first,
-            world=jax.vmap(start)(first),
-            steps=jnp.zeros(slots, jnp.int32),
-            queued=jnp.int32(slots),
-            success=jnp.zeros(n_trials, bool),
-            cup=jnp.zeros(n_trials, bool),
-            end_step=jnp.zeros(n_trials, jnp.int32),
-            path=jnp.zeros((n_trials, horizon, 2), jnp.float32),
-        )
-        return jax.lax.while_loop(lambda s: jnp.any(s.trial < n_trials), body, init)
-
-
-def _held_after_end(path: jax.Array, end_step: jax.Array) -> jax.Array:
-    """[K, T, 2] hand paths that hold their last position after the trial's end (the
-    world stood still): entries past ``end_step`` [K] take the last recorded one."""
-    t = jnp.arange(path.shape[1])
-    last = jnp.take_along_axis(path, jnp.maximum(end_step - 1, 0)[:, None, None], axis=1)
-    return jnp.where((t[None, :] < end_step[:, None])[..., None], path, last)
+        """The noise-free grid tests of every condition, optionally with experts knocked
+        out (:func:`mjx_reach.evaluate.grid_tests`)."""
+        return grid_tests(self, agent_state, params, experiment, knockout)
 
 
 def make_train(config: TrainConfig | None = None) -> Trainer:
