@@ -317,7 +317,8 @@ def test_shipped_sweeps_are_valid():
     mix = load_spec(REPO / "sweeps" / "critic_mix.toml")
     assert {c.resolved()["params"]["actor_gate_critic_mix"] for c in mix.cells()} == {0.5}
     smoke = load_spec(REPO / "sweeps" / "smoke.toml")
-    assert smoke.train_seconds <= 2000 and len(smoke.cells()) <= 12  # the demo: minutes
+    # the demo learns (one handle passes 80 % by 4000 s) yet stays within about 3 minutes
+    assert smoke.train_seconds <= 4000 and len(smoke.cells()) <= 12
     # every shipped sweep parses; the search never uses a seed of the confirmation sweeps
     every = {p.stem: load_spec(p) for p in sorted((REPO / "sweeps").glob("*.toml"))}
     assert {"paper", "gating_ablation", "critic_mix", "smoke", "readings_search"} <= set(every)
