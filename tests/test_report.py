@@ -105,6 +105,9 @@ def test_specialisation_index_and_runner_up():
     assert stats.specialisation_index(separate) == pytest.approx(1.0, abs=1e-6)
     shared = np.array([[0.834, 0.166], [0.834, 0.166]])
     assert stats.specialisation_index(shared) == pytest.approx(0.0, abs=1e-9)
+    # rank gates shared by three handles: rounding must not make the information negative
+    rank = np.tile(6.0 ** -np.arange(4.0), (3, 1))  # raw formula: -1.1e-16 here
+    assert stats.specialisation_index(rank / rank.sum(axis=1, keepdims=True)) == 0.0
     assert stats.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(0.139)
 
 

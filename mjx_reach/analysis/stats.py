@@ -153,7 +153,8 @@ def specialisation_index(gates: np.ndarray) -> float:
     def entropy(p):
         return float(-(p * np.log2(p)).sum())
 
-    return entropy(g.mean(axis=0)) - float(np.mean([entropy(row) for row in g]))
+    # MI is never negative; identical rows can give -1e-16 by rounding, shown as "-0.00"
+    return max(0.0, entropy(g.mean(axis=0)) - float(np.mean([entropy(row) for row in g])))
 
 
 def runner_up_gate(gates: np.ndarray) -> float:
