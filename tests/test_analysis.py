@@ -255,3 +255,28 @@ def test_allocation_timeline_by_hand():
     assert row["windows_shared"] == pytest.approx(0.25)
     assert row["first_shared_window"] == 1 and row["last_change_window"] == 2
     assert bool(row["apart_at_end"])
+
+
+def test_capacity_figure_plots_against_what_the_sweep_varies():
+    """E varies: x is E, one line per b; only b varies (at E = 4): x is b on a log axis."""
+
+    def study(pairs):
+        cells, evals = [], []
+        for i, (n_experts, b) in enumerate(pairs):
+            cid = f"c{i}"
+            cells.append(_cell(cid, "two", "left+right", 0, n_experts=n_experts, rank_base=b))
+            for c, success in (("left", 0.5), ("right", 0.25 * (i + 1))):
+                evals.append(_test(cid, 3, c, success, actor=0, n_experts=n_experts))
+        return _results(cells, evals)
+
+    by_experts = study([(1, 6.0), (2, 6.0), (4, 6.0)])
+    by_base = study([(4, 2.0), (4, 6.0), (4, 20.0)])
+    assert capacity.swept_axis(by_experts) == "n_experts"
+    assert capacity.swept_axis(by_base) == "rank_base"
+    ax = capacity.capacity_figure(by_base).axes[0]
+    (line,) = ax.get_lines()[:1]
+    assert list(line.get_xdata()) == [2.0, 6.0, 20.0] and ax.get_xscale() == "log"
+    # worst handle per b: min(0.5, 0.25), min(0.5, 0.5), min(0.5, 0.75) -> 25, 50, 50 %
+    assert list(line.get_ydata()) == [25.0, 50.0, 50.0]
+    ax = capacity.capacity_figure(by_experts).axes[0]
+    assert list(ax.get_lines()[0].get_xdata()) == [1.0, 2.0, 4.0]

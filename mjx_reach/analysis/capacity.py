@@ -81,24 +81,37 @@ def capacity_table(results: Results) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def swept_axis(results: Results) -> str:
+    """The axis a capacity figure plots against: ``"rank_base"`` where the sweep varies b
+    at one number of experts (above 1), else ``"n_experts"``."""
+    multi = results.done[results.done["n_experts"] > 1]
+    if multi["n_experts"].nunique() <= 1 and multi["rank_base"].nunique() > 1:
+        return "rank_base"
+    return "n_experts"
+
+
 def capacity_figure(results: Results):
-    """Worst-handle success (top) and actor experts in use (bottom) against E, one line
-    per b, one column per experiment; IQM and 95% CI over seeds."""
+    """Worst-handle success (top) and actor experts in use (bottom) against E (one line
+    per b) or, where only b varies, against b (one line per E); one column per experiment;
+    IQM and 95% CI over seeds."""
     seeds = per_seed(results)
     experiments = list(dict.fromkeys(seeds["experiment"])) if not seeds.empty else []
+    x_axis = swept_axis(results)
+    line_axis = "rank_base" if x_axis == "n_experts" else "n_experts"
     fig, axes = plt.subplots(
         2, max(len(experiments), 1), figsize=(4.2 * max(len(experiments), 1), 6.0), squeeze=False
     )
     for j, experiment in enumerate(experiments):
         sub = seeds[seeds["experiment"] == experiment]
         one = sub[sub["n_experts"] == 1]
-        for b, g in sub[sub["n_experts"] > 1].groupby("rank_base"):
-            g = pd.concat([one, g])  # one expert has no b: the same point on every line
+        for line, g in sub[sub["n_experts"] > 1].groupby(line_axis):
+            if x_axis == "n_experts":
+                g = pd.concat([one, g])  # one expert has no b: the same point on every line
             for row, column, scale in ((0, "worst", 100), (1, "actor experts in use", 1)):
                 points = []
-                for e, ge in g.groupby("n_experts"):
-                    agg = stats.aggregate(ge[column])
-                    points.append((e, agg.iqm, agg.ci_low, agg.ci_high))
+                for value, gx in g.groupby(x_axis):
+                    agg = stats.aggregate(gx[column])
+                    points.append((value, agg.iqm, agg.ci_low, agg.ci_high))
                 x, y, low, high = (np.array(v, float) for v in zip(*points, strict=True))
                 axes[row, j].errorbar(
                     x,
@@ -106,14 +119,19 @@ def capacity_figure(results: Results):
                     yerr=[scale * (y - low), scale * (high - y)],
                     marker="o",
                     capsize=3,
-                    label=f"b = {b:g}",
+                    label=f"b = {line:g}" if line_axis == "rank_base" else f"E = {line:g}",
                 )
         axes[0, j].set_title(f"{experiment}", fontsize=9)
         axes[0, j].set_ylabel("worst handle's success (%)")
         axes[1, j].set_ylabel("actor experts in use")
         for ax in axes[:, j]:
-            ax.set_xlabel("experts E")
-            ax.axvline(4, color="grey", linewidth=0.5, linestyle=":")
+            if x_axis == "n_experts":
+                ax.set_xlabel("experts E")
+                ax.axvline(4, color="grey", linewidth=0.5, linestyle=":")
+            else:
+                ax.set_xscale("log")
+                ax.set_xlabel("rank base b (eq. 1)")
+                ax.axvline(6, color="grey", linewidth=0.5, linestyle=":")
             ax.legend(fontsize=6)
     fig.tight_layout()
     return fig

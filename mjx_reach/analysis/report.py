@@ -362,8 +362,11 @@ def _capacity(report: _Report) -> None:
         "",
     )
     report.table(capacity.capacity_table(report.results), "capacity.csv")
+    against = "E" if capacity.swept_axis(report.results) == "n_experts" else "the rank base b"
     report.figure(
-        "capacity", "Success and experts in use against E", capacity.capacity_figure(report.results)
+        "capacity",
+        f"Success and experts in use against {against}",
+        capacity.capacity_figure(report.results),
     )
 
 
