@@ -297,3 +297,25 @@ def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
     ]
     assert not errors
     assert os.environ["MJX_REACH_RESULTS"] == str(study_results)
+
+
+def test_a_saved_figure_is_the_same_bytes_every_time(tmp_path):
+    """No creation date in the PDF: rebuilding a report from the same results does not
+    rewrite its figures."""
+    import matplotlib.pyplot as plt
+
+    from mjx_reach.analysis import figures
+
+    digests = []
+    for attempt in range(2):
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [1, 0])
+        directory = tmp_path / str(attempt)
+        directory.mkdir()
+        names = figures.save(fig, directory, "f")
+        digests.append([(directory / n).read_bytes() for n in names])
+        if attempt == 0:
+            import time
+
+            time.sleep(1.1)  # a creation date would differ by now
+    assert digests[0] == digests[1]

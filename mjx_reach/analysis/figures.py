@@ -230,15 +230,17 @@ def gate_curves(
 
 
 def save(fig, directory, name: str) -> list[str]:
-    """PNG and PDF of ``fig`` under ``directory``; returns the file names."""
+    """PNG and PDF of ``fig`` under ``directory``; returns the file names. The PDF has no
+    creation date, so a report rebuilt from the same results is byte for byte the same."""
+    import io
+
     from mjx_reach.io import atomic_write_bytes
 
     names = []
     for ext in ("png", "pdf"):
-        import io
-
         buffer = io.BytesIO()
-        fig.savefig(buffer, format=ext, dpi=130)
+        metadata = {"CreationDate": None} if ext == "pdf" else None
+        fig.savefig(buffer, format=ext, dpi=130, metadata=metadata)
         atomic_write_bytes(directory / f"{name}.{ext}", buffer.getvalue())
         names.append(f"{name}.{ext}")
     plt.close(fig)
