@@ -284,16 +284,19 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
         bytes_per = _bytes_per_call(one, state) / batch
         record(name, _timed_scan(step, jax.tree.map(jnp.copy, state), steps), bytes_per)
 
-    # The whole control step as the training loop runs it: a window of ``steps`` steps,
-    # whose random draws are made once at its start (``Trainer.next_draws``). Bytes: a
-    # one-step window's program.
+    # The whole control step as the training loop runs it: ``measure_training`` on one
+    # device (windows of 200 steps whose random draws are made at their start, the carry
+    # donated and sharded as in the sweep runner), so that this row and the training table
+    # agree. A jit(vmap) of one long window without donation reads some 10-50 % slower.
+    # Bytes: a one-step window's program.
     def window_of(n: int):
         window_trainer = _train_setup(n_experts, n, world=trainer.world)[0]
         vmapped = jax.vmap(window_trainer.run_window, in_axes=(0, None, None))
         return jax.jit(lambda c: vmapped(c, params, experiment)[0], donate_argnums=0)
 
     bytes_per = _bytes_per_call(window_of(1), carry) / batch
-    record("control_step", _timed_call(window_of(steps), jax.tree.map(jnp.copy, carry)), bytes_per)
+    rate, _ = measure_training(batch, jax.local_devices()[:1], n_experts, 200, 3)
+    record("control_step", batch * steps / rate, bytes_per)
     floor = measure_floor(batch, n_experts, steps)
     record("floor", batch * steps / floor, _floor_bytes(batch, n_experts) / batch)
     return result
