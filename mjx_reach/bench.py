@@ -211,7 +211,7 @@ def _timed_scan(step, carry, steps: int) -> float:
     return _timed_call(run, carry)
 
 
-def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
+def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int = 200) -> dict:
     """Where a training step's time goes, at ``batch`` replicates on one device: the
     world (``World.step``), perception (``observe``), the agent (``agent.step``: forward,
     TD errors, updates, traces, noise) and the whole control step, each alone in a
@@ -285,17 +285,17 @@ def measure_breakdown(batch: int, n_experts: int, steps: int) -> dict:
         record(name, _timed_scan(step, jax.tree.map(jnp.copy, state), steps), bytes_per)
 
     # The whole control step as the training loop runs it: ``measure_training`` on one
-    # device (windows of 200 steps whose random draws are made at their start, the carry
-    # donated and sharded as in the sweep runner), so that this row and the training table
-    # agree. A jit(vmap) of one long window without donation reads some 10-50 % slower.
-    # Bytes: a one-step window's program.
+    # device (windows of ``window_steps``, 200 in the full bench, whose random draws are
+    # made at their start; the carry donated and sharded as in the sweep runner), so that
+    # this row and the training table agree. A jit(vmap) of one long window without
+    # donation reads some 10-50 % slower. Bytes: a one-step window's program.
     def window_of(n: int):
         window_trainer = _train_setup(n_experts, n, world=trainer.world)[0]
         vmapped = jax.vmap(window_trainer.run_window, in_axes=(0, None, None))
         return jax.jit(lambda c: vmapped(c, params, experiment)[0], donate_argnums=0)
 
     bytes_per = _bytes_per_call(window_of(1), carry) / batch
-    rate, _ = measure_training(batch, jax.local_devices()[:1], n_experts, 200, 3)
+    rate, _ = measure_training(batch, jax.local_devices()[:1], n_experts, window_steps, 3)
     record("control_step", batch * steps / rate, bytes_per)
     floor = measure_floor(batch, n_experts, steps)
     record("floor", batch * steps / floor, _floor_bytes(batch, n_experts) / batch)
@@ -435,7 +435,9 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         "native_control_steps_per_s": measure_world_native(world_steps * (1 if quick else 20)),
         "substeps": _substeps(),
     }
-    result["breakdown"] = measure_breakdown(2 if quick else 64, n_experts, world_steps)
+    result["breakdown"] = measure_breakdown(
+        2 if quick else 64, n_experts, world_steps, window_steps
+    )
     with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
         env = {"MJX_REACH_CACHE_DIR": cache}
         probe = ["--probe", "compile", str(n_experts), str(window_steps), "2"]
