@@ -1,10 +1,9 @@
 """The CPU peer (``mjx_reach.peer``) against the float64 twin (``mjx_reach.reference``)."""
 
 import numpy as np
-import pytest
+from parity import CASES, relative_error
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.agent import noise
 from mjx_reach.peer import (
     BatchedAgent,
     BatchedWorld,
@@ -18,20 +17,7 @@ from mjx_reach.perception import PerceptionConfig, PerceptionParams
 from mjx_reach.reference import NativeWorld, NumpyAgent, arm_code, gaussian_map
 
 
-def _relative_error(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    scale = max(np.max(np.abs(b)), 1e-12)
-    return float(np.max(np.abs(a - b)) / scale)
-
-
-@pytest.mark.parametrize(
-    "n_experts,gating_kind,critic_mix,reading",
-    [
-        (4, agent_lib.RANK, 0.0, noise.CALIBRATED),
-        (3, agent_lib.SOFTMAX, 0.0, noise.LITERAL),
-        (4, agent_lib.RANK, 0.5, noise.UNIT),
-    ],
-)
+@CASES
 def test_batched_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix, reading):
     """3 replicates, 300 steps, each fed the observations of its own native world driven by
     its twin's actions, so that trials end at different steps in different replicates: the
@@ -111,7 +97,7 @@ def test_batched_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_
             "actor_trace",
             "critic_trace",
         ):
-            err = _relative_error(getattr(batch, name)[i], getattr(twin, name))
+            err = relative_error(getattr(batch, name)[i], getattr(twin, name))
             assert err < 1e-3, (i, name, err)
         # the run really learned something
         assert np.max(np.abs(twin.critic_w)) > 1e-3 and np.max(np.abs(twin.actor_w)) > 1e-3

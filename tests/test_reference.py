@@ -3,29 +3,15 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
+from parity import CASES, relative_error
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.agent import noise
 from mjx_reach.perception import Observation, PerceptionConfig, PerceptionParams
 from mjx_reach.reference import NativeWorld, NumpyAgent, arm_code, gaussian_map, train_reference
 from mjx_reach.world import WorldParams
 
 
-def _relative_error(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    scale = max(np.max(np.abs(b)), 1e-12)
-    return float(np.max(np.abs(a - b)) / scale)
-
-
-@pytest.mark.parametrize(
-    "n_experts,gating_kind,critic_mix,reading",
-    [
-        (4, agent_lib.RANK, 0.0, noise.CALIBRATED),
-        (3, agent_lib.SOFTMAX, 0.0, noise.LITERAL),
-        (4, agent_lib.RANK, 0.5, noise.UNIT),
-    ],
-)
+@CASES
 def test_jax_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_mix, reading):
     """2000 steps fed the same observations, rewards and noise draws, across many trial
     boundaries: weights, traces, gates and TD errors agree to 1e-4 (relative to each
@@ -116,7 +102,7 @@ def _compare_with_twin(world, n_experts, gating_kind, critic_mix, reading):
         ("actor_traces", jax_state.actor_traces, twin.actor_trace),
         ("critic_traces", jax_state.critic_traces, twin.critic_trace),
     ):
-        assert _relative_error(a, b) < 1e-4, (name, _relative_error(a, b))
+        assert relative_error(a, b) < 1e-4, (name, relative_error(a, b))
     # the run really learned something
     assert np.max(np.abs(twin.critic_w)) > 1e-3 and np.max(np.abs(twin.actor_w)) > 1e-3
 
