@@ -33,6 +33,8 @@ from pathlib import Path
 
 FULL_BATCHES = (1, 16, 64, 256, 1024)
 QUICK_BATCHES = (2,)
+LAPACK_BATCHES = (64, 256)
+"""Batches at which the full bench also times training with MJX's LAPACK calls."""
 
 
 # ------------------------------------------------------------------ helpers
@@ -50,14 +52,17 @@ def _train_setup(n_experts: int, window_steps: int, world=None):
     return Trainer(config, world), Params(), experiment_mask(["left", "right"])
 
 
-def measure_training(batch: int, devices, n_experts: int, window_steps: int, repeats: int):
-    """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``."""
+def measure_training(
+    batch: int, devices, n_experts: int, window_steps: int, repeats: int, world=None
+):
+    """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``
+    (``world``: a ``World`` to train in instead of the default one)."""
     import jax
     import jax.numpy as jnp
 
     from mjx_reach.parallel import padded_size, replicate_map, shard_replicates
 
-    trainer, params, experiment = _train_setup(n_experts, window_steps)
+    trainer, params, experiment = _train_setup(n_experts, window_steps, world)
     padded = padded_size(batch, len(devices))
 
     def batched(tree):  # one copy per replicate, sharded like the sweep runner's inputs
@@ -136,15 +141,16 @@ def measure_twin(seconds: float, n_experts: int) -> float:
     return stats["steps_per_second"]
 
 
-def measure_world_mjx(batch: int, steps: int) -> float:
+def measure_world_mjx(batch: int, steps: int, world=None) -> float:
     """Control steps/s of ``jit(vmap(World.step))`` in a ``lax.scan`` of ``steps`` periods,
-    random equilibrium points held for the whole scan, one device."""
+    random equilibrium points held for the whole scan, one device (``world``: another
+    ``World`` than the default one)."""
     import jax
     import jax.numpy as jnp
 
     from mjx_reach.world import World, WorldParams
 
-    world, params = World(), WorldParams()
+    world, params = world or World(), WorldParams()
     low = jnp.asarray(world.joint_low, jnp.float32)
     high = jnp.asarray(world.joint_high, jnp.float32)
 
@@ -425,11 +431,29 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
                 "steps": peer_steps(batch, quick),
             }
         )
+    # before / after of the closed-form 2 x 2 Cholesky (mjx_reach.linalg), in this run
+    lapack_world = _lapack_world()
+    result["training_lapack"] = [
+        {
+            "batch": batch,
+            "one_device": measure_training(
+                batch, devices[:1], n_experts, window_steps, repeats, lapack_world
+            )[0],
+            "all_devices": measure_training(
+                batch, devices, n_experts, window_steps, repeats, lapack_world
+            )[0],
+        }
+        for batch in (() if quick else LAPACK_BATCHES)  # the quick bench times the world only
+    ]
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
     world_steps = 50 if quick else 1000
     result["world"] = {
         "mjx": [
-            {"batch": b, "control_steps_per_s": measure_world_mjx(b, world_steps)}
+            {
+                "batch": b,
+                "control_steps_per_s": measure_world_mjx(b, world_steps),
+                "lapack_control_steps_per_s": measure_world_mjx(b, world_steps, lapack_world),
+            }
             for b in ((2,) if quick else (1, 64, 256))
         ],
         "native_control_steps_per_s": measure_world_native(world_steps * (1 if quick else 20)),
@@ -478,6 +502,13 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     return result
 
 
+def _lapack_world():
+    """The world with MJX's own LAPACK Cholesky calls: the "before" of mjx_reach.linalg."""
+    from mjx_reach.world import World, WorldConfig
+
+    return World(WorldConfig(closed_form_linalg=False))
+
+
 def _substeps() -> int:
     from mjx_reach.world import WorldConfig
 
@@ -517,9 +548,21 @@ def format_table(result: dict) -> str:
         "world alone (control steps/s, "
         f"{result['world']['substeps']} substeps): "
         + ", ".join(
-            f"MJX B={w['batch']}: {w['control_steps_per_s']:,.0f}" for w in result["world"]["mjx"]
+            f"MJX B={w['batch']}: {w['control_steps_per_s']:,.0f} "
+            f"(LAPACK {w['lapack_control_steps_per_s']:,.0f})"
+            for w in result["world"]["mjx"]
         )
         + f"; native MuJoCo: {result['world']['native_control_steps_per_s']:,.0f}",
+        "training with MJX's LAPACK Cholesky (before mjx_reach.linalg), rs/s: "
+        + (
+            ", ".join(
+                f"B={t['batch']}: {t['one_device']:,.0f} / {t['all_devices']:,.0f}"
+                for t in result["training_lapack"]
+            )
+            + " (1 device / all)"
+            if result["training_lapack"]
+            else "not timed in the quick bench"
+        ),
         *_breakdown_lines(result["breakdown"]),
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
         f"(process to first chunk {c['cold']['total_s']:.1f} s), "

@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 
 from mjx_reach._mjx import mjx
+from mjx_reach.linalg import closed_form_cholesky
 from mjx_reach.parameters import Range
 
 CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
@@ -69,6 +70,10 @@ class WorldConfig:
       model_path: MJCF file; ``None`` for the packaged ``assets/arm.xml``.
       grid_clearance: minimum distance (m) between the hand and any touch zone for a test
         grid start; vertices closer than that are moved along the elbow axis (docs/world.md).
+      closed_form_linalg: MJX's small Cholesky factorisations and solves written out in
+        closed form (:mod:`mjx_reach.linalg`; the same physics to float32 rounding, about
+        half the world's time on CPU); ``False`` keeps MJX's LAPACK calls (the bench times
+        both).
     """
 
     control_period: float = 0.05
@@ -76,6 +81,7 @@ class WorldConfig:
     contact_mode: str = "geometric"
     model_path: str | None = None
     grid_clearance: float = 0.005
+    closed_form_linalg: bool = True
 
     def __post_init__(self) -> None:
         for name in ("control_period", "substeps", "contact_mode"):
@@ -333,7 +339,7 @@ class World:
 
         def substep(carry, _):
             data, reward, touched = carry
-            data = mjx.step(self.mjx_model, data)
+            data = self._physics_step(data)
             reward, touched = self._latch_touch(data, reward, touched)
             return (data, reward, touched), None
 
@@ -354,6 +360,13 @@ class World:
             hand_pos=final.geom_xpos[self.hand_geom, :2],
         )
         return new_state, reward, touched, truncated
+
+    def _physics_step(self, data: mjx.Data) -> mjx.Data:
+        """One MJX step (``timestep`` of simulated time)."""
+        if not self.config.closed_form_linalg:
+            return mjx.step(self.mjx_model, data)
+        with closed_form_cholesky():
+            return mjx.step(self.mjx_model, data)
 
     def _latch_touch(self, data: mjx.Data, reward: jax.Array, touched: jax.Array):
         gap_handle, gap_cup = self._touch_distances(data)

@@ -44,6 +44,9 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     }
     assert set(result["compile"]) == {"cold", "warm"}
     assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
+    # the world with MJX's LAPACK calls, the "before" of mjx_reach.linalg, beside it
+    assert result["world"]["mjx"][0]["lapack_control_steps_per_s"] > 0 and "LAPACK" in printed
+    assert result["training_lapack"] == []  # timed only in the full bench
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
     parts = result["breakdown"]
