@@ -431,22 +431,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
                 "steps": peer_steps(batch, quick),
             }
         )
-    # before / after of the closed-form 2 x 2 Cholesky (mjx_reach.linalg), in this run
-    lapack_world = _lapack_world()
-    result["training_lapack"] = [
-        {
-            "batch": batch,
-            "one_device": measure_training(
-                batch, devices[:1], n_experts, window_steps, repeats, lapack_world
-            )[0],
-            "all_devices": measure_training(
-                batch, devices, n_experts, window_steps, repeats, lapack_world
-            )[0],
-        }
-        for batch in (() if quick else LAPACK_BATCHES)  # the quick bench times the world only
+    result["linalg_before_after"] = [
+        measure_linalg_before_after(
+            batch, devices, n_experts, window_steps, repeats, rounds=1 if quick else 2
+        )
+        for batch in (QUICK_BATCHES if quick else LAPACK_BATCHES)
     ]
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
     world_steps = 50 if quick else 1000
+    lapack_world = _lapack_world()
     result["world"] = {
         "mjx": [
             {
@@ -502,6 +495,32 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     return result
 
 
+def measure_linalg_before_after(
+    batch: int, devices, n_experts: int, window_steps: int, repeats: int, rounds: int = 2
+) -> dict:
+    """Training replicate-steps/s at ``batch`` on all ``devices`` with MJX's LAPACK
+    Cholesky calls ("before") and with mjx_reach.linalg's closed forms ("after"), measured
+    alternately ``rounds`` times each so that the machine's drift hits both alike; the
+    best of each, and the ratio."""
+    from mjx_reach.world import World
+
+    worlds = {"before_lapack": _lapack_world(), "after_closed_form": World()}
+    rates: dict[str, list[float]] = {name: [] for name in worlds}
+    for _ in range(rounds):
+        for name, world in worlds.items():
+            rates[name].append(
+                measure_training(batch, devices, n_experts, window_steps, repeats, world)[0]
+            )
+    best = {name: max(values) for name, values in rates.items()}
+    return {
+        "batch": batch,
+        "n_devices": len(devices),
+        **best,
+        "speedup": best["after_closed_form"] / best["before_lapack"],
+        "rounds": rates,
+    }
+
+
 def _lapack_world():
     """The world with MJX's own LAPACK Cholesky calls: the "before" of mjx_reach.linalg."""
     from mjx_reach.world import World, WorldConfig
@@ -553,15 +572,12 @@ def format_table(result: dict) -> str:
             for w in result["world"]["mjx"]
         )
         + f"; native MuJoCo: {result['world']['native_control_steps_per_s']:,.0f}",
-        "training with MJX's LAPACK Cholesky (before mjx_reach.linalg), rs/s: "
-        + (
-            ", ".join(
-                f"B={t['batch']}: {t['one_device']:,.0f} / {t['all_devices']:,.0f}"
-                for t in result["training_lapack"]
-            )
-            + " (1 device / all)"
-            if result["training_lapack"]
-            else "not timed in the quick bench"
+        "training, all devices, MJX's LAPACK Cholesky -> closed form (mjx_reach.linalg), "
+        "alternating: "
+        + ", ".join(
+            f"B={t['batch']}: {t['before_lapack']:,.0f} -> {t['after_closed_form']:,.0f} "
+            f"rs/s ({t['speedup']:.2f}x)"
+            for t in result["linalg_before_after"]
         ),
         *_breakdown_lines(result["breakdown"]),
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "

@@ -46,7 +46,9 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
     # the world with MJX's LAPACK calls, the "before" of mjx_reach.linalg, beside it
     assert result["world"]["mjx"][0]["lapack_control_steps_per_s"] > 0 and "LAPACK" in printed
-    assert result["training_lapack"] == []  # timed only in the full bench
+    (before_after,) = result["linalg_before_after"]  # the closed-form Cholesky's effect
+    assert before_after["batch"] == 2 and before_after["speedup"] > 0
+    assert len(before_after["rounds"]["before_lapack"]) == 1 and "closed form" in printed
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
     parts = result["breakdown"]
