@@ -35,7 +35,7 @@ MAX_CLOSED_FORM = 4
 """Largest matrix side written out element by element (the arm's is 2)."""
 
 _ORIGINAL = (jsl.cho_factor, jsl.cho_solve)
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()
 
 
 def cholesky_lower(a: jax.Array) -> jax.Array:
@@ -110,10 +110,12 @@ def closed_form_cholesky() -> Iterator[None]:
     """Within the block, ``jax.scipy.linalg.cho_factor`` and ``cho_solve`` are the closed
     forms of this module (for small systems; larger ones are passed through). Use it around
     the *tracing* of a function (the compiled program keeps the closed forms; nothing is
-    swapped when it later runs). Blocks in several threads serialise on one lock."""
+    swapped when it later runs). Blocks in several threads serialise on one lock; a block
+    nested in another restores what the outer one set."""
     with _LOCK:
+        saved = jsl.cho_factor, jsl.cho_solve
         jsl.cho_factor, jsl.cho_solve = cho_factor, cho_solve
         try:
             yield
         finally:
-            jsl.cho_factor, jsl.cho_solve = _ORIGINAL
+            jsl.cho_factor, jsl.cho_solve = saved

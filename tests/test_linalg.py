@@ -64,6 +64,11 @@ def test_swap_lasts_only_for_the_block_even_on_error():
     with pytest.raises(RuntimeError), linalg.closed_form_cholesky():
         raise RuntimeError("boom")
     assert (jsl.cho_factor, jsl.cho_solve) == original
+    with linalg.closed_form_cholesky():
+        with linalg.closed_form_cholesky():  # nested: no deadlock, the outer swap survives
+            pass
+        assert jsl.cho_factor is linalg.cho_factor
+    assert (jsl.cho_factor, jsl.cho_solve) == original
 
 
 def _limit_heavy_rollouts(world: World, steps: int = 120, batch: int = 24):
