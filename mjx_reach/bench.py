@@ -431,15 +431,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
                 "steps": peer_steps(batch, quick),
             }
         )
+    lapack_world = _lapack_world()  # built once: a World lays out its test grid on the host
     result["linalg_before_after"] = [
         measure_linalg_before_after(
-            batch, devices, n_experts, window_steps, repeats, rounds=1 if quick else 2
+            batch, devices, n_experts, window_steps, repeats, lapack_world, 1 if quick else 2
         )
         for batch in (QUICK_BATCHES if quick else LAPACK_BATCHES)
     ]
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
     world_steps = 50 if quick else 1000
-    lapack_world = _lapack_world()
     result["world"] = {
         "mjx": [
             {
@@ -496,15 +496,22 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
 
 
 def measure_linalg_before_after(
-    batch: int, devices, n_experts: int, window_steps: int, repeats: int, rounds: int = 2
+    batch: int,
+    devices,
+    n_experts: int,
+    window_steps: int,
+    repeats: int,
+    lapack_world,
+    rounds: int = 2,
 ) -> dict:
     """Training replicate-steps/s at ``batch`` on all ``devices`` with MJX's LAPACK
-    Cholesky calls ("before") and with mjx_reach.linalg's closed forms ("after"), measured
-    alternately ``rounds`` times each so that the machine's drift hits both alike; the
-    best of each, and the ratio."""
+    Cholesky calls ("before", ``lapack_world``: :func:`_lapack_world`) and with
+    mjx_reach.linalg's closed forms ("after", the default world), measured alternately
+    ``rounds`` times each so that the machine's drift hits both alike; the best of each,
+    and the ratio."""
     from mjx_reach.world import World
 
-    worlds = {"before_lapack": _lapack_world(), "after_closed_form": World()}
+    worlds = {"before_lapack": lapack_world, "after_closed_form": World()}
     rates: dict[str, list[float]] = {name: [] for name in worlds}
     for _ in range(rounds):
         for name, world in worlds.items():

@@ -7,9 +7,9 @@ the mass matrix (``smooth.factor_m``), the Newton Hessian of the constraint solv
 call looped over the batch (four Cholesky and eight triangular solves per substep) which
 XLA cannot fuse with anything; for 2 x 2 matrices the call overhead is nearly all of it.
 Written out element by element, the same factorisation is a dozen multiplies, a division
-and two square roots that XLA fuses into the step around it. Measured on this 2-core
-machine, the world alone at batch 64: 18.2 us per control step with LAPACK, 9.7 us in
-closed form (docs/bench/README.md).
+and two square roots that XLA fuses into the step around it. The world alone at batch 64 on
+this 2-core machine (`mjx-reach bench`, two runs): 42.0k-54.3k control steps/s with
+LAPACK, 88.2k-93.7k in closed form (docs/bench/README.md).
 
 :func:`closed_form_cholesky` makes MJX use these forms while its step is traced
 (``World.step`` wraps ``mjx.step`` in it). It swaps the two functions of

@@ -29,6 +29,7 @@ reads MJX's own collision distances (about 20x slower on CPU).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from collections.abc import Callable
@@ -363,9 +364,8 @@ class World:
 
     def _physics_step(self, data: mjx.Data) -> mjx.Data:
         """One MJX step (``timestep`` of simulated time)."""
-        if not self.config.closed_form_linalg:
-            return mjx.step(self.mjx_model, data)
-        with closed_form_cholesky():
+        linalg = closed_form_cholesky if self.config.closed_form_linalg else contextlib.nullcontext
+        with linalg():
             return mjx.step(self.mjx_model, data)
 
     def _latch_touch(self, data: mjx.Data, reward: jax.Array, touched: jax.Array):

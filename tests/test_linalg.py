@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from mjx_reach import linalg
-from mjx_reach.world import World, WorldConfig, WorldParams, default_model_path
+from mjx_reach.reference import NativeWorld
+from mjx_reach.world import World, WorldConfig, WorldParams
 
 
 def _spd(rng, shape, n):
@@ -81,8 +82,9 @@ def _limit_heavy_rollouts(world: World, steps: int = 120, batch: int = 24):
     start = jax.vmap(world.reset, in_axes=(None, 0, 0))(WorldParams(), keys, jnp.arange(batch) % 3)
 
     def body(state, ep):
+        # a time-out only flags the step (the trainer resets, not the world): never a reset here
         state, *_ = jax.vmap(world.step, in_axes=(None, 0, 0))(WorldParams(), state, ep)
-        return state._replace(trial_time=jnp.zeros_like(state.trial_time)), (state.qpos, state.qvel)
+        return state, (state.qpos, state.qvel)
 
     qpos, qvel = jax.jit(lambda s, e: jax.lax.scan(body, s, e)[1])(
         start, jnp.asarray(eps, jnp.float32)
@@ -96,22 +98,18 @@ def test_world_is_the_same_physics_as_with_lapack_and_as_converged_mujoco(world)
     assert np.abs(q_closed - q_lapack).max() < 2e-6  # float32 rounding, over 120 periods
     assert np.abs(v_closed - v_lapack).max() < 2e-5
     # float64 MuJoCo with the solver run to convergence: both MJX paths are as close to it
-    m = world.mj_model
-    m_exact = mujoco.MjModel.from_xml_path(default_model_path())
-    m_exact.opt.timestep, m_exact.opt.disableflags = m.opt.timestep, m.opt.disableflags
-    m_exact.opt.iterations, m_exact.opt.tolerance = 100, 1e-12
-    d = mujoco.MjData(m_exact)
+    native = NativeWorld(geometry=world)
+    native.model.opt.iterations, native.model.opt.tolerance = 100, 1e-12
     exact = np.zeros_like(q_closed, np.float64)
     limited = 0
     for b in range(q0.shape[0]):
-        mujoco.mj_resetData(m_exact, d)
-        d.qpos[:] = q0[b]
+        native.reset_to(q0[b], b % 3)
         for t in range(eps.shape[0]):
-            d.ctrl[:] = eps[t, b]
-            for _ in range(world.config.substeps):
-                mujoco.mj_step(m_exact, d)
-                limited += d.nefc > 0
-            exact[t, b] = d.qpos
+            native.data.ctrl[:] = eps[t, b]
+            for _ in range(world.config.substeps):  # substep by substep, to count the limits
+                mujoco.mj_step(native.model, native.data)
+                limited += native.data.nefc > 0
+            exact[t, b] = native.data.qpos
     assert limited > 100  # the limits were hit
     error_closed, error_lapack = np.abs(q_closed - exact).max(), np.abs(q_lapack - exact).max()
     assert error_closed < 5e-4 and error_closed < 1.5 * error_lapack + 1e-5
