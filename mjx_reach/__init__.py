@@ -5,10 +5,11 @@ Layout, in the order of the paper: :mod:`mjx_reach.world` (MJCF + MJX environmen
 :mod:`mjx_reach.perception` (population codes) -> :mod:`mjx_reach.agent` (gating, experts,
 learning, noise) -> :mod:`mjx_reach.train` (one replicate) ; :mod:`mjx_reach.reference` is
 the NumPy / native-MuJoCo twin.
+
+Importing the package imports neither JAX nor MuJoCo: :mod:`mjx_reach.analysis` reads
+results directories without them. JAX's persistent compilation cache
+(:mod:`mjx_reach._cache`) is switched on where the simulation is imported
+(:mod:`mjx_reach._mjx`, which :mod:`mjx_reach.world` imports).
 """
 
-from mjx_reach._cache import enable_compilation_cache
-
 __version__ = "0.1.0"
-
-enable_compilation_cache()

@@ -1,4 +1,5 @@
-"""JAX's persistent compilation cache, on by default for the package.
+"""JAX's persistent compilation cache, on by default where the simulation is imported
+(:mod:`mjx_reach._mjx` calls :func:`enable_compilation_cache`).
 
 Compiling a training chunk (MJX substeps, perception, agent) takes seconds; the cache makes
 every later process start warm. The directory is ``$MJX_REACH_CACHE_DIR`` if set, else
@@ -10,8 +11,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-
-import jax
 
 
 def cache_directory() -> Path | None:
@@ -25,6 +24,8 @@ def cache_directory() -> Path | None:
 
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent cache at :func:`cache_directory` (small compiles included)."""
+    import jax  # here, so that reading this module (and the package) stays JAX-free
+
     directory = cache_directory()
     if directory is None:
         return None

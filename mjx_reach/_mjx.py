@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import io
 
+from mjx_reach._cache import enable_compilation_cache
+
 _NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
@@ -25,3 +27,7 @@ def _import_mjx():
 
 
 mjx = _import_mjx()
+
+# The package's JAX compilation cache, switched on with the simulation (importing
+# mjx_reach alone, as the analysis does, imports no JAX).
+enable_compilation_cache()
