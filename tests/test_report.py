@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 from nbclient import NotebookClient
 
-from mjx_reach.analysis import stats
+from mjx_reach.analysis import allocation, stats
 from mjx_reach.analysis.report import build_report
 from mjx_reach.cli import main as cli_main
 from mjx_reach.sweep import SweepRun, load_spec
@@ -102,18 +102,18 @@ def test_probability_of_improvement():
 
 def test_specialisation_index_and_runner_up():
     separate = np.array([[1.0, 0.0], [0.0, 1.0]])
-    assert stats.specialisation_index(separate) == pytest.approx(1.0, abs=1e-6)
+    assert allocation.specialisation_index(separate) == pytest.approx(1.0, abs=1e-6)
     shared = np.array([[0.834, 0.166], [0.834, 0.166]])
-    assert stats.specialisation_index(shared) == pytest.approx(0.0, abs=1e-9)
+    assert allocation.specialisation_index(shared) == pytest.approx(0.0, abs=1e-9)
     # rank gates shared by three handles: rounding must not make the information negative
     rank = np.tile(6.0 ** -np.arange(4.0), (3, 1))  # raw formula: -1.1e-16 here
-    assert stats.specialisation_index(rank / rank.sum(axis=1, keepdims=True)) == 0.0
-    assert stats.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(0.139)
+    assert allocation.specialisation_index(rank / rank.sum(axis=1, keepdims=True)) == 0.0
+    assert allocation.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(0.139)
 
 
 def test_sharing_summary_three_handles():
     alloc = pd.DataFrame({"left": [0, 0, 1, 2], "centre": [0, 1, 1, 2], "right": [1, 2, 1, 2]})
-    s = stats.sharing_summary(alloc, ["left", "centre", "right"])
+    s = allocation.sharing_summary(alloc, ["left", "centre", "right"])
     assert s["left=centre!=right"] == 0.25
     assert s["all_share"] == 0.5 and s["all_separate"] == 0.25
     assert s["left=centre"] == 0.75
@@ -218,9 +218,9 @@ def test_claims_on_hand_made_results():
     )
     table = claims_table(results).set_index("claim")
     row = table.loc["two handles, 4 experts: different actor experts for the two handles"]
-    assert row["ours"] == "1/2 seeds (50%)" and row["verdict"] == "does NOT hold"
+    assert row["ours"] == "1/2 seeds (50% [9, 91])" and row["verdict"] == "does NOT hold"
     fails = table.loc["two handles, 1 expert: <= 50% on at least one handle in most seeds"]
-    assert fails["ours"] == "1/2 seeds (50%)" and fails["verdict"] == "does NOT hold"
+    assert fails["ours"] == "1/2 seeds (50% [9, 91])" and fails["verdict"] == "does NOT hold"
     left = table.loc["two handles, 4 experts: left >= 85%"]
     assert left["verdict"] == "does NOT hold"  # IQM of (0.9, 0.4) = 0.65
     assert table.loc["two handles, 4 experts: right >= 85%", "verdict"] == "holds"

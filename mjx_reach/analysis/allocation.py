@@ -1,28 +1,206 @@
-"""What decides a seed's allocation of experts to handles: the initial gate weights, or
-what happens in training? (docs/model.md section 9; issue 12.)
+"""Expert allocation: which expert each condition uses, and what decides it.
 
-The gate weights start uniform in ``[-init_gate_scale, init_gate_scale]`` from the seed, so
-before any learning each handle already has a top actor expert (the largest initial
-potential ``w^AG_e . x^G``). :func:`initial_allocation` recomputes it from the seed exactly
-as training initialises the agent; :func:`separation_table` sets it beside the final
-test's allocation."""
+- Per seed: which expert each condition uses (argmax of the noise-free gates), how often
+  conditions share an expert, a specialisation index (mutual information between the
+  condition and the expert chosen by the gates, in bits) and the runner-up expert's mean
+  gate activation ("latent duplication").
+- Over training, from the per-window gates of ``curves.parquet`` (the gating networks see
+  only the gaze on the handle, constant within a condition, so a window's mean gates of a
+  condition are its gates over that window): the top expert of each condition window by
+  window (:func:`top_experts_by_window`), how stable it is (:func:`allocation_stability`)
+  and the gates ranked per seed (:func:`ranked_gate_curves`, Fig. 6 across seeds).
+- What decides a seed's allocation: the gate weights start uniform in
+  ``[-init_gate_scale, init_gate_scale]`` from the seed, so before any learning each
+  handle already has a top actor expert (the largest initial potential ``w^AG_e . x^G``).
+  :func:`initial_allocation` recomputes it from the seed exactly as training initialises
+  the agent (the one function here that needs JAX, imported when called);
+  :func:`separation_table` sets it beside the final test's allocation.
+"""
 
 from __future__ import annotations
 
-import jax
+import itertools
+from collections.abc import Sequence
+
 import numpy as np
 import pandas as pd
 from scipy import stats as sp_stats
 
-from mjx_reach import agent as agent_lib
 from mjx_reach.analysis.results import Results
-from mjx_reach.world import CONDITIONS
+from mjx_reach.names import CONDITIONS, NETWORKS
+
+PAPER_THREE_HANDLE_PATTERN = "left=centre!=right"
+"""The paper's three-handle allocation (Fig. 6): left and centre share one expert, right
+uses another."""
+
+
+def paper_pattern(allocation: pd.DataFrame) -> pd.Series:
+    """Per row of a [seeds x conditions] allocation: the paper's three-handle pattern."""
+    left, centre, right = CONDITIONS
+    a = allocation
+    return (a[left] == a[centre]) & (a[right] != a[left])
+
+
+def allocation_by_seed(evals: pd.DataFrame) -> pd.DataFrame:
+    """One row per (cell, network): the expert each condition of the experiment uses.
+
+    ``evals`` holds the final eval rows of some cells (with columns cell_id, condition,
+    in_experiment, actor_expert, critic_expert)."""
+    rows = []
+    for cell_id, group in evals[evals["in_experiment"]].groupby("cell_id", sort=False):
+        for net in NETWORKS:
+            experts = dict(zip(group["condition"], group[f"{net}_expert"], strict=True))
+            rows.append({"cell_id": cell_id, "network": net, **experts})
+    return pd.DataFrame(rows)
+
+
+def sharing_summary(allocation: pd.DataFrame, conditions: Sequence[str]) -> dict:
+    """Fractions of seeds whose conditions all share one expert, all separate, and (for
+    three handles) left and centre share one expert while right uses another."""
+    sub = allocation[list(conditions)]
+    n = len(sub)
+    distinct = sub.nunique(axis=1)
+    out = {
+        "seeds": n,
+        "all_share": float((distinct == 1).mean()) if n else float("nan"),
+        "all_separate": float((distinct == len(conditions)).mean()) if n else float("nan"),
+    }
+    for a, b in itertools.combinations(conditions, 2):
+        out[f"{a}={b}"] = float((sub[a] == sub[b]).mean()) if n else float("nan")
+    if set(conditions) == set(CONDITIONS):
+        out[PAPER_THREE_HANDLE_PATTERN] = float(paper_pattern(sub).mean()) if n else float("nan")
+    return out
+
+
+def specialisation_index(gates: np.ndarray) -> float:
+    """Mutual information (bits) between the condition (uniform over the rows of
+    ``gates`` [C, E]) and the expert, reading each row of gates as p(expert | condition):
+    ``H(mean_c g_c) - mean_c H(g_c)``. 0 when every condition uses the same mixture,
+    log2(C) at most when the conditions use disjoint experts."""
+    g = np.clip(np.asarray(gates, np.float64), 1e-12, None)
+    g = g / g.sum(axis=1, keepdims=True)
+
+    def entropy(p):
+        return float(-(p * np.log2(p)).sum())
+
+    # MI is never negative; identical rows can give -1e-16 by rounding, shown as "-0.00"
+    return max(0.0, entropy(g.mean(axis=0)) - float(np.mean([entropy(row) for row in g])))
+
+
+def runner_up_gate(gates: np.ndarray) -> float:
+    """Mean over conditions of the second-largest gate (0 for a single expert)."""
+    g = np.sort(np.asarray(gates, np.float64), axis=1)
+    return float(g[:, -2].mean()) if g.shape[1] > 1 else 0.0
+
+
+def allocation_metrics(evals: pd.DataFrame) -> pd.DataFrame:
+    """Per cell and network: specialisation index and runner-up gate over the experiment's
+    conditions."""
+    rows = []
+    for cell_id, group in evals[evals["in_experiment"]].groupby("cell_id", sort=False):
+        for net in NETWORKS:
+            gates = np.stack(group[f"{net}_gates"].map(np.asarray).to_list())
+            rows.append(
+                {
+                    "cell_id": cell_id,
+                    "network": net,
+                    "specialisation_bits": specialisation_index(gates),
+                    "runner_up_gate": runner_up_gate(gates),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ over training
+STABLE_FRACTION = 0.5
+"""The part of training whose windows :func:`allocation_stability` reads: the last half."""
+
+
+def gate_matrix(results: Results, cell_id: str, condition: str, net: str = "actor"):
+    """[E, W] mean gates of one condition over each of the cell's own log windows."""
+    n_experts = int(results.done.set_index("cell_id").loc[cell_id, "n_experts"])
+    columns = [results.curve(f"{net}_gate/{condition}/{k}")[cell_id] for k in range(n_experts)]
+    wide = pd.concat(columns, axis=1).dropna(how="all")  # the cell's own windows
+    return wide.to_numpy().T
+
+
+def top_experts_by_window(results: Results, cell_id: str, condition: str, net="actor"):
+    """[W] the top expert of one condition in each log window (argmax of its mean gates)."""
+    gates = gate_matrix(results, cell_id, condition, net)
+    return np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0)
+
+
+def allocation_stability(
+    results: Results,
+    cell_ids: Sequence[str],
+    conditions: Sequence[str],
+    net: str = "actor",
+    fraction: float = STABLE_FRACTION,
+) -> pd.DataFrame:
+    """Per cell and condition, over the last ``fraction`` of its log windows: ``stable``
+    = the share of windows whose top expert is the one on top in the last window, and
+    ``top_gate`` = the mean over those windows of the largest mean gate. Under rank gating
+    a window's largest gate is 0.834 (b = 6, E = 4) only if one expert led the whole
+    window; it falls below that where the lead changed hands inside the window."""
+    rows = []
+    for cell_id in cell_ids:
+        for condition in conditions:
+            gates = gate_matrix(results, cell_id, condition, net)
+            if gates.size == 0:
+                continue
+            tops = np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0)
+            n = max(1, int(round(tops.size * fraction)))
+            rows.append(
+                {
+                    "cell_id": cell_id,
+                    "condition": condition,
+                    "network": net,
+                    "windows": n,
+                    "stable": float(np.mean(tops[-n:] == tops[-1])),
+                    "top_gate": float(np.nanmean(np.nanmax(gates[:, -n:], axis=0))),
+                }
+            )
+    return pd.DataFrame(
+        rows, columns=["cell_id", "condition", "network", "windows", "stable", "top_gate"]
+    )
+
+
+def ranked_gate_curves(
+    results: Results, cell_ids: Sequence[str], condition: str, net: str = "actor"
+) -> np.ndarray:
+    """[seeds, E, W] gates of one condition with each seed's experts sorted by their
+    gates in its last window (row 0: the expert on top at the end, 1: the runner-up...):
+    expert labels are arbitrary per seed, ranks are not."""
+    out = []
+    for cell_id in cell_ids:
+        gates = gate_matrix(results, cell_id, condition, net)  # [E, W]
+        order = np.argsort(-np.nan_to_num(gates[:, -1], nan=-1.0), kind="stable")
+        out.append(gates[order])
+    width = max((g.shape[1] for g in out), default=0)
+    return np.stack(
+        [np.pad(g, ((0, 0), (0, width - g.shape[1])), constant_values=np.nan) for g in out]
+    )
+
+
+def shared_top_by_window(
+    results: Results, cell_ids: Sequence[str], conditions: Sequence[str], net: str = "actor"
+) -> np.ndarray:
+    """[seeds, W] whether every condition has the same top expert in each window."""
+    rows = []
+    for cell_id in cell_ids:
+        tops = np.stack([top_experts_by_window(results, cell_id, c, net) for c in conditions])
+        rows.append(np.all(tops == tops[:1], axis=0).astype(float))
+    width = max((r.size for r in rows), default=0)
+    return np.stack([np.pad(r, (0, width - r.size), constant_values=np.nan) for r in rows])
 
 
 def initial_allocation(cells: pd.DataFrame, world=None, net: str = "actor") -> pd.DataFrame:
     """Per cell (index cell_id): the top expert of each of its conditions under the
     initial gate weights that its seed gives (``Trainer.init``'s key split), columns =
     conditions. Default parameters of the cell's ``init_gate_scale``."""
+    import jax
+
+    from mjx_reach import agent as agent_lib
     from mjx_reach.perception import PerceptionConfig, PerceptionParams, observe
     from mjx_reach.world import World, WorldConfig, WorldParams
 
@@ -106,16 +284,9 @@ def allocation_timeline(results: Results, experiment: str = "two") -> pd.DataFra
     rows = []
     for _, cell in cells.iterrows():
         conditions = cell["conditions"].split("+")
-        tops = []
-        for condition in conditions:
-            gates = np.stack(
-                [
-                    results.curve(f"actor_gate/{condition}/{k}")[cell["cell_id"]].to_numpy()
-                    for k in range(int(cell["n_experts"]))
-                ]
-            )  # [E, W]
-            tops.append(np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0))
-        tops = np.stack(tops)  # [C, W]
+        tops = np.stack(
+            [top_experts_by_window(results, cell["cell_id"], c) for c in conditions]
+        )  # [C, W]
         shared = np.all(tops == tops[:1], axis=0)
         changes = np.flatnonzero(np.any(tops[:, 1:] != tops[:, :-1], axis=0))
         end = final[final["cell_id"] == cell["cell_id"]]

@@ -19,6 +19,7 @@ import pandas as pd  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
+from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
 
 
@@ -108,17 +109,12 @@ def capacity_figure(results: Results):
             if x_axis == "n_experts":
                 g = pd.concat([one, g])  # one expert has no b: the same point on every line
             for row, column, scale in ((0, "worst", 100), (1, "actor experts in use", 1)):
-                points = []
-                for value, gx in g.groupby(x_axis):
-                    agg = stats.aggregate(gx[column])
-                    points.append((value, agg.iqm, agg.ci_low, agg.ci_high))
-                x, y, low, high = (np.array(v, float) for v in zip(*points, strict=True))
-                axes[row, j].errorbar(
-                    x,
-                    scale * y,
-                    yerr=[scale * (y - low), scale * (high - y)],
-                    marker="o",
-                    capsize=3,
+                groups = list(g.groupby(x_axis))
+                iqm_errorbar(
+                    axes[row, j],
+                    [value for value, _ in groups],
+                    [gx[column] for _, gx in groups],
+                    scale=scale,
                     label=f"b = {line:g}" if line_axis == "rank_base" else f"E = {line:g}",
                 )
         axes[0, j].set_title(f"{experiment}", fontsize=9)

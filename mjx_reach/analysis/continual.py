@@ -27,6 +27,7 @@ import pandas as pd  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
+from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
 
 MODEL_KEYS = ["n_experts", "gating", "variant"]
@@ -239,16 +240,8 @@ def forgetting_figure(results: Results):
         sub = t[t["experiment"] == sequence]
         x, ticks, labels = 0.0, [], []
         for (condition, model), g in sub.groupby(["condition", "model"], sort=False):
-            agg = stats.aggregate(g["forgetting"])
-            ax.bar(x, 100 * agg.iqm, color="tab:blue" if "1E" not in model else "tab:orange")
-            if np.isfinite(agg.ci_low):
-                ax.errorbar(
-                    x,
-                    100 * agg.iqm,
-                    yerr=[[100 * (agg.iqm - agg.ci_low)], [100 * (agg.ci_high - agg.iqm)]],
-                    color="black",
-                    capsize=3,
-                )
+            colour = "tab:orange" if g["n_experts"].iloc[0] == 1 else "tab:blue"
+            iqm_errorbar(ax, [x], [g["forgetting"]], bar={"color": colour})
             ticks.append(x)
             labels.append(f"{condition}\n{model}")
             x += 1

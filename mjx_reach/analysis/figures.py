@@ -7,7 +7,9 @@
 - :func:`trajectories` (Fig. 5): hand paths from the 64 grid starts of one replicate per
   model, with the cup and the handle drawn.
 - :func:`gate_curves` (Fig. 6): moving average (1000 control steps) of the actor and critic
-  gates of each expert over training, one replicate and the seed average.
+  gates of each expert over training for one replicate; across seeds, by rank (expert
+  labels are arbitrary per seed): the mean gate of the expert on top at the end, of the
+  runner-up, ..., and the fraction of seeds whose handles share a top expert.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from scipy import stats as sp_stats  # noqa: E402
 
-from mjx_reach.analysis import stats  # noqa: E402
+from mjx_reach.analysis import allocation  # noqa: E402
+from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
-from mjx_reach.world import CONDITIONS  # noqa: E402
+from mjx_reach.names import CONDITIONS, NETWORKS, RANK  # noqa: E402
 
 COLOURS = {1: "tab:orange", 2: "tab:green", 3: "tab:purple", 4: "tab:blue"}
 
@@ -69,7 +72,7 @@ def cumulative_reward(results: Results, experiments=None):
             matrix = reward[group["cell_id"]].to_numpy().T
             mean, low, high = _band(matrix)
             colour = COLOURS.get(n_experts)
-            style = "-" if gating == "rank" else "--"
+            style = "-" if gating == RANK else "--"
             ax.plot(
                 seconds,
                 mean,
@@ -98,19 +101,9 @@ def success_bars(results: Results):
     for (experiment, n_experts, gating), group in groups:
         for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
             values = group.loc[group["condition"] == condition, "success"].to_numpy()
-            agg = stats.aggregate(values)
-            colour = COLOURS.get(n_experts)
-            ax.bar(
-                x, 100 * agg.iqm, color=colour, alpha=0.6, hatch=None if gating == "rank" else "//"
-            )
-            if np.isfinite(agg.ci_low):
-                ax.errorbar(
-                    x,
-                    100 * agg.iqm,
-                    yerr=[[100 * (agg.iqm - agg.ci_low)], [100 * (agg.ci_high - agg.iqm)]],
-                    color="black",
-                    capsize=3,
-                )
+            hatch = None if gating == RANK else "//"
+            bar = {"color": COLOURS.get(n_experts), "alpha": 0.6, "hatch": hatch}
+            iqm_errorbar(ax, [x], [values], bar=bar)
             ax.scatter(
                 x + rng.uniform(-0.2, 0.2, values.size), 100 * values, s=8, color="black", zorder=3
             )
@@ -174,6 +167,15 @@ def _world_settings(results: Results) -> dict:
     return dict(results.manifest["spec"]["world"])
 
 
+def _smooth(values: np.ndarray, span: int) -> np.ndarray:
+    """Moving average over ``span`` windows along the last axis (NaN-aware)."""
+    frame = pd.DataFrame(np.atleast_2d(values).T)
+    return frame.rolling(span, min_periods=1).mean().to_numpy().T
+
+
+RANK_NAMES = ("top at the end", "runner-up", "third", "fourth")
+
+
 def gate_curves(
     results: Results,
     experiment: str | None = None,
@@ -181,8 +183,11 @@ def gate_curves(
     seed: int | None = None,
     average_steps: int = 1000,
 ):
-    """Fig. 6 analogue: actor and critic gates per expert against time, for one replicate
-    (top) and averaged over seeds (bottom), every condition of the experiment."""
+    """Fig. 6 analogue: actor and critic gates against time, every condition of the
+    experiment. Top: one replicate, one line per expert. Bottom: across seeds, one line
+    per rank (each seed's experts ranked by its gates in the last window of that
+    condition; averaging expert 0 over seeds would mix unrelated experts), and, dashed,
+    the fraction of seeds whose conditions share a top expert window by window."""
     cells = results.done
     multi = cells[cells["n_experts"] > 1]
     if multi.empty:
@@ -193,33 +198,55 @@ def gate_curves(
     if experiment is None:
         experiment = multi.sort_values("n_conditions", ascending=False)["experiment"].iloc[0]
     sub = multi[multi["experiment"] == experiment]
-    sub = sub[sub["gating"] == ("rank" if "rank" in set(sub["gating"]) else sub["gating"].iloc[0])]
+    sub = sub[sub["gating"] == (RANK if RANK in set(sub["gating"]) else sub["gating"].iloc[0])]
     n_experts = n_experts or int(sub["n_experts"].max())
     sub = sub[sub["n_experts"] == n_experts]
     seed = seed if seed is not None else int(sub["seed"].min())
     one = sub[sub["seed"] == seed]["cell_id"].iloc[0]
+    ids = list(sub["cell_id"])
     conditions = sub["conditions"].iloc[0].split("+")
     window = int(results.manifest["spec"]["window_steps"])
     span = max(1, int(round(average_steps / window)))
+    seconds = results.window_seconds
     fig, axes = plt.subplots(
         2, 2 * len(conditions), figsize=(3.0 * 2 * len(conditions), 5.2), squeeze=False
     )
-    for j, condition in enumerate(conditions):
-        for k_net, net in enumerate(("actor", "critic")):
-            for row, ids, title in (
-                (0, [one], f"seed {seed}"),
-                (1, list(sub["cell_id"]), f"mean of {len(sub)} seeds"),
-            ):
-                ax = axes[row, 2 * j + k_net]
-                for k in range(n_experts):
-                    wide = results.curve(f"{net}_gate/{condition}/{k}")[ids]
-                    smooth = wide.rolling(span, min_periods=1).mean().mean(axis=1)
-                    ax.plot(smooth.index * results.control_period, smooth, label=f"expert {k}")
-                ax.set_ylim(-0.02, 1.02)
-                ax.set_title(f"{net} gates, {condition} ({title})", fontsize=8)
-                ax.set_xlabel("simulated time (s)", fontsize=7)
-                ax.tick_params(labelsize=6)
+    for k_net, net in enumerate(NETWORKS):
+        shared = allocation.shared_top_by_window(results, ids, conditions, net)  # [S, W]
+        for j, condition in enumerate(conditions):
+            ax = axes[0, 2 * j + k_net]
+            gates = _smooth(allocation.gate_matrix(results, one, condition, net), span)
+            t = (np.arange(gates.shape[1]) + 1) * seconds
+            for k in range(n_experts):
+                ax.plot(t, gates[k], label=f"expert {k}")
+            ax.set_title(f"{net} gates, {condition} (seed {seed})", fontsize=8)
+            ax = axes[1, 2 * j + k_net]
+            ranked = allocation.ranked_gate_curves(results, ids, condition, net)  # [S, E, W]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # windows no seed reached
+                mean = _smooth(np.nanmean(ranked, axis=0), span)
+            t = (np.arange(mean.shape[1]) + 1) * seconds
+            for r in range(n_experts):
+                name = RANK_NAMES[r] if r < len(RANK_NAMES) else f"rank {r + 1}"
+                ax.plot(t, mean[r], label=name)
+            if len(conditions) > 1:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    share = _smooth(np.nanmean(shared, axis=0), span)[0]
+                ax.plot(
+                    (np.arange(share.size) + 1) * seconds,
+                    share,
+                    "k--",
+                    linewidth=0.8,
+                    label="seeds sharing a top expert",
+                )
+            ax.set_title(f"{net} gates by rank, {condition} ({len(ids)} seeds)", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("simulated time (s)", fontsize=7)
+        ax.tick_params(labelsize=6)
     axes[0, 0].legend(fontsize=6)
+    axes[1, 0].legend(fontsize=6)
     fig.suptitle(
         f"{experiment}, {n_experts} experts: gate activations, moving average over "
         f"{span * window} steps",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from mjx_reach.analysis.stats import Aggregate
+from mjx_reach.analysis.stats import Aggregate, Tolerance, proportion
 
 
 def iqm_ci(
@@ -27,11 +27,26 @@ def percent(agg: Aggregate) -> str:
 
 
 def fraction_of_seeds(mask: pd.Series | np.ndarray) -> str:
-    """``"3/8 seeds (38%)"`` of a boolean per-seed series."""
+    """``"3/8 seeds (38% [14, 69])"`` of a boolean per-seed series: k of n and the
+    fraction with its 95% Wilson interval."""
     mask = np.asarray(mask, bool)
     if mask.size == 0:
         return "-"
-    return f"{int(mask.sum())}/{mask.size} seeds ({100 * mask.mean():.0f}%)"
+    p = proportion(mask)
+    return (
+        f"{p.k}/{p.n} seeds ({100 * p.fraction:.0f}% [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])"
+    )
+
+
+def tolerance(interval: Tolerance | None, n: int, needed: int, scale=100.0, digits=1) -> str:
+    """A tolerance interval as text: ``"[42.2, 100.0]"`` (two-sided), ``">= 42.2"``
+    (one-sided, lower), or ``"n too small (32 < 46)"``."""
+    if interval is None:
+        return f"n too small ({n} < {needed})"
+    low = f"{scale * interval.low:.{digits}f}"
+    if np.isfinite(interval.high):
+        return f"[{low}, {scale * interval.high:.{digits}f}]"
+    return f">= {low}"
 
 
 def markdown_table(frame: pd.DataFrame) -> str:

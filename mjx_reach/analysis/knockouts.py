@@ -18,9 +18,13 @@ import pandas as pd  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
-from mjx_reach.analysis.results import Results  # noqa: E402
+from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
+from mjx_reach.analysis.results import Results, pair_label  # noqa: E402
+from mjx_reach.names import NETWORKS as GATED  # noqa: E402
+from mjx_reach.names import RANK, SOFTMAX  # noqa: E402
 
-NETWORKS = ("actor", "critic", "both")
+NETWORKS = (*GATED, "both")
+"""What a knock-out removes: the top actor expert, the top critic expert, or both."""
 
 
 def knockout_frame(results: Results) -> pd.DataFrame:
@@ -29,10 +33,9 @@ def knockout_frame(results: Results) -> pd.DataFrame:
     k = results.knockouts
     if k.empty:
         return k
-    k = k[k["in_experiment"]].merge(
-        results.done[["cell_id", "experiment", "n_experts", "gating", "variant", "model", "seed"]],
-        on="cell_id",
-    )
+    columns = ["cell_id", "experiment", "n_experts", "gating", "variant", "model", "seed"]
+    config = results.done[columns].assign(pair=pair_label(results.done))
+    k = k[k["in_experiment"]].merge(config, on="cell_id")
     intact = k["intact_success"].to_numpy()
     with np.errstate(invalid="ignore", divide="ignore"):
         k["kept"] = np.where(intact > 0, k["success"].to_numpy() / intact, np.nan)
@@ -47,8 +50,7 @@ def knockout_table(results: Results) -> pd.DataFrame:
     if k.empty:
         return pd.DataFrame()
     rows = []
-    # rank and softmax of the same model side by side
-    k = k.assign(pair=k["model"].str.replace(r" (rank|softmax)", "", regex=True))
+    # rank and softmax of the same model (same ``pair`` label) side by side
     keys = ["experiment", "pair", "condition", "network"]
     for (experiment, _, condition, network), group in k.groupby(keys, sort=False):
         by_gating = {g: grp for g, grp in group.groupby("gating")}
@@ -62,9 +64,9 @@ def knockout_table(results: Results) -> pd.DataFrame:
                 "knocked out %": iqm_ci(stats.aggregate(g["success"]), n=False),
                 "kept, IQM [CI]": iqm_ci(stats.aggregate(g["kept"].dropna()), 1.0, digits=2),
             }
-            if gating == "rank" and "softmax" in by_gating:
+            if gating == RANK and SOFTMAX in by_gating:
                 p = stats.probability_of_improvement(
-                    g["kept"].dropna(), by_gating["softmax"]["kept"].dropna()
+                    g["kept"].dropna(), by_gating[SOFTMAX]["kept"].dropna()
                 )
                 row["P(rank keeps more than softmax)"] = f"{p:.2f}"
             rows.append(row)
@@ -88,16 +90,8 @@ def knockout_figure(results: Results, network: str = "actor"):
                 (0.0, "intact_success", "tab:grey"),
                 (0.4, "success", "tab:red"),
             ):
-                agg = stats.aggregate(g[column])
-                ax.bar(x + offset, 100 * agg.iqm, width=0.38, color=colour, alpha=0.7)
-                if np.isfinite(agg.ci_low):
-                    ax.errorbar(
-                        x + offset,
-                        100 * agg.iqm,
-                        yerr=[[100 * (agg.iqm - agg.ci_low)], [100 * (agg.ci_high - agg.iqm)]],
-                        color="black",
-                        capsize=2,
-                    )
+                bar = {"width": 0.38, "color": colour, "alpha": 0.7}
+                iqm_errorbar(ax, [x + offset], [g[column]], bar=bar, capsize=2)
             ticks.append(x + 0.2)
             labels.append(f"{model}\n{condition}")
             x += 1.2

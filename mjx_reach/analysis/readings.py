@@ -24,9 +24,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from scipy import stats as sp_stats  # noqa: E402
 
-from mjx_reach.analysis import stats  # noqa: E402
-from mjx_reach.analysis.claims import claim_rows  # noqa: E402
+from mjx_reach.analysis.claims import PROBABILITY, ClaimRow, claim_rows  # noqa: E402
+from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
+from mjx_reach.names import GATING_KINDS, RANK  # noqa: E402
 
 PAPER_BOUND = 10.0
 """``N^max`` as the paper gives it; preferred at equal evidence (issue 12)."""
@@ -34,6 +35,18 @@ PAPER_BOUND = 10.0
 
 def _variants(results: Results) -> list[str]:
     return list(dict.fromkeys(results.done["variant"]))
+
+
+def claim_cell(c: ClaimRow) -> str:
+    """A claim in the readings table, from its numbers: the fraction of seeds where it
+    holds seed by seed, else its probability of improvement or its IQM; ``+`` / ``-``
+    where it is judged."""
+    mark = (" +" if c.holds else " -") if c.judged else ""
+    if np.isfinite(c.seed_fraction):
+        return f"{100 * c.seed_fraction:.0f}%{mark}"
+    if c.kind == PROBABILITY:
+        return f"P={c.value:.2f}{mark}"
+    return f"{100 * c.value:.1f}% [{100 * c.ci_low:.1f}, {100 * c.ci_high:.1f}]{mark}"
 
 
 def readings_table(results: Results) -> pd.DataFrame:
@@ -44,7 +57,7 @@ def readings_table(results: Results) -> pd.DataFrame:
     for variant in _variants(results):
         sub = results.where(variant=variant)
         first = sub.done.iloc[0]
-        for gating in [g for g in ("rank", "softmax") if g in set(sub.done["gating"])]:
+        for gating in [g for g in GATING_KINDS if g in set(sub.done["gating"])]:
             claims = claim_rows(sub, gating)
             row = {
                 "variant": variant,
@@ -52,27 +65,19 @@ def readings_table(results: Results) -> pd.DataFrame:
                 "noise_max": first.get("noise_max", np.nan),
                 "gating": gating,
             }
-            held = judged = 0
             for c in claims:
-                mark = {"holds": " +", "does NOT hold": " -"}.get(c.verdict, "")
-                if np.isfinite(c.seed_fraction):
-                    row[c.key] = f"{100 * c.seed_fraction:.0f}%{mark}"
-                elif "P = " in c.ours:  # a comparison of two models: its probability
-                    row[c.key] = "P=" + c.ours.rsplit("P = ", 1)[1] + mark
-                else:
-                    row[c.key] = c.ours.split(" (n=")[0] + mark
-                if c.verdict in ("holds", "does NOT hold"):
-                    judged += 1
-                    held += c.verdict == "holds"
+                row[c.key] = claim_cell(c)
+            judged = [c for c in claims if c.judged]
+            held = sum(c.holds for c in judged)
             fractions = [c.seed_fraction for c in claims if np.isfinite(c.seed_fraction)]
-            row["claims held"] = f"{held}/{judged}"
+            row["claims held"] = f"{held}/{len(judged)}"
             row["_held"] = held
             row["_mean_fraction"] = float(np.mean(fractions)) if fractions else np.nan
             rows.append(row)
     return pd.DataFrame(rows)
 
 
-def choose_reading(table: pd.DataFrame, gating: str = "rank") -> pd.DataFrame:
+def choose_reading(table: pd.DataFrame, gating: str = RANK) -> pd.DataFrame:
     """The rows of ``gating`` ranked by the criterion of issue 12: most claims held, then
     the larger mean fraction of seeds over the claims judged seed by seed, then a reading
     that keeps ``N^max = 10`` (the paper's bound). The first row is the winner."""
@@ -96,7 +101,7 @@ def worst_handle(results: Results) -> pd.DataFrame:
     return results.done.merge(worst, left_on="cell_id", right_index=True)
 
 
-def performance_profiles(results: Results, n_experts: int = 4, gating: str = "rank"):
+def performance_profiles(results: Results, n_experts: int = 4, gating: str = RANK):
     """Fraction of seeds whose worst handle's success exceeds each threshold, one panel
     per experiment, one line per variant, with the ECDF's 95% band."""
     cells = worst_handle(results)
@@ -143,7 +148,7 @@ def sensitivity_figure(
     ev = results.final_eval().merge(
         results.done[["cell_id", parameter, by]], on="cell_id", how="left"
     )
-    ev = ev[(ev["n_experts"] == n_experts) & (ev["gating"] == "rank")]
+    ev = ev[(ev["n_experts"] == n_experts) & (ev["gating"] == RANK)]
     panels = list(dict.fromkeys(zip(ev["experiment"], ev["condition"], strict=True)))
     cols = min(max(len(panels), 1), 3)
     rows = int(np.ceil(max(len(panels), 1) / cols))
@@ -153,18 +158,9 @@ def sensitivity_figure(
     for ax, (experiment, condition) in zip(axes.ravel(), panels, strict=False):
         sub = ev[(ev["experiment"] == experiment) & (ev["condition"] == condition)]
         for line, group in sub.groupby(by, sort=False):
-            points = []
-            for value, g in group.groupby(parameter):
-                agg = stats.aggregate(g["success"])
-                points.append((value, agg.iqm, agg.ci_low, agg.ci_high))
-            x, y, low, high = (np.array(v, float) for v in zip(*points, strict=True))
-            ax.errorbar(
-                x,
-                100 * y,
-                yerr=[100 * (y - low), 100 * (high - y)],
-                marker="o",
-                capsize=3,
-                label=str(line),
+            groups = list(group.groupby(parameter))
+            iqm_errorbar(
+                ax, [v for v, _ in groups], [g["success"] for _, g in groups], label=str(line)
             )
         ax.set_title(f"{experiment}: {condition}", fontsize=9)
         ax.set_xlabel(parameter)

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from mjx_reach.analysis import (
@@ -26,30 +27,58 @@ from mjx_reach.analysis import (
     readings,
     stats,
 )
-from mjx_reach.analysis.format import markdown_table
+from mjx_reach.analysis.format import markdown_table, tolerance
 from mjx_reach.analysis.format import percent as pct
-from mjx_reach.analysis.results import Results, load_results
+from mjx_reach.analysis.paper import (
+    PAPER_EXPERTS,
+    TABLE1,
+    TOLERANCE_CONFIDENCE,
+    TOLERANCE_COVERAGE,
+)
+from mjx_reach.analysis.results import Results, load_results, pair_label, parameter_columns
 from mjx_reach.io import atomic_write_bytes
+from mjx_reach.names import (
+    ABILITY_SCHEDULES,
+    CONDITIONS,
+    EXPERIMENTS,
+    GATING_KINDS,
+    MODEL_OPTIONS,
+    NETWORKS,
+    RANK,
+    SOFTMAX,
+)
 
-# docs/model.md section 8 (the paper's Table 1), success in %.
-PAPER_TABLE1 = {
-    ("one", "right"): {1: 100.0, 4: 100.0},
-    ("two", "right"): {1: 14.06, 4: 98.44},
-    ("two", "left"): {1: 82.81, 4: 90.62},
-    ("three", "right"): {1: None, 4: 93.75},
-    ("three", "left"): {1: None, 4: 90.62},
-    ("three", "centre"): {1: None, 4: 98.43},
-}
+TOLERANCE_HEADER = (
+    f"{100 * TOLERANCE_COVERAGE:.0f}% of seeds ({100 * TOLERANCE_CONFIDENCE:.0f}% conf.)"
+)
+
+
+def tolerance_text(values) -> str:
+    """Where 90% of seeds lie with 95% confidence, distribution-free (order statistics):
+    the two-sided interval where n allows one (n >= 46), else the one-sided lower bound
+    (n >= 29), else "n too small"."""
+    values = np.asarray(values, np.float64)
+    values = values[np.isfinite(values)]
+    args = (TOLERANCE_COVERAGE, TOLERANCE_CONFIDENCE)
+    two = stats.tolerance_interval(values, *args, two_sided=True)
+    if two is not None:
+        return tolerance(two, values.size, 0)
+    needed_two = stats.smallest_n(*args, two_sided=True)
+    one = stats.tolerance_interval(values, *args, two_sided=False)
+    if one is not None:
+        return f"{tolerance(one, values.size, 0)} (one-sided; two-sided needs n >= {needed_two})"
+    return tolerance(None, values.size, stats.smallest_n(*args, two_sided=False))
 
 
 def table1(results: Results) -> pd.DataFrame:
-    """The paper's Table 1 beside ours (rank gating), IQM [95% CI] over seeds."""
+    """The paper's Table 1 beside ours (rank gating): IQM [95% CI] over seeds, and the
+    distribution-free tolerance interval holding 90% of seeds with 95% confidence."""
     ev = results.final_eval()
-    ev = ev[(ev["gating"] == "rank") | (ev["n_experts"] == 1)]
+    ev = ev[(ev["gating"] == RANK) | (ev["n_experts"] == 1)]
     rows = []
-    for (experiment, condition), paper in PAPER_TABLE1.items():
+    for (experiment, condition), paper in TABLE1.items():
         row = {"experiment": experiment, "condition": condition}
-        for n_experts in (1, 4):
+        for n_experts in (1, PAPER_EXPERTS):
             values = ev[
                 (ev["experiment"] == experiment)
                 & (ev["condition"] == condition)
@@ -59,8 +88,119 @@ def table1(results: Results) -> pd.DataFrame:
                 "-" if paper[n_experts] is None else f"{paper[n_experts]:.2f}"
             )
             row[f"ours {n_experts}E"] = pct(stats.aggregate(values))
+            row[f"ours {n_experts}E, {TOLERANCE_HEADER}"] = (
+                tolerance_text(values) if len(values) else "-"
+            )
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def headline(results: Results) -> str | None:
+    """One line: the probability, with its Wilson 95% CI over seeds, that a single seed
+    gives the paper's Table 1 pattern; None where the results cannot say."""
+    ev = results.final_eval()
+    pattern, used = claims.table1_pattern_by_seed(results, ev)
+    if pattern is None or not len(pattern):
+        return None
+    p = stats.proportion(pattern.to_numpy())
+    return (
+        f"**A single seed gives the paper's Table 1 pattern** (every 4-expert cell >= 85% "
+        f"and the 1-expert model <= 50% on one of two handles; cells: {', '.join(used)}; "
+        f"seeds matched by number) in {p.k} of {p.n} seeds: probability "
+        f"{100 * p.fraction:.0f}% [95% Wilson CI {100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}]."
+    )
+
+
+# ------------------------------------------------------------------ the model in force
+def parameter_defaults(results: Results) -> dict:
+    """Every parameter's default (options by name): the manifest's ``defaults`` where the
+    sweep recorded them, else the package's own (``sweep.spec.default_settings``, which
+    imports the model, and with it JAX)."""
+    recorded = results.manifest.get("defaults")
+    if recorded:
+        return dict(recorded)
+    from mjx_reach.sweep.spec import default_settings
+
+    return default_settings()
+
+
+def cell_settings(results: Results) -> pd.DataFrame:
+    """Per done cell (index cell_id): every resolved parameter, from the manifest's
+    ``resolved`` configs (the cells table's parameter columns where a cell has none
+    there), with its gating kind and ability schedule."""
+    resolved = results.manifest.get("resolved", {})
+    done = results.done.set_index("cell_id")
+    rows = {}
+    params = parameter_columns(results.done)
+    for cell_id, cell in done.iterrows():
+        config = resolved.get(cell_id)
+        row = dict(config["params"]) if config else {p: cell[p] for p in params}
+        row["gating"] = cell["gating"]
+        row["ability"] = cell.get("ability", ABILITY_SCHEDULES[0])
+        row["n_experts"] = cell["n_experts"]
+        rows[cell_id] = row
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+def _values(series: pd.Series) -> str:
+    values = list(dict.fromkeys(series.dropna().tolist()))
+    return ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values)
+
+
+def model_in_force(results: Results) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The readings and options of docs/model.md section 9 in force (every one, with its
+    default), and every parameter whose value differs from its default in some cell
+    (with the models where it does), from the resolved configs of the cells."""
+    settings = cell_settings(results)
+    defaults = {
+        **parameter_defaults(results),
+        "gating": GATING_KINDS[0],
+        "ability": ABILITY_SCHEDULES[0],
+    }
+    multi = settings[settings["n_experts"] > 1]
+    sequences = results.done.set_index("cell_id")["phases"].reindex(settings.index) != ""
+    options = []
+    for name in MODEL_OPTIONS:
+        frame = settings
+        if name in ("gating", "rank_base"):
+            frame = multi  # no gate with one expert
+        if name == "ability":
+            frame = settings[sequences]  # only sequential training has phases
+        value = _values(frame[name]) if name in frame and len(frame) else "-"
+        default = defaults.get(name, "-")
+        options.append(
+            {
+                "option (docs/model.md section 9)": name,
+                "in force": value or "-",
+                "default": f"{default:g}" if isinstance(default, float) else str(default),
+            }
+        )
+    models = results.done.set_index("cell_id")["model"].reindex(settings.index)
+    differing = []
+    for name in settings.columns:
+        if name in ("n_experts",) or name not in defaults:
+            continue
+        default = defaults[name]
+        column = settings[name]
+        if name in ("gating", "rank_base"):
+            column = column[settings["n_experts"] > 1]
+        if name == "ability":
+            column = column[sequences]
+        if isinstance(default, float):
+            off = pd.Series(~np.isclose(column.astype(float), default), index=column.index)
+        else:
+            off = column.astype(str) != str(default)
+        if off.any():
+            differing.append(
+                {
+                    "parameter": name,
+                    "default": f"{default:g}" if isinstance(default, float) else str(default),
+                    "values here": _values(column[off]),
+                    "cells": f"{int(off.sum())} of {len(column)}",
+                    "models": ", ".join(dict.fromkeys(models[off.index[off.to_numpy()]])),
+                }
+            )
+    return pd.DataFrame(options), pd.DataFrame(differing)
 
 
 def success_table(results: Results) -> pd.DataFrame:
@@ -91,17 +231,17 @@ def allocation_table(results: Results) -> pd.DataFrame:
     ev = ev[(ev["n_experts"] > 1) & (ev["n_conditions"] > 1)]
     if ev.empty:
         return pd.DataFrame()
-    alloc = stats.allocation_by_seed(ev)
-    metrics = stats.allocation_metrics(ev)
+    alloc = allocation.allocation_by_seed(ev)
+    metrics = allocation.allocation_metrics(ev)
     config = results.done.set_index("cell_id")
     rows = []
     for (experiment, model), group in ev.groupby(["experiment", "model"], sort=False):
         conditions = config.loc[group["cell_id"].iloc[0], "conditions"].split("+")
         ids = set(group["cell_id"])
-        for net in ("actor", "critic"):
+        for net in NETWORKS:
             a = alloc[(alloc["cell_id"].isin(ids)) & (alloc["network"] == net)]
             m = metrics[(metrics["cell_id"].isin(ids)) & (metrics["network"] == net)]
-            share = stats.sharing_summary(a, conditions)
+            share = allocation.sharing_summary(a, conditions)
             spec = stats.aggregate(m["specialisation_bits"])
             row = {
                 "experiment": experiment,
@@ -115,8 +255,9 @@ def allocation_table(results: Results) -> pd.DataFrame:
                 ),
                 "runner-up gate": f"{m['runner_up_gate'].mean():.3f}",
             }
-            if "left=centre!=right" in share:
-                row["left=centre!=right"] = f"{100 * share['left=centre!=right']:.0f}%"
+            pattern = allocation.PAPER_THREE_HANDLE_PATTERN
+            if pattern in share:
+                row[pattern] = f"{100 * share[pattern]:.0f}%"
             rows.append(row)
     return pd.DataFrame(rows).fillna("")
 
@@ -126,19 +267,20 @@ def ablation_table(results: Results) -> pd.DataFrame:
     probability of improvement, specialisation, runner-up gate, learning speed."""
     ev = results.final_eval()
     ev = ev[ev["n_experts"] > 1]
-    if not {"rank", "softmax"} <= set(ev["gating"]):
+    if not set(GATING_KINDS) <= set(ev["gating"]):
         return pd.DataFrame()
     speed = figures.learning_speed(results)
-    metrics = stats.allocation_metrics(ev)
+    metrics = allocation.allocation_metrics(ev)
     rows = []
-    ev = ev.assign(pair=ev["model"].str.replace(r" (rank|softmax)", "", regex=True))
+    pairs = pair_label(results.done).set_axis(results.done["cell_id"])
+    ev = ev.assign(pair=ev["cell_id"].map(pairs))
     for (experiment, label), group in ev.groupby(["experiment", "pair"], sort=False):
-        if set(group["gating"]) != {"rank", "softmax"}:
+        if set(group["gating"]) != set(GATING_KINDS):
             continue
-        for condition in [c for c in ("left", "centre", "right") if c in set(group["condition"])]:
+        for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
             g = group[group["condition"] == condition]
-            rank = g[g["gating"] == "rank"].sort_values("seed")["success"]
-            soft = g[g["gating"] == "softmax"].sort_values("seed")["success"]
+            rank = g[g["gating"] == RANK].sort_values("seed")["success"]
+            soft = g[g["gating"] == SOFTMAX].sort_values("seed")["success"]
             rows.append(
                 {
                     "experiment": experiment,
@@ -149,7 +291,7 @@ def ablation_table(results: Results) -> pd.DataFrame:
                     "P(rank > softmax)": f"{stats.probability_of_improvement(rank, soft):.2f}",
                 }
             )
-        for gating in ("rank", "softmax"):
+        for gating in GATING_KINDS:
             ids = set(group.loc[group["gating"] == gating, "cell_id"])
             row = {"experiment": experiment, "model": label, "condition": f"({gating})"}
             s = stats.aggregate(speed.reindex(list(ids)).dropna())
@@ -208,26 +350,41 @@ def _one_model_per_kind(results: Results) -> bool:
 
 def _paper_models(report: _Report) -> None:
     results = report.results
-    paper_experiments = results.done["experiment"].isin(["one", "two", "three"])
+    paper_experiments = results.done["experiment"].isin(list(EXPERIMENTS))
     if _has_variants(results) or not paper_experiments.any() or not _one_model_per_kind(results):
         return
     report.add(
         "## Table 1: test success (%) against the paper",
         "",
-        "Paper: one seed. Ours: rank gating, IQM [95% CI] over seeds.",
+        "Paper: one seed. Ours: rank gating, IQM [95% CI] over seeds; beside each, where "
+        f"{TOLERANCE_HEADER.split(' (')[0]} lie with {100 * TOLERANCE_CONFIDENCE:.0f}% "
+        "confidence: a distribution-free tolerance interval from order statistics (Wilks: "
+        "the coverage of the interval from the r-th smallest to the s-th largest of n seeds "
+        "is Beta(n - r - s + 1, r + s)), two-sided where n >= "
+        f"{stats.smallest_n(TOLERANCE_COVERAGE, TOLERANCE_CONFIDENCE)}, else one-sided (a "
+        f"lower bound) where n >= "
+        f"{stats.smallest_n(TOLERANCE_COVERAGE, TOLERANCE_CONFIDENCE, two_sided=False)}, "
+        "else 'n too small'.",
         "",
     )
-    report.table(table1(results))
+    report.table(table1(results), "table1.csv")
+    line = headline(results)
+    if line:
+        report.add(line, "")
     rows = claims.claims_table(results)
     if not rows.empty:
         report.add(
             "## The paper's claims (docs/model.md section 8), across seeds",
             "",
-            "Each claim as measured here; 'n/a' = the paper states it for one seed and we "
-            "report the fraction of seeds without a threshold.",
+            "Each claim as measured here; k/n seeds come with the 95% Wilson interval of the "
+            "fraction; 'n/a' = the paper states it for one seed and we report the fraction "
+            "of seeds without a threshold. `claims.csv` holds the numbers too (kind, value, "
+            "ci_low, ci_high, k, n).",
             "",
         )
-        report.table(rows, "claims.csv")
+        report.add(markdown_table(rows), "")
+        frame = claims.claims_table(results, numbers=True)
+        atomic_write_bytes(report.out / "claims.csv", frame.to_csv(index=False).encode())
 
 
 def _readings(report: _Report) -> None:
@@ -382,7 +539,26 @@ def _paper_figures(report: _Report) -> None:
         report.figure(name, title, build(results))
 
 
+def _model(report: _Report) -> None:
+    options, differing = model_in_force(report.results)
+    report.add(
+        "## The model this ran",
+        "",
+        "The readings and options of docs/model.md section 9 in force (from the resolved "
+        "configuration of every finished cell; gating and rank base: the multi-expert "
+        "cells; ability: sequential training), with their defaults:",
+        "",
+    )
+    report.table(options, "model.csv")
+    if differing.empty:
+        report.add("Every parameter has its default value in every cell.", "")
+    else:
+        report.add("Every parameter whose value differs from its default:", "")
+        report.table(differing, "parameters.csv")
+
+
 SECTIONS: tuple[Callable[[_Report], None], ...] = (
+    _model,
     _paper_models,
     _readings,
     _success_and_allocation,

@@ -1,19 +1,43 @@
-"""Loading a results directory for analysis (finished cells only).
+"""Loading a results directory for analysis (finished cells only), without JAX.
 
 Every cell gets a ``model`` label: its number of experts and gating kind, its variant,
 and the value of every parameter that differs between the sweep's cells (say ``4E rank
 calibrated-20`` or ``2E rank rank_base=20``), so that tables and figures can group by
-model whatever axes the sweep had."""
+model whatever axes the sweep had. The parameters are the cells table's columns that are
+not its config columns (the sweep writes every resolved parameter of a cell as a column;
+the manifest holds the same values under ``resolved``)."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pandas as pd
 
-from mjx_reach.sweep import store
-from mjx_reach.sweep.spec import DECLARATIONS
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "mjx-reach-results"
+NOT_PARAMETERS = frozenset(
+    {
+        "cell_id",
+        "batch_id",
+        "experiment",
+        "conditions",
+        "n_conditions",
+        "n_experts",
+        "gating",
+        "variant",
+        "phases",
+        "ability",
+        "seed",
+        "train_seconds",
+        "window_steps",
+        "status",
+        "diverged_step",
+        "model",
+    }
+)
+"""The cells table's columns that are not model parameters (nor world settings)."""
 
 MODEL_COLUMNS = ["experiment", "n_experts", "gating", "variant", "model"]
 CONFIG_COLUMNS = ["cell_id", *MODEL_COLUMNS, "seed", "conditions", "n_conditions", "phases"]
@@ -27,18 +51,27 @@ def last_tests(evals: pd.DataFrame) -> pd.DataFrame:
     return evals[evals["window"] == last]
 
 
-def model_labels(cells: pd.DataFrame) -> pd.Series:
+def parameter_columns(cells: pd.DataFrame) -> list[str]:
+    """The model parameters among the cells table's columns, in its order."""
+    return [c for c in cells.columns if c not in NOT_PARAMETERS and not c.startswith("world.")]
+
+
+def pair_label(cells: pd.DataFrame) -> pd.Series:
+    """The model label without the gating kind (rank and softmax of one model share
+    it): built from the columns, as :func:`model_labels` builds ``model``."""
+    return model_labels(cells, gating=False)
+
+
+def model_labels(cells: pd.DataFrame, gating: bool = True) -> pd.Series:
     """``"4E rank"`` plus the variant and every swept parameter (``name=value``) of each
     cell; parameters a variant sets are named by the variant."""
-    swept = [
-        name for name in DECLARATIONS if name in cells and cells[name].nunique(dropna=False) > 1
-    ]
+    swept = [name for name in parameter_columns(cells) if cells[name].nunique(dropna=False) > 1]
     if (cells["variant"] != "").any():
         by_variant = cells.groupby("variant")
         swept = [n for n in swept if by_variant[n].nunique(dropna=False).max() > 1]
 
     def label(row) -> str:
-        parts = [f"{row['n_experts']}E {row['gating']}"]
+        parts = [f"{row['n_experts']}E {row['gating']}" if gating else f"{row['n_experts']}E"]
         if row["variant"]:
             parts.append(row["variant"])
         parts += [
@@ -128,25 +161,60 @@ class Results:
         return float(self.manifest["spec"]["window_steps"]) * self.control_period
 
 
-def load_results(directory: str | Path) -> Results:
-    """Read a results directory; :class:`store.ResultsError` if missing or foreign."""
+def _error(message: str) -> Exception:
+    """The sweep store's ``ResultsError`` (what the command line reports in one line);
+    imported only on failure, since importing ``mjx_reach.sweep`` imports JAX."""
+    from mjx_reach.sweep.store import ResultsError
+
+    return ResultsError(message)
+
+
+def read_manifest(directory: Path) -> dict:
+    """The manifest of a results directory (``mjx_reach.sweep.store.read_manifest``'s
+    checks, without importing the sweep package); ``ResultsError`` when missing or
+    foreign."""
     directory = Path(directory)
-    manifest = store.read_manifest(directory)
-    cells = store.read_table(directory, "cells")
+    if not directory.exists():
+        raise _error(f"{directory}: no such results directory")
+    if not directory.is_dir():
+        raise _error(f"{directory}: not a directory")
+    path = directory / MANIFEST
+    if not path.exists():
+        raise _error(f"{directory}: not an mjx-reach results directory (no {MANIFEST})")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise _error(f"{path}: unreadable manifest ({err})") from None
+    if manifest.get("format") != MANIFEST_FORMAT:
+        raise _error(f"{directory}: {MANIFEST} is not an mjx-reach manifest")
+    return manifest
+
+
+def read_table(directory: Path, name: str) -> pd.DataFrame:
+    """One of the top-level tables (empty frame if the sweep has not written it yet)."""
+    path = Path(directory) / f"{name}.parquet"
+    return pd.read_parquet(path) if path.exists() else pd.DataFrame()
+
+
+def load_results(directory: str | Path) -> Results:
+    """Read a results directory; ``ResultsError`` if missing or foreign."""
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    cells = read_table(directory, "cells")
     if cells.empty:
-        raise store.ResultsError(f"{directory}: no cells table yet")
+        raise _error(f"{directory}: no cells table yet")
     done_ids = set(cells.loc[cells["status"] == "done", "cell_id"])
 
     def finished(name: str) -> pd.DataFrame:
-        frame = store.read_table(directory, name)
+        frame = read_table(directory, name)
         return frame[frame["cell_id"].isin(done_ids)] if not frame.empty else frame
 
     return Results(
         directory=directory,
         manifest=manifest,
         cells=cells,
-        curves=store.read_table(directory, "curves"),
+        curves=read_table(directory, "curves"),
         evals=finished("eval"),
-        trajectories=store.read_table(directory, "trajectories"),
+        trajectories=read_table(directory, "trajectories"),
         knockouts=finished("knockouts"),
     )

@@ -1,19 +1,21 @@
-"""Seed statistics and expert allocation (honest numbers across replicates).
+"""Seed statistics (honest numbers across replicates).
 
-Aggregates: mean, interquartile mean (IQM, the mean of the middle 50%), 95% bootstrap
-confidence intervals (``scipy.stats.bootstrap``, BCa where defined, percentile otherwise;
-a degenerate all-equal sample gets the zero-width interval at its value), the probability
-of improvement between two groups (Mann-Whitney U / (n m), ties counting one half).
+- Aggregates: mean, interquartile mean (IQM, the mean of the middle 50%), 95% bootstrap
+  confidence intervals (``scipy.stats.bootstrap``, BCa where defined, percentile
+  otherwise; a degenerate all-equal sample gets the zero-width interval at its value).
+- The probability of improvement between two groups (Mann-Whitney U / (n m), ties
+  counting one half).
+- "k of n seeds": the fraction with its 95% Wilson score interval
+  (``scipy.stats.binomtest(...).proportion_ci(method="wilson")``).
+- Tolerance intervals: distribution-free (order-statistic) intervals that hold a fraction
+  ``coverage`` of seeds with confidence ``confidence``; None where n is too small for one.
 
-Allocation: which expert each condition uses per seed (argmax of the noise-free gates),
-how often conditions share an expert, a specialisation index (mutual information between
-the condition and the expert chosen by the gates, in bits) and the runner-up expert's
-mean gate activation ("latent duplication").
+Expert allocation (which expert each condition uses, specialisation, runner-up gate) is
+in :mod:`mjx_reach.analysis.allocation`.
 """
 
 from __future__ import annotations
 
-import itertools
 import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -109,73 +111,87 @@ def success_distribution(values: Sequence[float], bins: int = 10) -> pd.DataFram
     return pd.DataFrame({"low": edges[:-1], "high": edges[1:], "seeds": counts})
 
 
-# ------------------------------------------------------------------ allocation
-def allocation_by_seed(evals: pd.DataFrame) -> pd.DataFrame:
-    """One row per (cell, network): the expert each condition of the experiment uses.
+# ------------------------------------------------------------------ k of n seeds
+class Proportion(NamedTuple):
+    """k of n seeds, with the 95% Wilson score interval of the fraction."""
 
-    ``evals`` holds the final eval rows of some cells (with columns cell_id, condition,
-    in_experiment, actor_expert, critic_expert)."""
-    rows = []
-    for cell_id, group in evals[evals["in_experiment"]].groupby("cell_id", sort=False):
-        for net in ("actor", "critic"):
-            experts = dict(zip(group["condition"], group[f"{net}_expert"], strict=True))
-            rows.append({"cell_id": cell_id, "network": net, **experts})
-    return pd.DataFrame(rows)
+    k: int
+    n: int
+    fraction: float
+    ci_low: float
+    ci_high: float
 
 
-def sharing_summary(allocation: pd.DataFrame, conditions: Sequence[str]) -> dict:
-    """Fractions of seeds whose conditions all share one expert, all separate, and (for
-    three handles) left and centre share one expert while right uses another."""
-    sub = allocation[list(conditions)]
-    n = len(sub)
-    distinct = sub.nunique(axis=1)
-    out = {
-        "seeds": n,
-        "all_share": float((distinct == 1).mean()) if n else float("nan"),
-        "all_separate": float((distinct == len(conditions)).mean()) if n else float("nan"),
-    }
-    for a, b in itertools.combinations(conditions, 2):
-        out[f"{a}={b}"] = float((sub[a] == sub[b]).mean()) if n else float("nan")
-    if set(conditions) == {"left", "centre", "right"}:
-        pattern = (sub["left"] == sub["centre"]) & (sub["right"] != sub["left"])
-        out["left=centre!=right"] = float(pattern.mean()) if n else float("nan")
-    return out
+def proportion(mask: Sequence[bool] | np.ndarray, confidence: float = 0.95) -> Proportion:
+    """The fraction of True in ``mask`` and its Wilson interval (NaN for no values)."""
+    mask = np.asarray(mask, bool)
+    return proportion_of(int(mask.sum()), int(mask.size), confidence)
 
 
-def specialisation_index(gates: np.ndarray) -> float:
-    """Mutual information (bits) between the condition (uniform over the rows of
-    ``gates`` [C, E]) and the expert, reading each row of gates as p(expert | condition):
-    ``H(mean_c g_c) - mean_c H(g_c)``. 0 when every condition uses the same mixture,
-    log2(C) at most when the conditions use disjoint experts."""
-    g = np.clip(np.asarray(gates, np.float64), 1e-12, None)
-    g = g / g.sum(axis=1, keepdims=True)
-
-    def entropy(p):
-        return float(-(p * np.log2(p)).sum())
-
-    # MI is never negative; identical rows can give -1e-16 by rounding, shown as "-0.00"
-    return max(0.0, entropy(g.mean(axis=0)) - float(np.mean([entropy(row) for row in g])))
+def proportion_of(k: int, n: int, confidence: float = 0.95) -> Proportion:
+    """``k`` of ``n`` and the Wilson score interval of ``k / n``."""
+    if n == 0:
+        return Proportion(0, 0, float("nan"), float("nan"), float("nan"))
+    ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence, method="wilson")
+    return Proportion(int(k), int(n), k / n, float(ci.low), float(ci.high))
 
 
-def runner_up_gate(gates: np.ndarray) -> float:
-    """Mean over conditions of the second-largest gate (0 for a single expert)."""
-    g = np.sort(np.asarray(gates, np.float64), axis=1)
-    return float(g[:, -2].mean()) if g.shape[1] > 1 else 0.0
+# ------------------------------------------------------------------ tolerance intervals
+class Tolerance(NamedTuple):
+    """A distribution-free tolerance interval: at least ``coverage`` of the population
+    lies in ``[low, high]`` with confidence ``confidence``; ``low`` is the ``r``-th
+    smallest of n values and ``high`` the ``s``-th largest (``s = 0``: no upper bound,
+    a one-sided interval)."""
+
+    n: int
+    low: float
+    high: float
+    r: int
+    s: int
+    coverage: float
+    confidence: float  # the confidence these order statistics reach (>= the one asked)
 
 
-def allocation_metrics(evals: pd.DataFrame) -> pd.DataFrame:
-    """Per cell and network: specialisation index and runner-up gate over the experiment's
-    conditions."""
-    rows = []
-    for cell_id, group in evals[evals["in_experiment"]].groupby("cell_id", sort=False):
-        for net in ("actor", "critic"):
-            gates = np.stack(group[f"{net}_gates"].map(np.asarray).to_list())
-            rows.append(
-                {
-                    "cell_id": cell_id,
-                    "network": net,
-                    "specialisation_bits": specialisation_index(gates),
-                    "runner_up_gate": runner_up_gate(gates),
-                }
-            )
-    return pd.DataFrame(rows)
+def order_statistic_confidence(n: int, r: int, s: int, coverage: float) -> float:
+    """P(the interval from the r-th smallest to the s-th largest of n draws holds at least
+    ``coverage`` of a continuous distribution); ``s = 0``: no upper end. The coverage of
+    such an interval is Beta(n - r - s + 1, r + s) distributed (Wilks 1941)."""
+    m = r + s
+    if r < 0 or s < 0 or m < 1 or m > n:
+        return float("nan")
+    return float(stats.beta.sf(coverage, n - m + 1, m))
+
+
+def smallest_n(coverage: float = 0.90, confidence: float = 0.95, two_sided=True) -> int:
+    """The fewest seeds for which any distribution-free interval (the extremes) reaches
+    ``confidence``: 46 two-sided and 29 one-sided for 90% / 95%."""
+    m = 2 if two_sided else 1
+    n = m
+    while order_statistic_confidence(n, m - (m // 2), m // 2, coverage) < confidence:
+        n += 1
+    return n
+
+
+def tolerance_interval(
+    values: Sequence[float],
+    coverage: float = 0.90,
+    confidence: float = 0.95,
+    two_sided: bool = True,
+) -> Tolerance | None:
+    """The narrowest symmetric (two-sided: ``r = s``) or lower (one-sided: ``s = 0``)
+    distribution-free tolerance interval holding ``coverage`` of seeds with at least
+    ``confidence``; None where n is too small for one (:func:`smallest_n`)."""
+    x = np.sort(np.asarray(values, np.float64)[np.isfinite(np.asarray(values, np.float64))])
+    n = x.size
+    best = None
+    for r in range(1, n + 1):
+        s = r if two_sided else 0
+        conf = order_statistic_confidence(n, r, s, coverage)
+        if not np.isfinite(conf) or conf < confidence:
+            break
+        best = (r, s, conf)
+    if best is None:
+        return None
+    r, s, conf = best
+    high = float(x[n - s]) if s else float("inf")
+    return Tolerance(int(n), float(x[r - 1]), high, r, s, coverage, conf)
