@@ -461,7 +461,7 @@ def _success_and_allocation(report: _Report) -> None:
     ablation = ablation_table(report.results)
     if not ablation.empty:
         report.add("## Gating ablation: rank against softmax", "")
-        report.table(ablation)
+        report.table(ablation, "ablation.csv")
 
 
 def _knockouts(report: _Report) -> None:

@@ -1,0 +1,408 @@
+"""The summary tables of ``docs/results/README.md``, generated from the CSV tables that
+the reports committed under ``docs/results/`` (no results directory needed, no JAX).
+
+``python -m mjx_reach.analysis.docs_tables docs/results`` rewrites every marked block
+``<!-- generated: NAME -->`` ... ``<!-- end -->`` of ``docs/results/README.md`` with the
+table NAME built from the CSVs; ``--check`` only reports (exit 1) the blocks that differ.
+A figure in that README's prose comes from one of these tables or from a committed CSV
+named beside it.
+
+The committed CSVs hold the reports' formatted cells ("87.6 [70.4, 96.5] (n=32)"); the
+tables here select and join them and drop the repeated ``(n=...)``, nothing more, except
+where a table derives a number: the Wilson interval of a k-of-n count, the union of the
+two "apart at the end" counts of ``separation.csv``, and the ability A at a time (the
+linear schedule of docs/model.md section 6 from its defaults).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pandas as pd
+
+from mjx_reach.analysis import stats
+from mjx_reach.analysis.format import markdown_table
+from mjx_reach.analysis.paper import TABLE1, paper_success
+from mjx_reach.names import EXPERIMENTS
+
+README = "README.md"
+BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end -->)", re.S)
+ABILITY_START, ABILITY_END = 0.1, 0.9
+"""docs/model.md section 6: A rises linearly from 0.1 to 0.9 over training (the defaults
+``ability_start``, ``ability_end``; ``tests/test_results_docs.py`` checks them against the
+model's)."""
+
+
+def _csv(docs: Path, path: str) -> pd.DataFrame:
+    return pd.read_csv(docs / path, keep_default_na=False)
+
+
+def _short(text) -> str:
+    """A report's cell without its ``(n=...)``."""
+    return re.sub(r" \(n=\d+\)$", "", str(text))
+
+
+def _k_of_n(k: int, n: int) -> str:
+    p = stats.proportion_of(k, n)
+    return f"{k}/{n} [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}]%"
+
+
+def _success(summary: pd.DataFrame, experiment, model, condition, column="IQM % [95% CI]"):
+    row = summary[
+        (summary["experiment"] == experiment)
+        & (summary["model"] == model)
+        & (summary["condition"] == condition)
+    ]
+    return _short(row[column].iloc[0]) if len(row) else "-"
+
+
+# ------------------------------------------------------------------ section 1
+VACUOUS_KEYS = ("one 4E: one actor expert", "one 4E: one critic expert")
+"""The readings table's columns of :data:`RANK_VACUOUS`."""
+
+
+def _iqm(summary: pd.DataFrame, experiment: str, model: str) -> str:
+    return " / ".join(
+        _success(summary, experiment, model, c).split(" ")[0] for c in EXPERIMENTS[experiment]
+    )
+
+
+def _readings(docs: Path, directory: str, experiments=("two", "three")) -> pd.DataFrame:
+    """A readings table (``DIR/readings.csv``) with the IQMs of ``DIR/summary.csv`` and
+    the claims held recounted without the two rank-vacuous claims."""
+    table = _csv(docs, f"{directory}/readings.csv")
+    summary = _csv(docs, f"{directory}/summary.csv")
+    rows = []
+    for _, r in table.iterrows():
+        model = f"4E {r['gating']} {r['variant']}"
+        row = {"variant": r["variant"], "gating": r["gating"]}
+        for experiment in experiments:
+            conditions = "/".join(c[0].upper() for c in EXPERIMENTS[experiment])
+            row[f"{experiment} 4E IQM ({conditions})"] = _iqm(summary, experiment, model)
+            key = "two 4E both >= 85%" if experiment == "two" else "three 4E all >= 85%"
+            row[key] = r[key]
+            if experiment == "two":
+                row["two 4E actors differ"] = r["two 4E actors differ"]
+                if "two 1E <= 50% on one" in r:
+                    row["two 1E <= 50% on one"] = r["two 1E <= 50% on one"]
+        held, judged = (int(v) for v in r["claims held"].split("/"))
+        vacuous = [r[k] for k in VACUOUS_KEYS if k in r]
+        held_now = held - sum(v.endswith("+") for v in vacuous)
+        row["claims held (committed)"] = r["claims held"]
+        row["without the rank-vacuous two"] = f"{held_now}/{judged - len(vacuous)}"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def readings_search(docs: Path) -> pd.DataFrame:
+    """Stage 1 of the readings search (``readings_search/``)."""
+    return _readings(docs, "readings_search")
+
+
+def readings_options(docs: Path) -> pd.DataFrame:
+    """Stage 2 (``readings_options/``: 4E rank, two and three handles)."""
+    return _readings(docs, "readings_options")
+
+
+# ------------------------------------------------------------------ section 2
+def table1(docs: Path) -> pd.DataFrame:
+    """Table 1: the paper's against the literal reading, the default and the paired
+    critic (``paper_literal/``, ``paper/``, ``critic_mix/`` summary.csv)."""
+    literal = _csv(docs, "paper_literal/summary.csv")
+    default = _csv(docs, "paper/summary.csv")
+    mix = _csv(docs, "critic_mix/summary.csv")
+    rows = []
+    for experiment, condition in TABLE1:
+        rows.append(
+            {
+                "experiment": experiment,
+                "condition": condition,
+                "paper 1E": paper_success(experiment, condition, 1).rstrip("%"),
+                "literal 1E": _success(literal, experiment, "1E rank", condition),
+                "default 1E": _success(default, experiment, "1E rank", condition),
+                "paper 4E": paper_success(experiment, condition, 4).rstrip("%"),
+                "literal 4E": _success(literal, experiment, "4E rank", condition),
+                "**default 4E**": _success(default, experiment, "4E rank", condition),
+                "default + paired critic 4E (not the paper)": _success(
+                    mix, experiment, "4E rank", condition
+                ),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def one_expert(docs: Path) -> pd.DataFrame:
+    """The 1-expert model under the default, per handle (``paper/summary.csv``): mean,
+    IQM, seeds >= 85% and <= 50%."""
+    s = _csv(docs, "paper/summary.csv")
+    s = s[s["model"] == "1E rank"]
+    rows = []
+    for _, r in s.iterrows():
+        n = int(r["seeds"])
+        rows.append(
+            {
+                "experiment": r["experiment"],
+                "condition": r["condition"],
+                "mean %": r["mean %"],
+                "IQM % [95% CI]": _short(r["IQM % [95% CI]"]),
+                "seeds >= 85% [Wilson 95% CI]": _k_of_n(int(r["seeds >= 85%"]), n),
+                "seeds <= 50% [Wilson 95% CI]": _k_of_n(int(r["seeds <= 50%"]), n),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+RANK_VACUOUS = (
+    "one handle, 4 experts: mainly one actor expert",
+    "one handle, 4 experts: mainly one critic expert",
+)
+"""The claims the committed reports judged on the largest final gate, which rank gating
+holds at 0.834 (b = 6, E = 4) whatever was learned; ``claims.py`` now judges them on the
+allocation's stability over training (curves.parquet, not committed)."""
+
+
+def claims(docs: Path) -> pd.DataFrame:
+    """The claims under the literal reading, the default and the paired critic
+    (``paper_literal/``, ``paper/``, ``critic_mix/`` claims.csv): our value and verdict."""
+    frames = {
+        "literal": _csv(docs, "paper_literal/claims.csv"),
+        "**default** (the paper's eq. 10)": _csv(docs, "paper/claims.csv"),
+        "default + paired critic (not the paper)": _csv(docs, "critic_mix/claims.csv"),
+    }
+    order = list(dict.fromkeys(c for f in frames.values() for c in f["claim"]))
+    rows = []
+    for claim in order:
+        row = {"claim (32 seeds)": claim}
+        vacuous = claim in RANK_VACUOUS
+        for label, f in frames.items():
+            hit = f[f["claim"] == claim]
+            verdict = hit["verdict"].iloc[0] if len(hit) else ""
+            if vacuous:
+                verdict = f"{verdict} (a measure that cannot fail; not counted)"
+            row[label] = f"{_short(hit['ours'].iloc[0])}: {verdict}" if len(hit) else "-"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ section 3
+def separation(docs: Path) -> pd.DataFrame:
+    """Step 0's allocation against the final one (``paper/separation.csv``, and the
+    search seeds' row of ``readings_search/separation.csv`` for the default reading)."""
+    paper = _csv(docs, "paper/separation.csv").assign(seeds_of="paper/ (0-31)")
+    search = _csv(docs, "readings_search/separation.csv")
+    search = search[search["model"] == "4E rank calibrated"].assign(
+        seeds_of="readings_search/ (1000-1015)"
+    )
+    frame = pd.concat([paper, search], ignore_index=True)
+    columns = ["seeds_of", *[c for c in frame.columns if c != "seeds_of"]]
+    return frame[columns].rename(columns={"seeds_of": "seeds"})
+
+
+def timeline(docs: Path) -> pd.DataFrame:
+    """When the two-handle actor allocation settles (``paper/allocation_timeline.csv``),
+    with the ability A at that time (A rises linearly from 0.1 to 0.9 over 8000 s)."""
+    t = _csv(docs, "paper/allocation_timeline.csv")
+    seconds = t["last change of the allocation (s, median)"].astype(float)
+    a = ABILITY_START + (ABILITY_END - ABILITY_START) * seconds / 8000.0
+    return t.assign(**{"A then": [f"{v:.2f}" for v in a]})
+
+
+# ------------------------------------------------------------------ section 4
+def ablation(docs: Path) -> pd.DataFrame:
+    """Rank against softmax (``gating_ablation/ablation.csv``): success rows."""
+    a = _csv(docs, "gating_ablation/ablation.csv")
+    a = a[~a["condition"].str.startswith("(")]
+    return pd.DataFrame(
+        {
+            "experiment": a["experiment"],
+            "condition": a["condition"],
+            "rank IQM %": a["rank IQM %"].map(_short),
+            "softmax IQM %": a["softmax IQM %"].map(_short),
+            "P(rank > softmax)": a["P(rank > softmax)"],
+        }
+    )
+
+
+def knockouts(docs: Path) -> pd.DataFrame:
+    """Top actor expert removed (``gating_ablation/knockouts.csv``)."""
+    k = _csv(docs, "gating_ablation/knockouts.csv")
+    k = k[k["removed"] == "actor"]
+    rows = []
+    for (experiment, condition), g in k.groupby(["experiment", "condition"], sort=False):
+        row = {"experiment": experiment, "condition": condition}
+        for gating in ("rank", "softmax"):
+            r = g[g["model"] == f"4E {gating}"].iloc[0]
+            row[f"{gating}: intact -> knocked out (kept)"] = (
+                f"{r['intact %'].split(' ')[0]} -> {r['knocked out %'].split(' ')[0]} "
+                f"({_short(r['kept, IQM [CI]'])})"
+            )
+        rank = g[g["model"] == "4E rank"].iloc[0]
+        row["P(rank keeps more)"] = rank["P(rank keeps more than softmax)"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ section 5
+def sequential(docs: Path) -> pd.DataFrame:
+    """Success after each phase, mean over seeds (``sequential/phase_matrix.csv``), with
+    forgetting and forward transfer, IQM [95% CI] (``sequential/continual.csv``)."""
+    m = _csv(docs, "sequential/phase_matrix.csv")
+    c = _csv(docs, "sequential/continual.csv")
+    rows = []
+    for (sequence, model), g in m.groupby(["sequence", "model"], sort=False):
+        skills = c[(c["sequence"] == sequence) & (c["model"] == model)].sort_values("phase")
+        first, second = skills["skill"].tolist()
+        after = [g[g["after phase"].str.startswith(f"{i} ")].iloc[0] for i in (1, 2)]
+        rows.append(
+            {
+                "order": sequence.replace("-then-", " -> "),
+                "model": model,
+                "after phase 1: first / second handle": f"{after[0][first]:.1f} / "
+                f"{after[0][second]:.1f}",
+                "after phase 2: first / second": f"{after[1][first]:.1f} / {after[1][second]:.1f}",
+                "F of the first skill": skills.iloc[0]["forgetting F (points), IQM [CI]"],
+                "FT of the second skill": skills.iloc[1]["forward transfer FT, IQM [CI]"],
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ section 6
+def _apart(separation: pd.DataFrame, experiment: str, model: str) -> str:
+    row = separation[(separation["experiment"] == experiment) & (separation["model"] == model)]
+    if not len(row):
+        return "-"
+    r = row.iloc[0]
+    a = int(r["of those, apart at the end"].split("/")[0])
+    b = int(r["merged at step 0, apart at the end"].split("/")[0])
+    return f"{a + b}/{int(r['seeds'])}"
+
+
+def _joint_bounds(counts: list[str], n: int) -> str:
+    """Seeds with every handle >= 85%, bounded from the per-handle counts alone (the
+    committed tables hold no per-seed rows): from ``max(0, sum - (C - 1) n)`` to the
+    smallest count (Frechet's bounds)."""
+    if "-" in counts:
+        return "-"
+    k = [int(c) for c in counts]
+    low, high = max(0, sum(k) - (len(k) - 1) * n), min(k)
+    return f"{low}/{n}" if low == high else f"{low}-{high} of {n}"
+
+
+def capacity(docs: Path) -> pd.DataFrame:
+    """Worst handle and experts in use against E (``experts/``) and b (``rank_base/``):
+    capacity.csv, seeds >= 85% per handle (summary.csv) and seeds whose handles end with
+    different top actor experts (separation.csv)."""
+    rows = []
+    for directory, label in (("experts", "E"), ("rank_base", "b")):
+        cap = _csv(docs, f"{directory}/capacity.csv")
+        summary = _csv(docs, f"{directory}/summary.csv")
+        sep = _csv(docs, f"{directory}/separation.csv")
+        for experiment in ("two", "three"):
+            for _, r in cap[cap["experiment"] == experiment].iterrows():
+                e, b = int(r["experts E"]), str(r["rank base b"])
+                if label == "b" and b == "6":
+                    continue  # the experts sweep's E = 4, b = 6 row (the same replicates)
+                model = f"{e}E rank" + (f" rank_base={b}" if label == "b" else "")
+                counts = [
+                    _success(summary, experiment, model, c, "seeds >= 85%")
+                    for c in EXPERIMENTS[experiment]
+                ]
+                reach = " / ".join(counts)
+                n = int(r["seeds"])
+                rows.append(
+                    {
+                        "experiment": experiment,
+                        "E": e,
+                        "b": b,
+                        "worst handle %": r["worst handle %"],
+                        "seeds >= 85% per handle ("
+                        + " / ".join(c[0].upper() for c in EXPERIMENTS["three"])
+                        + " or L / R)": reach,
+                        "every handle >= 85% (bounds)": _joint_bounds(counts, n),
+                        "actor experts apart": "-" if e == 1 else _apart(sep, experiment, model),
+                        "actor experts in use": r["actor experts in use"].split(" ")[0],
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def extract_table(report: Path, heading: str) -> pd.DataFrame:
+    """The first markdown table under ``heading`` in a committed report.md (for tables a
+    report printed but did not save as CSV: ``gating_ablation/ablation.csv`` was made so,
+    from the report of 3f23ce8 / 9111b70; reports since save it themselves)."""
+    lines = Path(report).read_text().splitlines()
+    start = lines.index(heading)
+    rows = []
+    for line in lines[start + 1 :]:
+        if line.startswith("|"):
+            rows.append([cell.strip() for cell in line.strip("|").split("|")])
+        elif rows:
+            break
+    return pd.DataFrame(rows[2:], columns=rows[0])
+
+
+TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
+    "readings-search": readings_search,
+    "readings-options": readings_options,
+    "table1": table1,
+    "one-expert": one_expert,
+    "claims": claims,
+    "separation": separation,
+    "timeline": timeline,
+    "ablation": ablation,
+    "knockouts": knockouts,
+    "sequential": sequential,
+    "capacity": capacity,
+}
+"""Every generated block of docs/results/README.md, by name."""
+
+
+def render(docs: Path, name: str) -> str:
+    return markdown_table(TABLES[name](Path(docs))) + "\n"
+
+
+def rewrite(docs: Path, text: str) -> str:
+    """``text`` with every generated block rebuilt from the CSVs under ``docs``."""
+
+    def block(match: re.Match) -> str:
+        name = match["name"]
+        if name not in TABLES:
+            raise KeyError(f"unknown generated block {name!r}; known: {sorted(TABLES)}")
+        return match.group(1) + render(docs, name) + match.group(4)
+
+    return BLOCK.sub(block, text)
+
+
+def stale_blocks(docs: Path, text: str) -> list[str]:
+    """The names of the blocks of ``text`` that differ from what the CSVs give."""
+    return [m["name"] for m in BLOCK.finditer(text) if m["body"] != render(docs, m["name"])]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_reach.analysis.docs_tables", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("docs", type=Path, help="the docs/results directory")
+    parser.add_argument("--check", action="store_true", help="report stale blocks, write nothing")
+    args = parser.parse_args(argv)
+    path = args.docs / README
+    text = path.read_text()
+    if args.check:
+        stale = stale_blocks(args.docs, text)
+        for name in stale:
+            print(f"{path}: block {name!r} differs from the CSVs", file=sys.stderr)
+        return 1 if stale else 0
+    new = rewrite(args.docs, text)
+    if new != text:
+        path.write_text(new)
+    print(f"{path}: {len(BLOCK.findall(new))} generated blocks")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

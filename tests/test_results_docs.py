@@ -1,0 +1,77 @@
+"""docs/results/README.md against the CSV tables committed beside it: every generated block
+is what ``python -m mjx_reach.analysis.docs_tables docs/results`` gives, and the numbers
+issue 22 corrected stay corrected."""
+
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from mjx_reach.analysis import docs_tables
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "results"
+TEXT = (DOCS / "README.md").read_text()
+
+
+def test_every_generated_block_matches_its_csvs():
+    stale = docs_tables.stale_blocks(DOCS, TEXT)
+    assert not stale, f"run: python -m mjx_reach.analysis.docs_tables docs/results ({stale})"
+
+
+def test_every_table_is_in_the_readme_once():
+    names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT)]
+    assert sorted(names) == sorted(docs_tables.TABLES)
+
+
+def test_a_block_that_disagrees_is_found_and_rewritten():
+    """Change one figure of a generated block: the check names the block, and a rewrite
+    restores the CSVs' value."""
+    wrong = TEXT.replace(
+        "| two | 8 | 6 | 95.9 [82.2, 96.9] |", "| two | 8 | 6 | 99.9 [82.2, 96.9] |"
+    )
+    assert wrong != TEXT
+    assert docs_tables.stale_blocks(DOCS, wrong) == ["capacity"]
+    assert docs_tables.rewrite(DOCS, wrong) == TEXT
+    assert docs_tables.main([str(DOCS), "--check"]) == 0
+
+
+def test_unknown_block_is_an_error():
+    with pytest.raises(KeyError, match="nope"):
+        docs_tables.rewrite(DOCS, "<!-- generated: nope -->\n<!-- end -->")
+
+
+def test_corrected_numbers():
+    """The search seeds' Fisher p is the committed table's (0.299, not 0.28); the 1-expert
+    model's second handle in sequential training is 0.3 % on average in one order, not 0
+    % in every seed."""
+    search = pd.read_csv(DOCS / "readings_search" / "separation.csv")
+    row = search[(search["experiment"] == "two") & (search["model"] == "4E rank calibrated")]
+    p = float(row["Fisher's exact p (start vs end)"].iloc[0])
+    flat = re.sub(r"\s+", " ", TEXT)
+    assert f"p = {p:.3f}" in flat and "p = 0.28" not in flat
+    assert "0 % in every seed" not in flat
+    matrix = pd.read_csv(DOCS / "sequential" / "phase_matrix.csv")
+    second = matrix[(matrix["model"] == "1E rank") & matrix["after phase"].str.startswith("2 ")]
+    assert sorted(second[["left", "right"]].min(axis=1)) == [0.0, 0.3]
+
+
+def test_ability_schedule_is_the_models():
+    """The timeline table's A uses the model's default schedule."""
+    from mjx_reach.sweep.spec import default_settings
+
+    defaults = default_settings()
+    assert (defaults["ability_start"], defaults["ability_end"]) == (
+        docs_tables.ABILITY_START,
+        docs_tables.ABILITY_END,
+    )
+
+
+def test_readme_results_section_names_no_untabled_figure():
+    """The figures issue 22 found without a table behind them are gone from the top-level
+    README's 'Results so far' too."""
+    readme = (DOCS.parents[1] / "README.md").read_text()
+    section = readme[readme.index("## Results so far") :]
+    flat = re.sub(r"\s+", " ", section)
+    for phrase in ("12 of 15 reach 85 %", "0 % in every seed", "p = 0.28"):
+        assert phrase not in flat, phrase
