@@ -116,18 +116,34 @@ STABLE_FRACTION = 0.5
 """The part of training whose windows :func:`allocation_stability` reads: the last half."""
 
 
+def _own_steps(results: Results, cell_id: str) -> pd.Index:
+    """The steps of the cell's own log windows (others in the sweep may run longer)."""
+    steps = results.curves["metric"] == "steps" if "metric" in results.curves else None
+    if steps is not None and steps.any():
+        return results.curve("steps")[cell_id].dropna().index
+    return results.curve("handle_touches")[cell_id].dropna().index
+
+
 def gate_matrix(results: Results, cell_id: str, condition: str, net: str = "actor"):
-    """[E, W] mean gates of one condition over each of the cell's own log windows."""
+    """[E, W] mean gates of one condition over each of the cell's own log windows (NaN in
+    a window without a step of that condition)."""
     n_experts = int(results.done.set_index("cell_id").loc[cell_id, "n_experts"])
     columns = [results.curve(f"{net}_gate/{condition}/{k}")[cell_id] for k in range(n_experts)]
-    wide = pd.concat(columns, axis=1).dropna(how="all")  # the cell's own windows
+    wide = pd.concat(columns, axis=1).reindex(_own_steps(results, cell_id))
     return wide.to_numpy().T
 
 
+NO_WINDOW = -1
+"""The top expert of a window without a step of the condition."""
+
+
 def top_experts_by_window(results: Results, cell_id: str, condition: str, net="actor"):
-    """[W] the top expert of one condition in each log window (argmax of its mean gates)."""
+    """[W] the top expert of one condition in each log window (argmax of its mean gates;
+    ``NO_WINDOW`` where the window has no step of the condition)."""
     gates = gate_matrix(results, cell_id, condition, net)
-    return np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0)
+    seen = np.isfinite(gates).any(axis=0)
+    top = np.nanargmax(np.where(np.isfinite(gates), gates, -1.0), axis=0)
+    return np.where(seen, top, NO_WINDOW)
 
 
 def allocation_stability(
@@ -146,9 +162,10 @@ def allocation_stability(
     for cell_id in cell_ids:
         for condition in conditions:
             gates = gate_matrix(results, cell_id, condition, net)
+            gates = gates[:, np.isfinite(gates).any(axis=0)]  # windows with the condition
             if gates.size == 0:
                 continue
-            tops = np.nanargmax(np.nan_to_num(gates, nan=-1.0), axis=0)
+            tops = np.nanargmax(np.where(np.isfinite(gates), gates, -1.0), axis=0)
             n = max(1, int(round(tops.size * fraction)))
             rows.append(
                 {
@@ -174,7 +191,9 @@ def ranked_gate_curves(
     out = []
     for cell_id in cell_ids:
         gates = gate_matrix(results, cell_id, condition, net)  # [E, W]
-        order = np.argsort(-np.nan_to_num(gates[:, -1], nan=-1.0), kind="stable")
+        seen = np.flatnonzero(np.isfinite(gates).any(axis=0))
+        last = gates[:, seen[-1]] if seen.size else np.zeros(gates.shape[0])
+        order = np.argsort(-np.nan_to_num(last, nan=-1.0), kind="stable")
         out.append(gates[order])
     width = max((g.shape[1] for g in out), default=0)
     return np.stack(
@@ -189,7 +208,8 @@ def shared_top_by_window(
     rows = []
     for cell_id in cell_ids:
         tops = np.stack([top_experts_by_window(results, cell_id, c, net) for c in conditions])
-        rows.append(np.all(tops == tops[:1], axis=0).astype(float))
+        shared = np.all(tops == tops[:1], axis=0).astype(float)
+        rows.append(np.where(np.any(tops == NO_WINDOW, axis=0), np.nan, shared))
     width = max((r.size for r in rows), default=0)
     return np.stack([np.pad(r, (0, width - r.size), constant_values=np.nan) for r in rows])
 

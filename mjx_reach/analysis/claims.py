@@ -16,6 +16,7 @@ the largest gate: under rank gating (eq. 1) the largest gate is ``b^(E-1) / sum_
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -159,7 +160,10 @@ def early_actor_allocation(results: Results, cell_ids, conditions, fraction=EARL
         for condition in conditions:
             gates = allocation.gate_matrix(results, cell_id, condition, "actor")  # [E, W]
             n = max(1, int(round(gates.shape[1] * fraction)))
-            row[condition] = int(np.nanargmax(np.nanmean(gates[:, :n], axis=1)))
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a condition not yet seen
+                means = np.nanmean(gates[:, :n], axis=1)
+            row[condition] = int(np.argmax(np.nan_to_num(means, nan=-1.0)))
         rows[cell_id] = row
     return pd.DataFrame.from_dict(rows, orient="index")
 

@@ -201,6 +201,8 @@ def gate_curves(
     sub = sub[sub["gating"] == (RANK if RANK in set(sub["gating"]) else sub["gating"].iloc[0])]
     n_experts = n_experts or int(sub["n_experts"].max())
     sub = sub[sub["n_experts"] == n_experts]
+    model = sub["model"].iloc[0]
+    sub = sub[sub["model"] == model]  # one model: seeds of other variants are other models
     seed = seed if seed is not None else int(sub["seed"].min())
     one = sub[sub["seed"] == seed]["cell_id"].iloc[0]
     ids = list(sub["cell_id"])
@@ -248,8 +250,7 @@ def gate_curves(
     axes[0, 0].legend(fontsize=6)
     axes[1, 0].legend(fontsize=6)
     fig.suptitle(
-        f"{experiment}, {n_experts} experts: gate activations, moving average over "
-        f"{span * window} steps",
+        f"{experiment}, {model}: gate activations, moving average over {span * window} steps",
         fontsize=9,
     )
     fig.tight_layout()

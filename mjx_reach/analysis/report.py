@@ -166,7 +166,7 @@ def model_in_force(results: Results) -> tuple[pd.DataFrame, pd.DataFrame]:
             frame = multi  # no gate with one expert
         if name == "ability":
             frame = settings[sequences]  # only sequential training has phases
-        value = _values(frame[name]) if name in frame and len(frame) else "-"
+        value = _values(frame[name]) if name in frame and len(frame) else "- (no such cells)"
         default = defaults.get(name, "-")
         options.append(
             {
