@@ -22,7 +22,13 @@ def _sweep(args: argparse.Namespace) -> int:
 
     try:
         spec = load_spec(args.spec)
-        run = SweepRun(spec, read_spec_text(args.spec), Path(args.out), resume=args.resume)
+        run = SweepRun(
+            spec,
+            read_spec_text(args.spec),
+            Path(args.out),
+            resume=args.resume,
+            allow_mixed_code=args.allow_mixed_code,
+        )
         t0 = time.perf_counter()
         counts = run.run(executor=args.executor, scheduler=args.scheduler, progress=not args.quiet)
     except (SpecError, ResultsError) as err:
@@ -213,12 +219,21 @@ def _demo(args: argparse.Namespace) -> int:
     """The smoke sweep into ``results/smoke`` (resumed if already there, so a second demo
     only rewrites the report), its success table, and one line saying where the report is."""
     from mjx_reach.analysis.report import build_report
+    from mjx_reach.provenance import code_version, same_code
     from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
+    from mjx_reach.sweep.store import read_manifest
 
     out = Path(args.out)
     try:
         spec = load_spec(args.spec)
         resume = (out / "manifest.json").exists()
+        if resume:  # results of other code are kept; this code's demo goes beside them
+            old = read_manifest(out).get("environment", {}).get("code")
+            code = code_version()
+            if not same_code(old, code):
+                out = out.with_name(f"{out.name}-{code['source_digest'][:10]}")
+                resume = (out / "manifest.json").exists()
+                print(f"{args.out} holds another version's demo; this one goes to {out}")
         SweepRun(spec, read_spec_text(args.spec), out, resume=resume).run(progress=True)
         table = summary_table(out)
         report = build_report(out)
@@ -325,6 +340,12 @@ def _add_sweep(sub) -> None:
     sweep.add_argument("--out", required=True, help="results directory to create (or resume)")
     sweep.add_argument(
         "--resume", action="store_true", help="continue an interrupted sweep in --out"
+    )
+    sweep.add_argument(
+        "--allow-mixed-code",
+        action="store_true",
+        help="with --resume: continue even though --out was started by other code; every "
+        "cell records the code it ran with and the report lists the mix",
     )
     sweep.add_argument(
         "--executor",

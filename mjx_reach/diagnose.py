@@ -94,8 +94,8 @@ def trace_cell(cell, steps: int = 4000) -> StepTrace:
     trainer = Trainer(
         batch.train_config(max_trial_seconds=cell.resolved()["params"]["trial_timeout"])
     )
-    params = jax.tree.map(lambda leaf: leaf[0], stack_params((cell,)))
-    mask = experiment_mask(cell.conditions)
+    params = jax.tree.map(lambda leaf: leaf[0], stack_params((cell,), trainer.world))
+    mask = experiment_mask(cell.conditions, trainer.world.condition_names)
     carry = trainer.init(jax.random.key(cell.seed), params, mask)
     _, trace = make_tracer(trainer)(carry, params, mask, steps)
     return jax.tree.map(np.asarray, trace)

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.phases import N_CONDITIONS, Phases, as_phases
-from mjx_reach.world import CONDITIONS, HANDLE_REWARD, WorldState
+from mjx_reach.names import CONDITIONS
+from mjx_reach.phases import Phases, as_phases
+from mjx_reach.world import HANDLE_REWARD, Layout, WorldState
 
 if TYPE_CHECKING:
     from mjx_reach.train import Params, Trainer
@@ -25,8 +26,8 @@ if TYPE_CHECKING:
 class Evaluation(NamedTuple):
     """Noise-free tests from the 8 x 8 grid starts, learning off (docs/model.md section 7).
 
-    Shapes: [3, 64] per condition and start (conditions outside the experiment are run
-    too, and flagged by ``in_experiment`` [3]); gates [3, E]; ``hand_path`` [3, 64, T, 2].
+    Shapes: [C, 64] per condition and start (conditions outside the experiment are run
+    too, and flagged by ``in_experiment`` [C]); gates [C, E]; ``hand_path`` [C, 64, T, 2].
     """
 
     success: jax.Array
@@ -55,23 +56,25 @@ class _TestSlots(NamedTuple):
 
 class Knockout(NamedTuple):
     """Experts removed from the mixtures in a test (issue 13): per condition, which actor
-    and critic experts stay. Shapes [3, E] bool. Build with :meth:`removing`."""
+    and critic experts stay. Shapes [C, E] bool. Build with :meth:`removing`."""
 
     actor_keep: jax.Array
     critic_keep: jax.Array
 
     @classmethod
-    def removing(cls, n_experts: int, actor=None, critic=None) -> Knockout:
+    def removing(cls, n_experts: int, actor=None, critic=None, conditions=CONDITIONS) -> Knockout:
         """Remove ``actor`` / ``critic`` experts: per condition, an expert index, a list
         of them, or ``None`` for none; a condition whose every expert would be removed is
         a ValueError naming it. ``actor`` may also be one entry for all conditions."""
+        conditions = tuple(conditions)
+        n_conditions = len(conditions)
         keeps = []
         for network, removed in (("actor", actor), ("critic", critic)):
             if removed is None or isinstance(removed, int | np.integer):
-                removed = [removed] * N_CONDITIONS
-            if len(removed) != N_CONDITIONS:
-                raise ValueError(f"{network}: one entry per condition {CONDITIONS}")
-            keep = np.ones((N_CONDITIONS, n_experts), bool)
+                removed = [removed] * n_conditions
+            if len(removed) != n_conditions:
+                raise ValueError(f"{network}: one entry per condition {conditions}")
+            keep = np.ones((n_conditions, n_experts), bool)
             for c, experts in enumerate(removed):
                 experts = [] if experts is None else np.atleast_1d(experts).tolist()
                 bad = [e for e in experts if not 0 <= int(e) < n_experts]
@@ -81,7 +84,7 @@ class Knockout(NamedTuple):
                 if not keep[c].any():
                     raise ValueError(
                         f"knock-out removes every {network} expert of condition "
-                        f"{CONDITIONS[c]!r}: at least one must stay"
+                        f"{conditions[c]!r}: at least one must stay"
                     )
             keeps.append(jnp.asarray(keep))
         return cls(*keeps)
@@ -94,9 +97,9 @@ def grid_tests(
     experiment: jax.Array | Phases,
     knockout: Knockout | None = None,
 ) -> Evaluation:
-    """The noise-free grid tests of every condition (learning off, executed EP = the
-    actor's EP), optionally with experts knocked out of the mixtures (``knockout``:
-    removed per condition, their gates 0 and the rest renormalised).
+    """The noise-free grid tests of every condition of ``params.layout`` (learning off,
+    executed EP = the actor's EP), optionally with experts knocked out of the mixtures
+    (``knockout``: removed per condition, their gates 0 and the rest renormalised).
 
     The 3 x 64 test trials are streamed through ``config.eval_slots`` slots: every
     iteration of a ``while_loop`` steps all slots once, and a slot whose trial ended
@@ -106,18 +109,19 @@ def grid_tests(
     trial's outcome, length and touch step are those of the trial run alone; its hand
     path to rounding (1e-7 m: the forward pass is batched differently;
     ``tests/test_train.py`` compares both)."""
-    grid = jnp.asarray(trainer.world.test_grid(), jnp.float32)  # [3, 64, 2]
+    layout = trainer.world.default_layout if params.layout is None else params.layout
+    grid = jnp.asarray(layout.test_grid, jnp.float32)  # [C, 64, 2]
     done = _stream_test_trials(trainer, agent_state, params, grid, knockout)
-    n_starts = grid.shape[1]
+    n_conditions, n_starts = grid.shape[:2]
 
     def per_condition(x):
-        return x.reshape(N_CONDITIONS, n_starts, *x.shape[1:])
+        return x.reshape(n_conditions, n_starts, *x.shape[1:])
 
     actor_gates, critic_gates = jax.vmap(
         lambda c: _test_policy(trainer, agent_state, params, knockout)(
-            trainer.world.reset_to(params.world, grid[c, 0], c)
+            trainer.world.reset_to(params.world, grid[c, 0], c, params.layout)
         )[1:]
-    )(jnp.arange(N_CONDITIONS, dtype=jnp.int32))
+    )(jnp.arange(n_conditions, dtype=jnp.int32))
     return Evaluation(
         success=per_condition(done.success),
         touch_step=per_condition(jnp.where(done.success, done.end_step, -1)),
@@ -147,12 +151,12 @@ def _test_policy(trainer: Trainer, agent_state, params: Params, knockout: Knocko
 def _stream_test_trials(
     trainer: Trainer, agent_state, params: Params, grid: jax.Array, knockout: Knockout | None
 ) -> _TestSlots:
-    """Run the 3 x 64 test trials through the slots; the final :class:`_TestSlots`
+    """Run the C x 64 test trials through the slots; the final :class:`_TestSlots`
     (trial-indexed results: trial k is condition k // 64, start k % 64)."""
-    n_starts = grid.shape[1]
-    n_trials = N_CONDITIONS * n_starts
+    n_conditions, n_starts = grid.shape[:2]
+    n_trials = n_conditions * n_starts
     starts = grid.reshape(n_trials, 2)
-    trial_condition = jnp.repeat(jnp.arange(N_CONDITIONS, dtype=jnp.int32), n_starts)
+    trial_condition = jnp.repeat(jnp.arange(n_conditions, dtype=jnp.int32), n_starts)
     slots = min(trainer.config.eval_slots, n_trials)
     horizon = trainer.config.max_trial_steps
     timeout_steps = jnp.round(params.world.trial_timeout / trainer.config.world.control_period)
@@ -161,7 +165,7 @@ def _stream_test_trials(
 
     def start(trial):  # the world of ``trial`` (an index past the queue: an idle slot)
         k = jnp.minimum(trial, n_trials - 1)
-        return trainer.world.reset_to(params.world, starts[k], trial_condition[k])
+        return trainer.world.reset_to(params.world, starts[k], trial_condition[k], params.layout)
 
     def step_one(world):
         return trainer.world.step(params.world, world, trainer.equilibrium_point(act(world)[0]))
@@ -215,3 +219,22 @@ def _held_after_end(path: jax.Array, end_step: jax.Array) -> jax.Array:
     t = jnp.arange(path.shape[1])
     last = jnp.take_along_axis(path, jnp.maximum(end_step - 1, 0)[:, None, None], axis=1)
     return jnp.where((t[None, :] < end_step[:, None])[..., None], path, last)
+
+
+def generalisation_tests(
+    trainer: Trainer,
+    agent_state: agent_lib.AgentState,
+    params: Params,
+    layout: Layout,
+    knockout: Knockout | None = None,
+) -> Evaluation:
+    """The noise-free grid tests with the handles of ``layout`` (for example every 15
+    degrees around the cup: ``World.layout(geometry, angles)``) in place of the trained
+    conditions: the same trials, policy and outcome rule as :func:`grid_tests`, on
+    handles the replicate may never have trained on (issue 19). The eye map keeps the
+    trained geometry's window (``layout``'s, which depends only on the cup and handle
+    distance), so the gating network sees the new handles through the code it learned.
+    ``in_experiment`` is all False: no condition of this layout is a training one."""
+    n = layout.handle_pos.shape[0]
+    tested = params._replace(layout=layout)
+    return grid_tests(trainer, agent_state, tested, jnp.zeros(n, bool), knockout)

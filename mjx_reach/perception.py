@@ -46,14 +46,22 @@ class PerceptionConfig:
         gaze window around the three handle directions, padded by ``gaze_margin`` of its
         span on each side so that the handles are well inside the map and several grid
         units apart."""
-        gaze = np.asarray(world.handle_gaze)  # [3, 2]
-        centre = (gaze.max(0) + gaze.min(0)) / 2
-        half = (gaze.max(0) - gaze.min(0)).max() / 2 * (1 + 2 * gaze_margin)
-        gaze_range = tuple((float(c - half), float(c + half)) for c in centre)
+        low, high = gaze_window(np.asarray(world.handle_gaze)[:3], gaze_margin)
+        gaze_range = tuple((float(lo), float(hi)) for lo, hi in zip(low, high, strict=True))
         joint_range = tuple(
             (float(lo), float(hi)) for lo, hi in zip(world.joint_low, world.joint_high, strict=True)
         )
         return cls(joint_range=joint_range, gaze_range=gaze_range)
+
+
+def gaze_window(gaze: np.ndarray, margin: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """(low [2], high [2]) of the eye map: a square window around the gaze directions
+    ``gaze`` [3, 2] of the three canonical handles, padded by ``margin`` of its span on
+    each side, so that the handles are well inside the map and several grid units apart."""
+    gaze = np.asarray(gaze, np.float64)
+    centre = (gaze.max(0) + gaze.min(0)) / 2
+    half = (gaze.max(0) - gaze.min(0)).max() / 2 * (1 + 2 * margin)
+    return centre - half, centre + half
 
 
 class PerceptionParams(NamedTuple):
@@ -111,6 +119,16 @@ def displacement_gains(displacement: jax.Array, params: PerceptionParams) -> jax
     return jnp.exp(-sq / (2.0 * params.displacement_width**2))
 
 
+def gaze_map(gaze: jax.Array, low: jax.Array, scale: jax.Array) -> jax.Array:
+    """[441] eye-posture code of ``gaze`` [2] over a traced window: ``low`` [2] and
+    ``scale`` [2] = 20 / span, grid spacings per radian (``geometry.Layout``). Written as
+    a product with the scale so that it equals :func:`gaussian_map` of the static window
+    bit for bit (XLA folds the static form's division into this product)."""
+    row = gaussian_code_1d((gaze[0] - low[0]) * scale[0])
+    col = gaussian_code_1d((gaze[1] - low[1]) * scale[1])
+    return jnp.outer(row, col).reshape(MAP_UNITS)
+
+
 def observe(
     config: PerceptionConfig,
     params: PerceptionParams,
@@ -118,11 +136,18 @@ def observe(
     hand_pos: jax.Array,
     target_pos: jax.Array,
     gaze: jax.Array,
+    gaze_low: jax.Array | None = None,
+    gaze_scale: jax.Array | None = None,
 ) -> Observation:
     """Population codes of one replicate: posture ``qpos`` [2], hand and target positions
-    [2] on the plane, gaze angles [2]."""
+    [2] on the plane, gaze angles [2]; the eye map over ``config.gaze_range``, or over the
+    traced window ``gaze_low``, ``gaze_scale`` [2] of a geometry's layout."""
     posture = gaussian_map(qpos, config.joint_range)
     gains = displacement_gains(target_pos - hand_pos, params)
     # One buffer per replicate: every expert pass would otherwise recompute the code.
     arm = materialised((gains[:, None] * posture[None, :]).reshape(ARM_UNITS))
-    return Observation(arm=arm, gaze=gaussian_map(gaze, config.gaze_range))
+    if gaze_low is None:
+        eye = gaussian_map(gaze, config.gaze_range)
+    else:
+        eye = gaze_map(gaze, gaze_low, gaze_scale)
+    return Observation(arm=arm, gaze=eye)

@@ -14,22 +14,26 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_reach.world import CONDITIONS
+from mjx_reach.names import CONDITIONS
 
 N_CONDITIONS = len(CONDITIONS)
+"""The paper's three conditions; a world with named extra conditions has more
+(``WorldConfig.conditions``), and every mask then has that many entries."""
 MAX_PHASES = 8
 """Phases a sequential-training schedule may have (the static size of :class:`Phases`)."""
 NEVER = jnp.iinfo(jnp.int32).max
 """The end step of a phase that lasts to the end of the run, however long."""
 
 
-def experiment_mask(conditions) -> jax.Array:
-    """[3] bool mask of a list of condition names or indices."""
-    names = [CONDITIONS[c] if isinstance(c, int) else c for c in conditions]
-    unknown = sorted(set(names) - set(CONDITIONS))
+def experiment_mask(conditions, all_conditions=CONDITIONS) -> jax.Array:
+    """[C] bool mask of a list of condition names or indices over ``all_conditions``
+    (default: left, centre, right)."""
+    all_conditions = tuple(all_conditions)
+    names = [all_conditions[c] if isinstance(c, int) else c for c in conditions]
+    unknown = sorted(set(names) - set(all_conditions))
     if unknown:
-        raise ValueError(f"unknown condition(s) {unknown}; expected some of {CONDITIONS}")
-    return jnp.array([c in names for c in CONDITIONS])
+        raise ValueError(f"unknown condition(s) {unknown}; expected some of {all_conditions}")
+    return jnp.array([c in names for c in all_conditions])
 
 
 class Phases(NamedTuple):
@@ -72,13 +76,15 @@ def single_phase(mask: jax.Array) -> Phases:
     """The schedule of ordinary training: ``mask`` [3] for the whole run."""
     mask = jnp.asarray(mask, bool)
     return Phases(
-        masks=jnp.broadcast_to(mask, (MAX_PHASES, N_CONDITIONS)),
+        masks=jnp.broadcast_to(mask, (MAX_PHASES, mask.shape[-1])),
         ends=jnp.full(MAX_PHASES, NEVER, jnp.int32),
         ability_per_phase=jnp.zeros((), bool),
     )
 
 
-def phases_of(schedule: list[tuple[list, int]], ability_per_phase: bool = False) -> Phases:
+def phases_of(
+    schedule: list[tuple[list, int]], ability_per_phase: bool = False, all_conditions=CONDITIONS
+) -> Phases:
     """A schedule from ``[(conditions, control steps), ...]`` (names or indices); the last
     phase lasts as long as it says and then, past the run, stays in force."""
     if not 1 <= len(schedule) <= MAX_PHASES:
@@ -88,7 +94,7 @@ def phases_of(schedule: list[tuple[list, int]], ability_per_phase: bool = False)
         if steps <= 0:
             raise ValueError(f"a phase lasts at least one control step, got {steps}")
         end += int(steps)
-        masks.append(experiment_mask(conditions))
+        masks.append(experiment_mask(conditions, all_conditions))
         ends.append(end)
     masks += [masks[-1]] * (MAX_PHASES - len(schedule))
     ends += [NEVER] * (MAX_PHASES - len(schedule))

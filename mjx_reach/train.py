@@ -37,7 +37,7 @@ from mjx_reach.phases import (
     phases_of,
     single_phase,
 )
-from mjx_reach.world import HANDLE_REWARD, World, WorldConfig, WorldParams, WorldState
+from mjx_reach.world import HANDLE_REWARD, Layout, World, WorldConfig, WorldParams, WorldState
 
 __all__ = [  # the training API, and what it re-exports from its parts
     "MAX_PHASES",
@@ -89,11 +89,16 @@ class TrainConfig:
 
 
 class Params(NamedTuple):
-    """All numeric parameters of a replicate (a pytree: sweeps vmap over it)."""
+    """All numeric parameters of a replicate (a pytree: sweeps vmap over it).
+
+    ``layout`` is the world's geometry as the program sees it (handle and cup positions,
+    the eye map's window, the test grid: :class:`mjx_reach.geometry.Layout`), built on
+    the host by ``World.layout(GeometryParams(...))``; ``None`` is the MJCF's geometry."""
 
     world: WorldParams = WorldParams()
     perception: PerceptionParams = PerceptionParams()
     agent: agent_lib.AgentParams = agent_lib.AgentParams()
+    layout: Layout | None = None
 
 
 class Carry(NamedTuple):
@@ -136,8 +141,8 @@ class Transition(NamedTuple):
 class WindowMetrics(NamedTuple):
     """Sums over one log window. Shapes for one replicate.
 
-    ``*_gate_sum`` [3, E] add the gates of every step by the condition of its trial;
-    ``condition_steps`` [3] counts those steps, so mean = sum / steps."""
+    ``*_gate_sum`` [C, E] add the gates of every step by the condition of its trial;
+    ``condition_steps`` [C] counts those steps, so mean = sum / steps (C conditions)."""
 
     reward_sum: jax.Array
     handle_touches: jax.Array
@@ -153,9 +158,9 @@ class WindowMetrics(NamedTuple):
     # value or action in this window, -1 if none
 
     @classmethod
-    def zeros(cls, n_experts: int) -> WindowMetrics:
+    def zeros(cls, n_experts: int, n_conditions: int = N_CONDITIONS) -> WindowMetrics:
         zero = jnp.zeros((), jnp.float32)
-        gates = jnp.zeros((N_CONDITIONS, n_experts), jnp.float32)
+        gates = jnp.zeros((n_conditions, n_experts), jnp.float32)
         return cls(
             reward_sum=zero,
             handle_touches=zero,
@@ -163,7 +168,7 @@ class WindowMetrics(NamedTuple):
             trials_ended=zero,
             timeouts=zero,
             steps=zero,
-            condition_steps=jnp.zeros(N_CONDITIONS, jnp.float32),
+            condition_steps=jnp.zeros(n_conditions, jnp.float32),
             actor_gate_sum=gates,
             critic_gate_sum=gates,
             weights_finite=jnp.ones((), bool),
@@ -174,7 +179,8 @@ class WindowMetrics(NamedTuple):
         """The sums with one more control step ``t`` (taken at ``step``) added; a step
         past the end of the run (``t.active`` False) adds nothing."""
         on = t.active.astype(jnp.float32)
-        onehot = jax.nn.one_hot(t.condition, N_CONDITIONS, dtype=jnp.float32) * on
+        n_conditions = self.condition_steps.shape[-1]
+        onehot = jax.nn.one_hot(t.condition, n_conditions, dtype=jnp.float32) * on
         return WindowMetrics(
             reward_sum=self.reward_sum + on * t.reward,
             handle_touches=self.handle_touches + on * (t.terminated & (t.reward == HANDLE_REWARD)),
@@ -224,6 +230,7 @@ class Trainer:
 
     # ---------------------------------------------------------------- helpers
     def observe(self, params: Params, state: WorldState):
+        window = () if params.layout is None else (params.layout.gaze_low, params.layout.gaze_scale)
         return observe(
             self.perception,
             params.perception,
@@ -231,7 +238,12 @@ class Trainer:
             state.hand_pos,
             state.handle_pos,
             state.gaze,
+            *window,
         )
+
+    @property
+    def n_conditions(self) -> int:
+        return self.world.n_conditions
 
     def normalised_posture(self, qpos: jax.Array) -> jax.Array:
         return (qpos - self._low) / self._span
@@ -242,8 +254,8 @@ class Trainer:
 
     @staticmethod
     def draw_condition(key: jax.Array, experiment: jax.Array, shape: tuple = ()) -> jax.Array:
-        """Conditions [*shape], uniform over the experiment's mask [3] (or one mask per
-        draw, [*shape, 3])."""
+        """Conditions [*shape], uniform over the experiment's mask [C] (or one mask per
+        draw, [*shape, C])."""
         logits = jnp.where(experiment, 0.0, -jnp.inf)
         return jax.random.categorical(key, logits, shape=shape).astype(jnp.int32)
 
@@ -252,7 +264,7 @@ class Trainer:
         key, k_agent, k_cond, k_reset = jax.random.split(key, 4)
         condition = self.draw_condition(k_cond, as_phases(experiment).masks[0])
         return Carry(
-            world=self.world.reset(params.world, k_reset, condition),
+            world=self.world.reset(params.world, k_reset, condition, params.layout),
             agent=agent_lib.init(self.config.agent, params.agent, k_agent),
             key=key,
             reward=jnp.zeros((), jnp.float32),
@@ -282,9 +294,11 @@ class Trainer:
         k_cond, k_start, k_noise = jax.random.split(key, 3)
         masks = as_phases(experiment).mask_at(first_step + jnp.arange(steps, dtype=jnp.int32))
         conditions = self.draw_condition(k_cond, masks, (steps,))
-        postures = jax.vmap(self.world.random_posture)(jax.random.split(k_start, steps), conditions)
-        fresh = jax.vmap(self.world.reset_to, in_axes=(None, 0, 0))(
-            params.world, postures, conditions
+        postures = jax.vmap(self.world.random_posture, in_axes=(0, 0, None))(
+            jax.random.split(k_start, steps), conditions, params.layout
+        )
+        fresh = jax.vmap(self.world.reset_to, in_axes=(None, 0, 0, None))(
+            params.world, postures, conditions, params.layout
         )
         noise_draws = jax.random.uniform(k_noise, (steps, 2), jnp.float32, -1.0, 1.0)
         return StepDraws(fresh=fresh, noise=noise_draws)
@@ -377,7 +391,7 @@ class Trainer:
 
         phases = as_phases(experiment)
 
-        metrics = WindowMetrics.zeros(self.config.agent.n_experts)
+        metrics = WindowMetrics.zeros(self.config.agent.n_experts, self.n_conditions)
         carry, draws = self.next_draws(carry, params, experiment, self.config.window_steps)
         (carry, metrics), _ = jax.lax.scan(body, (carry, metrics), draws)
         return carry, metrics._replace(weights_finite=all_finite(carry.agent))

@@ -42,11 +42,18 @@ import mujoco
 import numpy as np
 
 from mjx_reach._mjx import mjx
+from mjx_reach.geometry import (
+    CANONICAL_ANGLES,
+    GeometryError,
+    GeometryParams,
+    Layout,
+    handle_positions,
+)
 from mjx_reach.linalg import closed_form_cholesky
+from mjx_reach.names import CONDITIONS
 from mjx_reach.parameters import Range
 
-CONDITIONS: tuple[str, ...] = ("left", "centre", "right")
-"""Handle conditions, in the order of the condition index and of experiment masks."""
+__all__ = ["CONDITIONS", "GeometryError", "GeometryParams", "Layout", "World", "WorldConfig"]
 
 HANDLE_REWARD = 1.0
 CUP_REWARD = -0.2
@@ -75,6 +82,8 @@ class WorldConfig:
         closed form (:mod:`mjx_reach.linalg`; the same physics to float32 rounding, about
         half the world's time on CPU); ``False`` keeps MJX's LAPACK calls (the bench times
         both).
+      extra_conditions: handle conditions beyond left / centre / right, ``((name, angle
+        in degrees around the cup), ...)``, appended to the three (issue 19).
     """
 
     control_period: float = 0.05
@@ -83,10 +92,16 @@ class WorldConfig:
     model_path: str | None = None
     grid_clearance: float = 0.005
     closed_form_linalg: bool = True
+    extra_conditions: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("control_period", "substeps", "contact_mode"):
             check_world_setting(name, getattr(self, name))
+
+    @property
+    def conditions(self) -> dict[str, float]:
+        """``{name: angle}`` of every condition, in the order of the condition index."""
+        return {**CANONICAL_ANGLES, **dict(self.extra_conditions)}
 
 
 CONTACT_MODES = ("geometric", "mjx")
@@ -116,11 +131,12 @@ class WorldState(NamedTuple):
     Attributes:
       qpos: [2] shoulder and elbow angles (rad).
       qvel: [2] joint velocities (rad/s).
-      condition: [] int32 handle condition index into ``CONDITIONS``.
+      condition: [] int32 handle condition index (into ``WorldConfig.conditions``).
       trial_time: [] seconds since the trial started.
       hand_pos: [2] hand centre on the plane (m), from the MJX kinematics of ``qpos``.
       handle_pos: [2] handle centre on the plane (m).
       gaze: [2] pan and tilt (rad) of the eye fixating the handle (the gaze reflex).
+      cup_pos: [2] cup centre on the plane (m).
     """
 
     qpos: jax.Array
@@ -130,6 +146,7 @@ class WorldState(NamedTuple):
     hand_pos: jax.Array
     handle_pos: jax.Array
     gaze: jax.Array
+    cup_pos: jax.Array
 
 
 class _Jitted(NamedTuple):
@@ -184,17 +201,18 @@ class World:
         self.joint_low = np.array(m.jnt_range[:2, 0], dtype=np.float64)
         self.joint_high = np.array(m.jnt_range[:2, 1], dtype=np.float64)
 
-        # Host-side forward pass for the fixed geometry: handle poses, cup, eye.
+        # Host-side forward pass for the MJCF's own geometry: cup, eye, handle height.
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)
 
         def site(name: str) -> np.ndarray:
             return d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)]
 
-        self.handle_poses = np.stack([site(f"handle_{c}").copy() for c in CONDITIONS])  # [3, 3]
-        self.cup_pos = d.geom_xpos[self.cup_geom].copy()
+        self.mjcf_cup_pos = d.geom_xpos[self.cup_geom].copy()
+        self.handle_height = float(m.body_pos[handle_body][2])
         self.eye_pos = site("eye").copy()
-        self.handle_gaze = np.stack([gaze_angles(self.eye_pos, p) for p in self.handle_poses])
+        self.condition_names = tuple(self.config.conditions)
+        self.condition_angles = tuple(self.config.conditions.values())
 
         # MuJoCo orders contact pairs by itself: find which pair is which, once.
         pairs = [frozenset((int(m.pair_geom1[i]), int(m.pair_geom2[i]))) for i in range(m.npair)]
@@ -207,30 +225,94 @@ class World:
             ) from None
 
         self._template = mjx.make_data(self.mjx_model)
-        self._grid = self._build_test_grid()
+        self._layouts: dict[tuple, Layout] = {}
+        self._grid_moved: dict[tuple, np.ndarray] = {}
+        self.default_layout = self.layout()
+        # The default geometry, for the NumPy twin and peer (which model it alone).
+        self.handle_poses = np.concatenate(
+            [
+                self._handles(GeometryParams(), self.condition_angles),
+                np.full((len(self.condition_names), 1), self.handle_height),
+            ],
+            axis=1,
+        )  # [C, 3]
+        self.cup_pos = self.mjcf_cup_pos
+        self.handle_gaze = np.stack([gaze_angles(self.eye_pos, p) for p in self.handle_poses])
+        self._grid = np.asarray(self.default_layout.test_grid, np.float64)
+
+    # ----------------------------------------------------------------- geometry
+    @property
+    def n_conditions(self) -> int:
+        return len(self.condition_names)
+
+    def _handles(self, geometry: GeometryParams, angles) -> np.ndarray:
+        return handle_positions(geometry, angles)
+
+    def layout(self, geometry: GeometryParams | None = None, angles=None) -> Layout:
+        """The traced geometry of ``geometry`` (default: the MJCF's) with handles at
+        ``angles`` (degrees; default: the conditions of the config), float32 arrays:
+        handles, cup, the eye map's window (around the three canonical handles of this
+        geometry, as ``PerceptionConfig.for_world``) and the test grid's starts, cleared
+        of every touch zone of this geometry (docs/world.md). Cached per geometry."""
+        from mjx_reach.perception import gaze_window
+
+        geometry = GeometryParams(*(float(v) for v in (geometry or GeometryParams())))
+        angles = tuple(float(a) for a in (self.condition_angles if angles is None else angles))
+        key = (geometry, angles)
+        if key not in self._layouts:
+            if self.config.contact_mode == "mjx" and (geometry.cup_x, geometry.cup_y) != (
+                GeometryParams().cup_x,
+                GeometryParams().cup_y,
+            ):
+                raise GeometryError(
+                    "cup_x, cup_y: contact_mode 'mjx' reads the MJCF's cup, so it keeps the "
+                    "cup where the MJCF puts it"
+                )
+            handles = self._handles(geometry, angles)
+            cup = np.array([geometry.cup_x, geometry.cup_y], np.float64)
+            canonical = self._handles(geometry, CANONICAL_ANGLES.values())
+            gaze = np.stack(
+                [
+                    gaze_angles(self.eye_pos, np.array([x, y, self.handle_height]))
+                    for x, y in canonical
+                ]
+            )
+            low, high = gaze_window(gaze)
+            grid, self._grid_moved[key] = self._build_test_grid(handles, cup)
+            self._layouts[key] = Layout(
+                handle_pos=np.asarray(handles, np.float32),
+                cup_pos=np.asarray(cup, np.float32),
+                gaze_low=np.asarray(low, np.float32),
+                gaze_scale=np.asarray(20.0 / (high - low), np.float32),
+                test_grid=np.asarray(grid, np.float32),
+            )
+        return self._layouts[key]
+
+    def _layout_or_default(self, layout: Layout | None) -> Layout:
+        return self.default_layout if layout is None else layout
 
     # ----------------------------------------------------------------- kinematics
-    def _data(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, condition: jax.Array):
-        mocap = jnp.asarray(self.handle_poses, jnp.float32)[condition]
+    def _data(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, handle_pos: jax.Array):
+        mocap = jnp.concatenate([handle_pos, jnp.full(1, self.handle_height, jnp.float32)])
         mocap_pos = self._template.mocap_pos.at[self.handle_mocap].set(mocap)
         return self._template.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, mocap_pos=mocap_pos)
 
-    def _touch_distances(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    def _touch_distances(self, data: mjx.Data, cup_pos: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Signed gaps (m, negative = touching) hand-handle and hand-cup of ``data``'s
-        kinematics."""
+        kinematics, the cup at ``cup_pos`` [2]."""
         if self.config.contact_mode == "mjx":
             dist = data._impl.contact.dist
             return dist[self.handle_pair], dist[self.cup_pair]
         hand = data.geom_xpos[self.hand_geom, :2]
         handle = data.geom_xpos[self.handle_geom, :2]
-        return self.planar_gaps(hand, handle, data.geom_xpos[self.cup_geom, :2])
+        return self.planar_gaps(hand, handle, cup_pos)
 
     def planar_gaps(self, hand, handle, cup=None):
         """Hand-handle and hand-cup gaps (m, negative = touching) of hand, handle and cup
         centres [..., 2] on the plane (the cup by default where the MJCF puts it): centre
         distance less the two radii. NumPy in, NumPy out; JAX in, JAX out."""
         xp = np if isinstance(hand, np.ndarray) and isinstance(handle, np.ndarray) else jnp
-        cup = xp.asarray(self.cup_pos[:2], hand.dtype) if cup is None else cup
+        cup = xp.asarray(self.mjcf_cup_pos[:2], hand.dtype) if cup is None else cup
         gap_handle = xp.linalg.norm(hand - handle, axis=-1) - self.hand_radius - self.handle_radius
         gap_cup = xp.linalg.norm(hand - cup, axis=-1) - self.hand_radius - self.cup_radius
         return gap_handle, gap_cup
@@ -241,34 +323,49 @@ class World:
             data = mjx.collision(self.mjx_model, data)
         return data
 
-    def touch_gaps(self, qpos: jax.Array, condition: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def touch_gaps(
+        self, qpos: jax.Array, condition: jax.Array, layout: Layout | None = None
+    ) -> tuple[jax.Array, jax.Array]:
         """Hand-handle and hand-cup gaps (m) of posture ``qpos`` [2] in ``condition``."""
+        layout = self._layout_or_default(layout)
         zeros = jnp.zeros(2, jnp.float32)
-        data = self._kinematics(self._data(qpos, zeros, qpos, condition))
-        return self._touch_distances(data)
+        handle = jnp.asarray(layout.handle_pos, jnp.float32)[condition]
+        data = self._kinematics(self._data(qpos, zeros, qpos, handle))
+        return self._touch_distances(data, jnp.asarray(layout.cup_pos, jnp.float32))
 
     def hand_position(self, qpos: jax.Array) -> jax.Array:
         """Hand centre [2] on the plane for posture ``qpos`` [2] (MJX kinematics)."""
         zeros = jnp.zeros(2, jnp.float32)
-        data = mjx.kinematics(self.mjx_model, self._data(qpos, zeros, qpos, jnp.int32(0)))
+        handle = jnp.asarray(self.default_layout.handle_pos[0], jnp.float32)
+        data = mjx.kinematics(self.mjx_model, self._data(qpos, zeros, qpos, handle))
         return data.geom_xpos[self.hand_geom, :2]
 
     # ----------------------------------------------------------------- reset / step
-    def reset_to(self, params: WorldParams, qpos: jax.Array, condition: jax.Array) -> WorldState:
-        """A trial starting at rest in posture ``qpos`` [2] (no touch check: tests use this
-        to place the hand on the handle)."""
+    def reset_to(
+        self,
+        params: WorldParams,
+        qpos: jax.Array,
+        condition: jax.Array,
+        layout: Layout | None = None,
+    ) -> WorldState:
+        """A trial starting at rest in posture ``qpos`` [2] with the handle of
+        ``condition`` in ``layout`` (default: the MJCF's geometry). No touch check: tests
+        use this to place the hand on the handle."""
         del params
+        layout = self._layout_or_default(layout)
         qpos = jnp.asarray(qpos, jnp.float32)
         condition = jnp.asarray(condition, jnp.int32)
-        handle = jnp.asarray(self.handle_poses, jnp.float32)[condition]
+        handle = jnp.asarray(layout.handle_pos, jnp.float32)[condition]
+        handle_3d = jnp.concatenate([handle, jnp.full(1, self.handle_height, jnp.float32)])
         return WorldState(
             qpos=qpos,
             qvel=jnp.zeros(2, jnp.float32),
             condition=condition,
             trial_time=jnp.zeros((), jnp.float32),
             hand_pos=self.planar_hand_position(qpos),
-            handle_pos=handle[:2],
-            gaze=gaze_angles(jnp.asarray(self.eye_pos, jnp.float32), handle),
+            handle_pos=handle,
+            gaze=gaze_angles(jnp.asarray(self.eye_pos, jnp.float32), handle_3d),
+            cup_pos=jnp.asarray(layout.cup_pos, jnp.float32),
         )
 
     def planar_hand_position(self, qpos: jax.Array) -> jax.Array:
@@ -281,12 +378,18 @@ class World:
         y = upper * jnp.sin(shoulder) + fore * jnp.sin(total)
         return jnp.stack([x, y], -1) + jnp.asarray(self.shoulder_pos[:2], jnp.float32)
 
-    def planar_touch_gaps(self, qpos: jax.Array, condition: jax.Array):
+    def planar_touch_gaps(
+        self, qpos: jax.Array, condition: jax.Array, layout: Layout | None = None
+    ):
         """Hand-handle and hand-cup gaps (m) of posture(s) ``qpos`` [..., 2], planar FK."""
-        handle = jnp.asarray(self.handle_poses[:, :2], jnp.float32)[condition]
-        return self.planar_gaps(self.planar_hand_position(qpos), handle)
+        layout = self._layout_or_default(layout)
+        handle = jnp.asarray(layout.handle_pos, jnp.float32)[condition]
+        cup = jnp.asarray(layout.cup_pos, jnp.float32)
+        return self.planar_gaps(self.planar_hand_position(qpos), handle, cup)
 
-    def random_posture(self, key: jax.Array, condition: jax.Array) -> jax.Array:
+    def random_posture(
+        self, key: jax.Array, condition: jax.Array, layout: Layout | None = None
+    ) -> jax.Array:
         """A posture [2] uniform over the joint ranges, conditioned on not touching the cup
         or the handle of ``condition``: rejection sampling, 8 candidates at once (all 8 touch
         with probability about 1e-11), then a ``while_loop`` for the exact guarantee."""
@@ -297,7 +400,7 @@ class World:
             return jax.random.uniform(k, (n, 2), jnp.float32, low, high)
 
         def free(q):
-            gap_handle, gap_cup = self.planar_touch_gaps(q, condition)
+            gap_handle, gap_cup = self.planar_touch_gaps(q, condition, layout)
             return (gap_handle >= 0) & (gap_cup >= 0)
 
         key, sub = jax.random.split(key)
@@ -313,9 +416,16 @@ class World:
         _, qpos = jax.lax.while_loop(lambda c: ~free(c[1]), body, (key, first))
         return qpos
 
-    def reset(self, params: WorldParams, key: jax.Array, condition: jax.Array) -> WorldState:
+    def reset(
+        self,
+        params: WorldParams,
+        key: jax.Array,
+        condition: jax.Array,
+        layout: Layout | None = None,
+    ) -> WorldState:
         """A trial from a random start posture at rest (docs/model.md section 1)."""
-        return self.reset_to(params, self.random_posture(key, condition), condition)
+        posture = self.random_posture(key, condition, layout)
+        return self.reset_to(params, posture, condition, layout)
 
     def step(
         self, params: WorldParams, state: WorldState, equilibrium_point: jax.Array
@@ -336,18 +446,18 @@ class World:
             jnp.asarray(self.joint_low, jnp.float32),
             jnp.asarray(self.joint_high, jnp.float32),
         )
-        data = self._data(state.qpos, state.qvel, ctrl, state.condition)
+        data = self._data(state.qpos, state.qvel, ctrl, state.handle_pos)
 
         def substep(carry, _):
             data, reward, touched = carry
             data = self._physics_step(data)
-            reward, touched = self._latch_touch(data, reward, touched)
+            reward, touched = self._latch_touch(data, state.cup_pos, reward, touched)
             return (data, reward, touched), None
 
         init = (data, jnp.zeros((), jnp.float32), jnp.zeros((), bool))
         (data, reward, touched), _ = jax.lax.scan(substep, init, None, length=self.config.substeps)
         final = self._kinematics(data)
-        reward, touched = self._latch_touch(final, reward, touched)
+        reward, touched = self._latch_touch(final, state.cup_pos, reward, touched)
 
         trial_time = state.trial_time + self.config.control_period
         # Compare in control steps to avoid float drift of the accumulated time.
@@ -368,8 +478,8 @@ class World:
         with linalg():
             return mjx.step(self.mjx_model, data)
 
-    def _latch_touch(self, data: mjx.Data, reward: jax.Array, touched: jax.Array):
-        gap_handle, gap_cup = self._touch_distances(data)
+    def _latch_touch(self, data: mjx.Data, cup_pos: jax.Array, reward, touched):
+        gap_handle, gap_cup = self._touch_distances(data, cup_pos)
         on_handle = gap_handle < 0
         on_cup = gap_cup < 0
         now = jnp.where(on_handle, HANDLE_REWARD, jnp.where(on_cup, CUP_REWARD, 0.0))
@@ -377,8 +487,9 @@ class World:
         return reward, touched | on_handle | on_cup
 
     # ----------------------------------------------------------------- the test grid
-    def _build_test_grid(self) -> np.ndarray:
-        """[3, 64, 2] start postures of the noise-free tests (docs/model.md section 7).
+    def _build_test_grid(self, handles: np.ndarray, cup: np.ndarray):
+        """([C, 64, 2] start postures, [C, 64] which were moved) of the noise-free tests
+        (docs/model.md section 7) for handles at ``handles`` [C, 2], the cup at ``cup`` [2].
 
         The 8 x 8 vertices of a regular grid over the joint ranges. With any cup big enough
         to carry a handle, a few vertices fall inside its touch zone (the early probe had 3
@@ -390,14 +501,14 @@ class World:
         s = np.linspace(self.joint_low[0], self.joint_high[0], GRID_SIZE)
         e = np.linspace(self.joint_low[1], self.joint_high[1], GRID_SIZE)
         base = np.stack(np.meshgrid(s, e, indexing="ij"), -1).reshape(-1, 2)
-        grids = np.zeros((len(CONDITIONS), base.shape[0], 2))
-        self.grid_moved = np.zeros((len(CONDITIONS), base.shape[0]), bool)
-        for c, handle in enumerate(self.handle_poses):
+        grids = np.zeros((len(handles), base.shape[0], 2))
+        moved = np.zeros((len(handles), base.shape[0]), bool)
+        for c, handle in enumerate(handles):
 
             def clearance(q, handle=handle):
                 d.qpos[:] = q
                 mujoco.mj_kinematics(m, d)
-                return min(self.planar_gaps(d.geom_xpos[self.hand_geom, :2], handle[:2]))
+                return min(self.planar_gaps(d.geom_xpos[self.hand_geom, :2], handle[:2], cup))
 
             for i, q in enumerate(base):
                 if clearance(q) >= self.config.grid_clearance:
@@ -414,12 +525,24 @@ class World:
                             break
                     if found is not None:
                         break
+                if found is None:
+                    raise GeometryError(
+                        f"no test start clear of the touch zones near posture {q} (handle at "
+                        f"{handle}, cup at {cup})"
+                    )
                 grids[c, i] = found
-                self.grid_moved[c, i] = True
-        return grids
+                moved[c, i] = True
+        return grids, moved
+
+    @property
+    def grid_moved(self) -> np.ndarray:
+        """[C, 64] which test starts of the default layout were moved clear of a touch
+        zone (docs/world.md)."""
+        return self._grid_moved[(GeometryParams(), tuple(float(a) for a in self.condition_angles))]
 
     def test_grid(self, condition: int | None = None) -> np.ndarray:
-        """Test start postures: [64, 2] for one condition, [3, 64, 2] for all."""
+        """Test start postures of the default layout: [64, 2] for one condition, [C, 64, 2]
+        for all."""
         return self._grid if condition is None else self._grid[condition]
 
     @functools.cached_property

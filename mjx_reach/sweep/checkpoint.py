@@ -12,6 +12,7 @@ full disk) falls back to it, then to a fresh start, with one line saying so.
 from __future__ import annotations
 
 import io
+import json
 import os
 import zipfile
 from pathlib import Path
@@ -40,6 +41,8 @@ class Restored(NamedTuple):
     next_window: int
     history: dict[str, list]
     source: Path
+    code: dict | None = None
+    """The code that wrote the checkpoint (``None`` for a file from before it was kept)."""
 
 
 def previous_path(path: Path) -> Path:
@@ -53,10 +56,15 @@ def carry_arrays(carry: Carry) -> dict[str, np.ndarray]:
     return {CARRY_PREFIX + jax.tree_util.keystr(p): np.asarray(leaf) for p, leaf in flat}
 
 
-def save(path: Path, carry: Carry, next_window: int, history: dict[str, list]) -> None:
-    """Write the checkpoint; the one it replaces becomes ``previous_path(path)``."""
+def save(
+    path: Path, carry: Carry, next_window: int, history: dict[str, list], code: dict | None = None
+) -> None:
+    """Write the checkpoint (with ``code``, the :func:`mjx_reach.provenance.code_version`
+    of the writer); the one it replaces becomes ``previous_path(path)``."""
     arrays = carry_arrays(carry)
     arrays["format"] = np.asarray(FORMAT)
+    if code is not None:
+        arrays["code"] = np.asarray(json.dumps(code, sort_keys=True))
     arrays["next_window"] = np.asarray(next_window)
     for name, values in history.items():
         if values:
@@ -96,8 +104,9 @@ def _load_one(path: Path, template: Carry, history_names) -> Restored:
             for name in history_names
         }
         next_window = int(data["next_window"])
+        code = json.loads(str(data["code"])) if "code" in data.files else None
     carry = carry._replace(key=jax.random.wrap_key_data(carry.key))
-    return Restored(carry, next_window, history, path)
+    return Restored(carry, next_window, history, path, code)
 
 
 def restore(path: Path, template: Carry, history_names, warn=print) -> Restored | None:

@@ -8,9 +8,9 @@ shard is merged into the top-level tables, and the manifest records the end.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
-import subprocess
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -20,6 +20,7 @@ import jax
 from tqdm.auto import tqdm
 
 from mjx_reach.io import atomic_write_json
+from mjx_reach.provenance import code_version, describe, same_code
 from mjx_reach.sweep import plan, runner, store, tables
 from mjx_reach.sweep.spec import SweepSpec
 
@@ -31,32 +32,6 @@ def _version(name: str) -> str | None:
         return metadata.version(name)
     except metadata.PackageNotFoundError:
         return None
-
-
-def code_version() -> dict:
-    """The git commit the package runs from, and whether tracked files differ from it.
-
-    Same spec and seed give bitwise-identical results only with the same code (a change
-    of XLA fusion alone moves the rounding), so the manifest records it. ``None`` when
-    the package does not run from a git checkout of itself."""
-    root = Path(__file__).resolve().parents[2]
-
-    def git(*args: str) -> str:
-        done = subprocess.run(
-            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10
-        )
-        if done.returncode != 0:
-            raise OSError(done.stderr.strip())
-        return done.stdout.strip()
-
-    try:
-        if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
-            raise OSError("the package is not at the top of this repository")
-        commit = git("rev-parse", "HEAD")
-        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    return {"commit": commit, "dirty": dirty}
 
 
 def environment() -> dict:
@@ -87,8 +62,11 @@ class SweepRun:
         directory: Path,
         resume: bool = False,
         devices: list | None = None,
+        allow_mixed_code: bool = False,
     ):
         self.devices = devices
+        self.allow_mixed_code = allow_mixed_code
+        self.code = code_version()
         self.spec = spec
         self.spec_text = spec_text
         self.directory = Path(directory)
@@ -121,10 +99,25 @@ class SweepRun:
                 f"{d}: holds results of a different sweep spec "
                 f"({manifest.get('spec', {}).get('name')!r}); --resume needs the same spec"
             )
+        old_code = manifest.get("environment", {}).get("code")
+        if not same_code(old_code, self.code) and not self.allow_mixed_code:
+            raise store.ResultsError(
+                f"{d}: trained at {describe(old_code)}, this is {describe(self.code)}; resuming "
+                "would mix two versions of the code (rerun into a new --out, or pass "
+                "--allow-mixed-code to continue and record the mix)"
+            )
         return manifest
 
     def manifest(self, started: float, ended: float | None, status: str, old=None) -> dict:
         first = (old or {}).get("started_at", _iso(started))
+        history = list((old or {}).get("code_history") or [])
+        if old and not history:  # a manifest from before the code history was kept
+            history = [{"code": old.get("environment", {}).get("code"), "started_at": first}]
+        invocation = {"code": self.code, "started_at": _iso(started)}
+        if not history or history[-1] != invocation:
+            history.append(invocation)
+        environment_now = environment()
+        environment_now["code"] = self.code
         return {
             "format": "mjx-reach-results",
             "format_version": store.FORMAT_VERSION,
@@ -135,7 +128,10 @@ class SweepRun:
             "started_at": first,
             "resumed_at": _iso(started) if old else None,
             "ended_at": _iso(ended) if ended else None,
-            "environment": environment(),
+            "environment": environment_now,
+            "code_history": history,
+            "mixed_code": len({json.dumps(h["code"], sort_keys=True) for h in history}) > 1,
+            "batch_code": store.batch_codes(self.directory, [b.batch_id for b in self.batches]),
             "cell_ids": [c.cell_id for c in self.spec.cells()],
             "resolved": {c.cell_id: c.resolved() for c in self.spec.cells()},
             "batches": {b.batch_id: [c.cell_id for c in b.cells] for b in self.batches},
@@ -311,8 +307,6 @@ def status(directory: Path) -> dict:
     progress_path = directory / "progress.json"
     progress = {}
     if progress_path.exists():
-        import json
-
         progress = json.loads(progress_path.read_text())
     cells = store.read_table(directory, "cells")
     diverged = int((cells["status"] == "diverged").sum()) if "status" in cells else 0

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach import agent as agent_lib
+from mjx_reach.geometry import GeometryParams
 from mjx_reach.parallel import padded_size
 from mjx_reach.parameters import Choice
 from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
@@ -44,7 +45,7 @@ class Batch:
     def train_config(self, max_trial_seconds: float) -> TrainConfig:
         first = self.cells[0]
         return TrainConfig(
-            world=WorldConfig(**first.world),
+            world=world_config(first),
             agent=agent_lib.AgentConfig(n_experts=first.n_experts),
             train_seconds=first.train_seconds,
             window_steps=first.window_steps,
@@ -55,6 +56,13 @@ class Batch:
     def replicate_steps(self) -> int:
         c = self.cells[0]
         return self.size * int(round(c.train_seconds / c.world["control_period"]))
+
+
+def world_config(cell: Cell) -> WorldConfig:
+    """The static world of a cell (its ``[world]`` settings and named conditions)."""
+    settings = dict(cell.world)
+    extra = tuple((str(n), float(a)) for n, a in settings.pop("extra_conditions", []))
+    return WorldConfig(**settings, extra_conditions=extra)
 
 
 def plan_batches(spec: SweepSpec) -> list[Batch]:
@@ -77,9 +85,12 @@ def max_trial_seconds(spec: SweepSpec) -> float:
     return max(c.resolved()["params"]["trial_timeout"] for c in spec.cells())
 
 
-def stack_params(cells: tuple[Cell, ...]) -> Params:
+def stack_params(cells: tuple[Cell, ...], world=None) -> Params:
     """A :class:`Params` whose every leaf is a [B] array, one entry per cell (options as
-    their traced integer codes)."""
+    their traced integer codes), with each cell's geometry resolved by ``world``
+    (:meth:`mjx_reach.world.World.layout`) into ``layout`` [B, ...]. Without a world the
+    layout stays ``None`` (the MJCF's geometry), which only cells at the default geometry
+    may use."""
     resolved = [c.resolved()["params"] for c in cells]
 
     def column(name: str):
@@ -91,19 +102,29 @@ def stack_params(cells: tuple[Cell, ...]) -> Params:
         return jnp.asarray([declared.code(r[name]) for r in resolved], jnp.int32)
 
     groups = {
-        group: cls(**{f: column(f) for f in cls._fields}) for group, cls in PARAMETER_TYPES.items()
+        group: cls(**{f: column(f) for f in cls._fields})
+        for group, cls in PARAMETER_TYPES.items()
+        if group != "geometry"
     }
-    return Params(**groups)
+    layout = None
+    if world is not None:
+        layouts = [world.layout(c.geometry) for c in cells]
+        layout = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
+    elif any(c.geometry != GeometryParams() for c in cells):
+        raise ValueError("cells away from the default geometry need the world to lay it out")
+    return Params(**groups, layout=layout)
 
 
 def cell_phases(cell: Cell) -> Phases:
     """The cell's schedule of conditions: its sequence's phases, or one phase."""
+    names = tuple(cell.condition_angles)
     if not cell.phases:
-        return single_phase(experiment_mask(cell.conditions))
+        return single_phase(experiment_mask(cell.conditions, names))
     period = cell.world["control_period"]
     return phases_of(
         [(list(c), int(round(s / period))) for c, s in cell.phases],
         ability_per_phase=cell.ability == "phase",
+        all_conditions=names,
     )
 
 
@@ -114,11 +135,11 @@ def phase_end_windows(cell: Cell) -> list[int]:
     return [int(round(end / steps)) for end in ends][:-1]
 
 
-def batch_inputs(batch: Batch, n_devices: int):
+def batch_inputs(batch: Batch, n_devices: int, world=None):
     """(keys [B'], params [B'], phases [B', ...]) padded to a multiple of the device count
     by repeating the last cell (its copies are dropped from the results)."""
     cells = list(batch.cells)
     padded = cells + [cells[-1]] * (padded_size(len(cells), n_devices) - len(cells))
     keys = jnp.stack([jax.random.key(c.seed) for c in padded])
     phases = jax.tree.map(lambda *x: jnp.stack(x), *[cell_phases(c) for c in padded])
-    return keys, stack_params(tuple(padded)), phases
+    return keys, stack_params(tuple(padded), world), phases

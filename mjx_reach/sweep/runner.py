@@ -10,14 +10,18 @@ device mesh).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
 import numpy as np
+import pandas as pd
 
+from mjx_reach.evaluate import generalisation_tests
 from mjx_reach.parallel import replicate_map, shard_replicates
+from mjx_reach.provenance import code_version, describe, same_code
 from mjx_reach.sweep import checkpoint, store
 from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds, phase_end_windows
 from mjx_reach.sweep.spec import SweepSpec
@@ -49,8 +53,12 @@ class _Compiled:
         if shared is None:
             self.window = replicate_map(self.trainer.run_window, devices, donate=True)
             self.evaluate = replicate_map(self.trainer.evaluate, devices)
+            self.generalise = replicate_map(
+                functools.partial(generalisation_tests, self.trainer), devices
+            )
         else:
             self.window, self.evaluate = shared.window, shared.evaluate
+            self.generalise = shared.generalise
 
 
 _COMPILED: dict[tuple, _Compiled] = {}
@@ -84,19 +92,25 @@ def run_batch(
     devices = devices or jax.local_devices()
     config = batch.train_config(max_trial_seconds(spec))
     fns = compiled_for(config, devices)
-    keys, params, phases = shard_replicates(batch_inputs(batch, len(devices)), devices)
+    keys, params, phases = shard_replicates(
+        batch_inputs(batch, len(devices), fns.trainer.world), devices
+    )
     ckpt = store.checkpoint_path(directory, batch.batch_id)
     test_windows = _test_windows(batch, spec, config)
 
     carry = fns.init(keys, params, phases)
     history: dict[str, list] = {name: [] for name in HISTORY_NAMES}
     start_window = 0
+    code = code_version()
+    checkpoint_code = ""
     restored = checkpoint.restore(
         ckpt, carry, HISTORY_NAMES, warn=lambda line: print(line, file=sys.stderr)
     )
     if restored is not None:
         carry = shard_replicates(restored.carry, devices)
         start_window, history = restored.next_window, restored.history
+        if not same_code(restored.code, code):  # allowed only by --allow-mixed-code
+            checkpoint_code = describe(restored.code)
         if progress and hasattr(progress, "restored"):  # done before, not this session
             steps = sum(_steps_in_window(config, w) for w in range(start_window))
             progress.restored(steps * batch.size)
@@ -126,15 +140,26 @@ def run_batch(
             record_tests(done, final=False)
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
         if done % spec.checkpoint_every == 0 or stopping:
-            checkpoint.save(ckpt, carry, done, history)
+            checkpoint.save(ckpt, carry, done, history, code)
         if stopping:
             return
     record_tests(config.n_windows, final=True)
     knockouts = None
     if spec.knockouts and config.agent.n_experts > 1:
         knockouts = _knockout_tests(fns, carry.agent, params, phases, history)
-    tables = batch_tables(batch, spec, config, history, knockouts)
-    store.write_shard(directory, batch.batch_id, tables)
+    generalisation = None
+    if spec.generalisation is not None:
+        generalisation = _generalisation_tests(fns, batch, spec, carry.agent, params)
+    tables = batch_tables(batch, spec, config, history, knockouts, generalisation)
+    tables["cells"] = tables["cells"].assign(
+        code_commit=code["commit"] or "",
+        code_dirty=pd.array([code["dirty"]] * batch.size, "boolean"),
+        code_digest=code["source_digest"],
+        checkpoint_code=checkpoint_code,
+    )
+    store.write_shard(
+        directory, batch.batch_id, tables, {"code": code, "checkpoint_code": checkpoint_code}
+    )
     checkpoint.remove(ckpt)
 
 
@@ -183,6 +208,30 @@ def _knockout_tests(fns, agent, params, phases, history) -> dict[str, dict]:
             "critic_gates": np.asarray(tests.critic_gates),
         }
     return out
+
+
+def _generalisation_tests(fns, batch: Batch, spec: SweepSpec, agent, params):
+    """The noise-free grid tests of the final agents at the sweep's generalisation
+    angles, each replicate in its own geometry: ``(angles, reachable [B][K], tests)``."""
+    from mjx_reach.geometry import Arm, handle_positions
+
+    world = fns.trainer.world
+    angles = spec.generalisation.angle_list()
+    n = params.agent.gating_kind.shape[0]
+    cells = list(batch.cells) + [batch.cells[-1]] * (n - batch.size)
+    layouts = [world.layout(c.geometry, angles) for c in cells]
+    layout = jax.tree.map(lambda *x: jax.numpy.stack([jax.numpy.asarray(v) for v in x]), *layouts)
+    layout = shard_replicates(layout, fns.devices)
+    tests = jax.device_get(fns.generalise(agent, params, layout))
+    arm = Arm.from_mjcf(world.config.model_path)
+    reachable = [
+        [
+            arm.reachable(h, (c.geometry.cup_x, c.geometry.cup_y))
+            for h in handle_positions(c.geometry, angles)
+        ]
+        for c in batch.cells
+    ]
+    return angles, reachable, tests
 
 
 def _steps_in_window(config: TrainConfig, window: int) -> int:

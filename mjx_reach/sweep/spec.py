@@ -44,10 +44,20 @@ from pydantic import (
 )
 
 from mjx_reach.agent import GATING_KINDS, AgentParams
+from mjx_reach.geometry import (
+    CANONICAL_ANGLES,
+    Arm,
+    GeometryError,
+    GeometryParams,
+    angle_grid,
+    check_angles,
+    check_geometry,
+)
+from mjx_reach.names import CONDITIONS
 from mjx_reach.parameters import Choice, Declaration, declarations
 from mjx_reach.perception import PerceptionParams
 from mjx_reach.train import MAX_PHASES
-from mjx_reach.world import CONDITIONS, WorldConfig, WorldParams, check_world_setting
+from mjx_reach.world import WorldConfig, WorldParams, check_world_setting
 
 NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "one": ("right",),
@@ -56,8 +66,15 @@ NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
 }
 """The paper's experiments (Table 1: one condition is the right handle)."""
 
-PARAMETER_TYPES = {"agent": AgentParams, "world": WorldParams, "perception": PerceptionParams}
-"""The parameter pytrees, by the group name of ``Params``."""
+PARAMETER_TYPES = {
+    "agent": AgentParams,
+    "world": WorldParams,
+    "perception": PerceptionParams,
+    "geometry": GeometryParams,
+}
+"""The parameter groups: the pytrees of ``Params`` by their names, and the geometry,
+resolved on the host into ``Params.layout`` (:mod:`mjx_reach.geometry`)."""
+GEOMETRY_FIELDS = GeometryParams._fields
 PARAMETER_GROUPS: dict[str, str] = {
     field: group for group, cls in PARAMETER_TYPES.items() for field in cls._fields
 }
@@ -112,13 +129,38 @@ class PhaseSpec(BaseModel):
 
     @field_validator("conditions")
     @classmethod
-    def _known_conditions(cls, value):
-        bad = [c for c in value if c not in CONDITIONS]
-        if bad:
-            raise ValueError(f"unknown condition(s) {bad}; use {list(CONDITIONS)}")
+    def _no_repeated_condition(cls, value):
         if len(set(value)) != len(value):
             raise ValueError(f"condition repeated in {value}")
         return value
+
+
+class ConditionSpec(BaseModel):
+    """A handle condition named by its angle around the cup (degrees counter-clockwise
+    from +x: right 0, left 180, centre 270)."""
+
+    model_config = ConfigDict(extra="forbid")
+    angle: Annotated[float, Field(ge=-360.0, le=360.0)]
+
+
+class GeneralisationSpec(BaseModel):
+    """The noise-free grid test after training at handles never trained: every
+    ``every_degrees`` around the cup, and/or at the listed ``angles`` (issue 19)."""
+
+    model_config = ConfigDict(extra="forbid")
+    every_degrees: Annotated[float, Field(gt=0.0, le=180.0)] | None = None
+    angles: list[Annotated[float, Field(ge=-360.0, le=360.0)]] = []
+
+    @model_validator(mode="after")
+    def _some_angles(self):
+        if self.every_degrees is None and not self.angles:
+            raise ValueError("give every_degrees or angles")
+        return self
+
+    def angle_list(self) -> tuple[float, ...]:
+        grid = angle_grid(self.every_degrees) if self.every_degrees else ()
+        extra = tuple(float(a) % 360.0 for a in self.angles)
+        return tuple(sorted(set(grid) | set(extra)))
 
 
 class SequenceSpec(BaseModel):
@@ -183,6 +225,15 @@ class SweepSpec(BaseModel):
     = "literal"`` and ``noise_max = 75`` run every other cell of the sweep once under each
     set (for settings that a product of ``overrides`` axes would waste cells on)."""
     world: WorldSpec = WorldSpec()
+    conditions: dict[
+        Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")],
+        ConditionSpec,
+    ] = {}
+    """Handle conditions beyond left / centre / right, by angle: ``[conditions] far_left =
+    { angle = 150 }``; usable in experiments, sequences and tests."""
+    generalisation: GeneralisationSpec | None = None
+    """``[generalisation] every_degrees = 15``: after training, the grid test at those
+    handle angles too (``generalisation.parquet``)."""
     trajectories: TrajectorySpec = TrajectorySpec()
     checkpoint_every: Annotated[int, Field(ge=1)] = 10
     """Windows between two checkpoints of a batch."""
@@ -214,9 +265,6 @@ class SweepSpec(BaseModel):
             else:
                 if not entry:
                     raise ValueError("an experiment's list of conditions is empty")
-                bad = [c for c in entry if c not in CONDITIONS]
-                if bad:
-                    raise ValueError(f"unknown condition(s) {bad}; use {list(CONDITIONS)}")
                 if len(set(entry)) != len(entry):
                     raise ValueError(f"condition repeated in {entry}")
         return value
@@ -258,6 +306,43 @@ class SweepSpec(BaseModel):
         return value
 
     @model_validator(mode="after")
+    def _known_condition_names(self):
+        names = self.condition_names
+        for name in self.conditions:
+            if name in CONDITIONS:
+                raise ValueError(
+                    f"conditions.{name}: {name!r} is one of the paper's conditions "
+                    f"{list(CONDITIONS)}; name yours otherwise"
+                )
+        try:
+            check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in self.conditions.items()}})
+        except GeometryError as err:
+            raise ValueError(f"{err.field}: {err}") from None
+        for i, entry in enumerate(self.experiments or []):
+            if isinstance(entry, list):
+                bad = [c for c in entry if c not in names]
+                if bad:
+                    raise ValueError(f"experiments.{i}: unknown condition(s) {bad}; use {names}")
+        for sequence_name, sequence in self.sequences.items():
+            for i, phase in enumerate(sequence.phases):
+                bad = [c for c in phase.conditions if c not in names]
+                if bad:
+                    raise ValueError(
+                        f"sequences.{sequence_name}.phases.{i}.conditions: unknown condition(s) "
+                        f"{bad}; use {names}"
+                    )
+        return self
+
+    @property
+    def condition_names(self) -> list[str]:
+        """Every condition of the sweep's world: the paper's three, then its own."""
+        return [*CONDITIONS, *self.conditions]
+
+    @property
+    def extra_conditions(self) -> list[list]:
+        return [[name, float(c.angle)] for name, c in self.conditions.items()]
+
+    @model_validator(mode="after")
     def _variants_apart_from_overrides(self):
         for variant, settings in self.variants.items():
             both = sorted(set(settings) & set(self.overrides))
@@ -281,15 +366,18 @@ class SweepSpec(BaseModel):
             if isinstance(entry, str):
                 out.append(Experiment(entry, NAMED_EXPERIMENTS[entry], self.train_seconds))
             else:
-                conditions = _canonical_conditions(entry)
+                conditions = self._canonical_conditions(entry)
                 out.append(Experiment("+".join(conditions), conditions, self.train_seconds))
         for name, sequence in self.sequences.items():
             phases = tuple(
-                (_canonical_conditions(p.conditions), p.seconds) for p in sequence.phases
+                (self._canonical_conditions(p.conditions), p.seconds) for p in sequence.phases
             )
-            union = _canonical_conditions([c for conditions, _ in phases for c in conditions])
+            union = self._canonical_conditions([c for conditions, _ in phases for c in conditions])
             out.append(Experiment(name, union, sequence.seconds, phases, sequence.ability))
         return out
+
+    def _canonical_conditions(self, conditions) -> tuple[str, ...]:
+        return tuple(c for c in self.condition_names if c in conditions)
 
     def override_grid(self) -> list[dict[str, Setting]]:
         names = sorted(self.overrides)
@@ -335,6 +423,9 @@ class SweepSpec(BaseModel):
             ):
                 continue
             name, settings = variant
+            world = self.world.model_dump()
+            if self.conditions:
+                world["extra_conditions"] = self.extra_conditions
             cells.append(
                 Cell(
                     experiment=experiment.label,
@@ -348,7 +439,7 @@ class SweepSpec(BaseModel):
                     seed=seed,
                     train_seconds=experiment.seconds,
                     window_steps=self.window_steps,
-                    world=self.world.model_dump(),
+                    world=world,
                 )
             )
         ids = [c.cell_id for c in cells]
@@ -386,20 +477,29 @@ class Cell(BaseModel):
             self.n_experts,
             self.train_seconds,
             self.window_steps,
-            tuple(sorted(self.world.items())),
+            json.dumps(self.world, sort_keys=True),
         )
+
+    @property
+    def geometry(self) -> GeometryParams:
+        """The cell's geometry (its ``cup_x``, ``cup_y``, ``handle_distance``)."""
+        params = self.resolved()["params"]
+        return GeometryParams(*(float(params[f]) for f in GEOMETRY_FIELDS))
+
+    @property
+    def condition_angles(self) -> dict[str, float]:
+        """``{name: angle}`` of every condition of the cell's world."""
+        return {
+            **CANONICAL_ANGLES,
+            **{n: float(a) for n, a in self.world.get("extra_conditions", [])},
+        }
 
     def resolved(self) -> dict[str, Any]:
         """Every parameter value of the cell, defaults filled in (options by name)."""
-        params: dict[str, Any] = {}
-        for cls in PARAMETER_TYPES.values():
-            for name, default in cls._field_defaults.items():
-                declared = DECLARATIONS[name]
-                if isinstance(declared, Choice):
-                    if declared.settable:
-                        params[name] = self.overrides.get(name, declared.name(default))
-                else:
-                    params[name] = float(self.overrides.get(name, default))
+        params = {
+            name: self.overrides.get(name, value) for name, value in default_settings().items()
+        }
+        params = {k: (v if isinstance(v, str) else float(v)) for k, v in params.items()}
         out = {
             "experiment": self.experiment,
             "conditions": list(self.conditions),
@@ -423,9 +523,20 @@ class Cell(BaseModel):
         """``"left:4000|right:4000"``; empty for an experiment."""
         return "|".join(f"{'+'.join(c)}:{s:g}" for c, s in self.phases)
 
+    def identity(self) -> dict[str, Any]:
+        """What names the cell: :meth:`resolved` without the parameters and world settings
+        that are at their defaults, so that adding a parameter (with a default) leaves
+        every existing cell's id as it was. A changed default is a change of code, which
+        the manifest's code record catches (``--resume`` refuses it)."""
+        out = self.resolved()
+        defaults = default_settings()
+        out["params"] = {k: v for k, v in out["params"].items() if v != defaults[k]}
+        out["world"] = {k: v for k, v in out["world"].items() if v != WORLD_DEFAULTS.get(k)}
+        return out
+
     @property
     def cell_id(self) -> str:
-        return _hash(self.resolved())[:16]
+        return _hash(self.identity())[:16]
 
     @property
     def gating_kind(self) -> int:
@@ -442,8 +553,22 @@ class Experiment(NamedTuple):
     ability: str = "run"
 
 
-def _canonical_conditions(conditions) -> tuple[str, ...]:
-    return tuple(c for c in CONDITIONS if c in conditions)
+WORLD_DEFAULTS: dict[str, Any] = WorldSpec().model_dump()
+
+
+def default_settings() -> dict[str, Any]:
+    """Every settable parameter's default as a sweep file writes it (options by name,
+    numbers as floats)."""
+    out: dict[str, Any] = {}
+    for cls in PARAMETER_TYPES.values():
+        for name, default in cls._field_defaults.items():
+            declared = DECLARATIONS[name]
+            if isinstance(declared, Choice):
+                if declared.settable:
+                    out[name] = declared.name(default)
+            else:
+                out[name] = float(default)
+    return out
 
 
 def _check_setting(name: str, value) -> None:
@@ -555,6 +680,7 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
         cells = spec.cells()
     except SpecError as err:
         raise SpecError(f"{source}: {err}") from None
+    _check_geometries(spec, cells, source)
     for cell in cells:
         timeout = cell.resolved()["params"]["trial_timeout"]
         if timeout > MAX_TRIAL_SECONDS:
@@ -572,3 +698,40 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
 
 MAX_TRIAL_SECONDS = 10.0
 """Longest trial time-out a sweep may set (it sizes the noise-free test's scan)."""
+
+
+def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
+    """Every distinct geometry of the sweep checked against the arm
+    (:func:`mjx_reach.geometry.check_geometry`); a bad one is a :class:`SpecError` naming
+    the field that set it."""
+    arm = None
+    seen = set()
+    for cell in cells:
+        key = (cell.geometry, json.dumps(cell.world.get("extra_conditions", [])))
+        if key in seen:
+            continue
+        seen.add(key)
+        arm = arm or Arm.from_mjcf()
+        angles = cell.condition_angles
+        if spec.world.contact_mode == "mjx" and (cell.geometry.cup_x, cell.geometry.cup_y) != (
+            GeometryParams().cup_x,
+            GeometryParams().cup_y,
+        ):
+            raise SpecError(
+                f"{source}: field '{_setting_field(spec, cell, 'cup_x')}': contact_mode 'mjx' "
+                "reads the MJCF's cup, so it keeps the cup where the MJCF puts it"
+            )
+        try:
+            check_geometry(arm, cell.geometry, angles)
+        except GeometryError as err:
+            field = err.field if "." in err.field else _setting_field(spec, cell, err.field)
+            raise SpecError(f"{source}: field '{field}': {err}") from None
+
+
+def _setting_field(spec: SweepSpec, cell: Cell, name: str) -> str:
+    """Where a cell's value of parameter ``name`` came from: its variant or overrides."""
+    if name in spec.variants.get(cell.variant, {}):
+        return f"variants.{cell.variant}.{name}"
+    if name == "cup_x" and "cup_x" not in spec.overrides and "cup_y" in spec.overrides:
+        return "overrides.cup_y"
+    return f"overrides.{name}"

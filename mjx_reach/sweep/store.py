@@ -7,6 +7,8 @@ Layout::
     DIR/curves.parquet         tidy: cell_id, window, step, metric, value
     DIR/eval.parquet           cell_id, window, condition, success, time, gates, ...
     DIR/trajectories.parquet   cell_id, condition, start, step, x, y (chosen replicates)
+    DIR/generalisation.parquet grid tests at untrained handle angles (sweeps with
+                               [generalisation]): cell_id, condition, angle, success, ...
     DIR/knockouts.parquet      knock-out tests (sweeps with knockouts = true): cell_id,
                                condition, network, removed expert(s), success, intact_success
     DIR/progress.json          replicate-steps done / total, rate, ETA (for `status`)
@@ -33,8 +35,11 @@ import pandas as pd
 from mjx_reach.io import atomic_write_bytes, atomic_write_parquet
 
 MANIFEST = "manifest.json"
-TABLES = ("cells", "curves", "eval", "trajectories", "knockouts")
+TABLES = ("cells", "curves", "eval", "trajectories", "knockouts", "generalisation")
 FORMAT_VERSION = 1
+CODE_COLUMNS = ("code_commit", "code_dirty", "code_digest", "checkpoint_code")
+"""Columns of cells.parquet naming the code each finished cell ran with; ``checkpoint_code``
+is the description of other code a resumed checkpoint was written by ('' if none)."""
 
 
 class ResultsError(RuntimeError):
@@ -91,12 +96,30 @@ def shard_done(directory: Path, batch_id: str) -> bool:
     return (shard_dir(directory, batch_id) / "DONE").exists()
 
 
-def write_shard(directory: Path, batch_id: str, tables: dict[str, pd.DataFrame]) -> None:
-    """A batch's tables, then its DONE marker (the marker is the commit point)."""
+def write_shard(
+    directory: Path, batch_id: str, tables: dict[str, pd.DataFrame], code: dict | None = None
+) -> None:
+    """A batch's tables and the code it ran with (``code.json``: the code of this run and,
+    where it resumed a checkpoint written by other code, that code too), then its DONE
+    marker (the marker is the commit point)."""
     target = shard_dir(directory, batch_id)
     for name, frame in tables.items():
         atomic_write_parquet(target / f"{name}.parquet", frame)
+    if code is not None:
+        atomic_write_bytes(target / "code.json", json.dumps(code, sort_keys=True).encode())
     atomic_write_bytes(target / "DONE", b"done\n")
+
+
+def batch_codes(directory: Path, batch_ids: list[str]) -> dict[str, dict | None]:
+    """``{batch: code.json}`` of the finished batches (``None`` for a shard written before
+    batches recorded their code)."""
+    out: dict[str, dict | None] = {}
+    for batch_id in batch_ids:
+        if not shard_done(directory, batch_id):
+            continue
+        path = shard_dir(directory, batch_id) / "code.json"
+        out[batch_id] = json.loads(path.read_text()) if path.exists() else None
+    return out
 
 
 def read_manifest(directory: Path) -> dict:
@@ -142,9 +165,10 @@ def assemble(directory: Path, cells: pd.DataFrame, batch_ids: list[str]) -> dict
         finished = pd.concat(parts["cells"], ignore_index=True).set_index("cell_id")
         index = cells.set_index("cell_id").index
         done = index.isin(finished.index)
-        for column in ("status", "diverged_step"):
-            values = finished[column].reindex(index[done]).to_numpy()
-            cells.loc[done, column] = values
+        for column in ("status", "diverged_step", *CODE_COLUMNS):
+            if column in finished:
+                values = finished[column].reindex(index[done]).to_numpy()
+                cells.loc[done, column] = values
     atomic_write_parquet(directory / "cells.parquet", cells)
     counts = {"cells": len(cells)}
     for name in TABLES[1:]:
@@ -189,6 +213,18 @@ _SCHEMAS = {
         "actor_expert": "int32",
         "critic_expert": "int32",
     },
+    "generalisation": {
+        "cell_id": "str",
+        "condition": "str",
+        "angle": "float64",
+        "reachable": "bool",
+        "from_trained": "float64",
+        "success": "float64",
+        "n_success": "int32",
+        "n_starts": "int32",
+        "actor_expert": "int32",
+        "critic_expert": "int32",
+    },
     "trajectories": {
         "cell_id": "str",
         "condition": "str",
@@ -204,7 +240,7 @@ _SCHEMAS = {
 def empty_table(name: str) -> pd.DataFrame:
     """A table with no rows and the columns and dtypes of a finished one."""
     frame = pd.DataFrame({c: pd.Series(dtype=t) for c, t in _SCHEMAS[name].items()})
-    if name == "eval":
+    if name in ("eval", "generalisation"):
         frame["actor_gates"] = pd.Series(dtype=object)
         frame["critic_gates"] = pd.Series(dtype=object)
     return frame

@@ -14,7 +14,6 @@ from mjx_reach.sweep import store
 from mjx_reach.sweep.plan import Batch
 from mjx_reach.sweep.spec import Cell, SweepSpec
 from mjx_reach.train import TrainConfig
-from mjx_reach.world import CONDITIONS
 
 SCALAR_METRICS = (
     "reward_sum",
@@ -32,9 +31,11 @@ def batch_tables(
     config: TrainConfig,
     history: dict,
     knockouts: dict | None = None,
+    generalisation: tuple | None = None,
 ) -> dict[str, pd.DataFrame]:
     """The batch's rows of every results table (``knockouts``: the knock-out tests of
-    ``runner._knockout_tests``, if the sweep ran them)."""
+    ``runner._knockout_tests``, if the sweep ran them; ``generalisation``: ``(angles,
+    reachable [B, K], Evaluation [B, K, ...])`` of the untrained handles)."""
     n = batch.size
     h = {k: np.stack(v) for k, v in history.items() if v}
     h = {k: (v[:, :n] if k != "eval_window" else v) for k, v in h.items()}
@@ -64,6 +65,8 @@ def batch_tables(
     }
     if knockouts is not None:
         tables["knockouts"] = knockout_rows(batch.cells, h, knockouts)
+    if generalisation is not None:
+        tables["generalisation"] = generalisation_rows(batch.cells, *generalisation)
     return tables
 
 
@@ -91,7 +94,7 @@ def curve_rows(
     sums, and per condition of its experiment the steps and the mean gates."""
     columns: dict[str, np.ndarray] = {m: h[m][:, i].astype(np.float64) for m in SCALAR_METRICS}
     counts = h["condition_steps"][:, i].astype(np.float64)  # [W, 3]
-    for c, condition in enumerate(CONDITIONS):
+    for c, condition in enumerate(cell.condition_angles):
         if condition not in cell.conditions:
             continue
         columns[f"condition_steps/{condition}"] = counts[:, c]
@@ -115,7 +118,7 @@ def eval_rows(cells: tuple[Cell, ...], h: dict, control_period: float) -> pd.Dat
     rows = []
     for j, window in enumerate(h["eval_window"]):
         for i, cell in enumerate(cells):
-            for c, condition in enumerate(CONDITIONS):
+            for c, condition in enumerate(cell.condition_angles):
                 success = h["eval_success"][j, i, c]
                 touch = h["eval_touch_step"][j, i, c]
                 actor_gates = h["eval_actor_gates"][j, i, c].astype(np.float64)
@@ -159,7 +162,7 @@ def knockout_rows(cells: tuple[Cell, ...], h: dict, knockouts: dict) -> pd.DataF
     intact = h["eval_success"][-1]  # [B, 3, 64]
     for network, test in knockouts.items():
         for i, cell in enumerate(cells):
-            for c, condition in enumerate(CONDITIONS):
+            for c, condition in enumerate(cell.condition_angles):
                 success = test["success"][i, c]
                 rows.append(
                     {
@@ -197,7 +200,7 @@ def trajectory_rows(cells: tuple[Cell, ...], h: dict, seeds) -> pd.DataFrame:
     for i, cell in enumerate(cells):
         if cell.seed not in seeds:
             continue
-        for c, condition in enumerate(CONDITIONS):
+        for c, condition in enumerate(cell.condition_angles):
             if condition not in cell.conditions:
                 continue
             paths = h["eval_hand_path"][-1, i, c]  # [64, T, 2], final tests only
@@ -246,5 +249,50 @@ def cells_frame(spec: SweepSpec, batches: list[Batch]) -> pd.DataFrame:
         row.update(resolved["params"])
         row["status"] = "pending"
         row["diverged_step"] = pd.NA
+        row.update(code_commit="", code_dirty=pd.NA, code_digest="", checkpoint_code="")
         rows.append(row)
-    return pd.DataFrame(rows).astype({"diverged_step": "Int64"})
+    return pd.DataFrame(rows).astype({"diverged_step": "Int64", "code_dirty": "boolean"})
+
+
+def angular_distance(a: float, b: float) -> float:
+    """Smallest difference between two angles (degrees, in [0, 180])."""
+    d = abs(float(a) - float(b)) % 360.0
+    return min(d, 360.0 - d)
+
+
+def generalisation_rows(cells, angles, reachable, tests) -> pd.DataFrame:
+    """One row per (cell, generalisation handle): its angle, whether the arm can reach it,
+    the angle to the nearest trained handle, success and the experts on top."""
+    from mjx_reach.geometry import angle_name
+
+    rows = []
+    for i, cell in enumerate(cells):
+        trained = [cell.condition_angles[c] for c in cell.conditions]
+        for k, angle in enumerate(angles):
+            success = np.asarray(tests.success[i, k])
+            actor = np.asarray(tests.actor_gates[i, k], np.float64)
+            critic = np.asarray(tests.critic_gates[i, k], np.float64)
+            rows.append(
+                {
+                    "cell_id": cell.cell_id,
+                    "condition": angle_name(angle),
+                    "angle": float(angle),
+                    "reachable": bool(reachable[i][k]),
+                    "from_trained": min(angular_distance(angle, t) for t in trained),
+                    "success": float(success.mean()),
+                    "n_success": int(success.sum()),
+                    "n_starts": int(success.size),
+                    "actor_expert": int(np.argmax(actor)),
+                    "critic_expert": int(np.argmax(critic)),
+                    "actor_gates": actor.tolist(),
+                    "critic_gates": critic.tolist(),
+                }
+            )
+    return pd.DataFrame(rows).astype(
+        {
+            "n_success": "int32",
+            "n_starts": "int32",
+            "actor_expert": "int32",
+            "critic_expert": "int32",
+        }
+    )
