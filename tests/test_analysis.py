@@ -280,3 +280,138 @@ def test_capacity_figure_plots_against_what_the_sweep_varies():
     assert list(line.get_ydata()) == [25.0, 50.0, 50.0]
     ax = capacity.capacity_figure(by_experts).axes[0]
     assert list(ax.get_lines()[0].get_xdata()) == [1.0, 2.0, 4.0]
+
+
+# ------------------------------------------------------------------ issue 22
+def test_wilson_interval_of_k_of_n():
+    """8 of 32: Wilson 95% [13.3, 42.1] % (scipy's binomtest); 0 of n starts at 0."""
+    from mjx_reach.analysis import stats
+
+    p = stats.proportion_of(8, 32)
+    assert (p.k, p.n, p.fraction) == (8, 32, 0.25)
+    assert p.ci_low == pytest.approx(0.1325, abs=1e-4) and p.ci_high == pytest.approx(
+        0.4211, abs=1e-4
+    )
+    assert stats.proportion([False] * 5).ci_low == pytest.approx(0.0, abs=1e-12)
+    assert np.isnan(stats.proportion([]).fraction)
+
+
+def test_tolerance_intervals_by_order_statistics():
+    """90% of seeds with 95% confidence: two-sided needs n >= 46 (the extremes), one-sided
+    n >= 29; at n = 32 the one-sided bound is the smallest seed (1 - 0.9^32 = 0.966); at
+    n = 100 the two-sided interval drops one seed at each end (confidence 0.992; dropping
+    two gives Beta(95, 6).sf(0.9) < 0.95)."""
+    from scipy import stats as sp
+
+    from mjx_reach.analysis import stats
+
+    assert stats.smallest_n() == 46 and stats.smallest_n(two_sided=False) == 29
+    x = np.arange(32.0)[::-1]
+    assert stats.tolerance_interval(x) is None
+    one = stats.tolerance_interval(x, two_sided=False)
+    assert (one.low, one.r, one.s) == (0.0, 1, 0) and one.confidence == pytest.approx(1 - 0.9**32)
+    hundred = stats.tolerance_interval(np.arange(100.0))
+    assert (hundred.low, hundred.high, hundred.r, hundred.s) == (1.0, 98.0, 2, 2)
+    assert sp.beta.sf(0.9, 100 - 6 + 1, 6) < 0.95 <= hundred.confidence
+    assert stats.tolerance_interval(np.arange(20.0), two_sided=False) is None
+
+
+def _gate_curves(results, cell_id, condition, by_window):
+    """Curves rows of rank gates (b = 6): ``by_window`` = the expert order per window."""
+    raw = 6.0 ** -np.arange(4.0)
+    rows = []
+    for w, order in enumerate(by_window):
+        g = np.zeros(4)
+        g[list(order)] = raw / raw.sum()
+        for k in range(4):
+            for net in ("actor", "critic"):
+                rows.append((cell_id, w, (w + 1) * 1000, f"{net}_gate/{condition}/{k}", g[k]))
+        if condition == "left":
+            rows.append((cell_id, w, (w + 1) * 1000, "steps", (w + 1) * 1000.0))
+    return rows
+
+
+def test_gate_curves_ranked_per_seed_and_shared_tops():
+    """Two seeds whose experts are labelled differently but behave alike: seed x ends
+    with expert 2 on top, seed y with expert 0. Ranked by each seed's final gates, the
+    two seeds' curves are the same (top at the end: 0.834 in every window), which
+    averaging by label would not give."""
+    from mjx_reach.analysis import allocation, figures
+
+    cells = [_cell("x", "two", "left+right", 0), _cell("y", "two", "left+right", 1)]
+    curves = []
+    curves += _gate_curves(None, "x", "left", [(2, 1, 0, 3)] * 4)
+    curves += _gate_curves(
+        None, "x", "right", [(2, 1, 0, 3), (1, 2, 0, 3), (1, 2, 0, 3), (1, 2, 0, 3)]
+    )
+    curves += _gate_curves(None, "y", "left", [(0, 3, 1, 2)] * 4)
+    curves += _gate_curves(None, "y", "right", [(0, 3, 1, 2)] * 4)
+    results = _results(cells, [_test("x", 4, "left", 0.9), _test("y", 4, "left", 0.9)])
+    results.curves = pd.DataFrame(curves, columns=["cell_id", "window", "step", "metric", "value"])
+    ranked = allocation.ranked_gate_curves(results, ["x", "y"], "left")  # [S, E, W]
+    assert ranked.shape == (2, 4, 4)
+    np.testing.assert_allclose(ranked[0], ranked[1])
+    np.testing.assert_allclose(ranked[:, 0], 0.834, atol=1e-3)
+    by_label = np.stack([allocation.gate_matrix(results, c, "left") for c in ("x", "y")]).mean(0)
+    assert by_label.max() < 0.5  # the label average smears the two top experts
+    shared = allocation.shared_top_by_window(results, ["x", "y"], ["left", "right"])
+    np.testing.assert_array_equal(shared, [[1, 0, 0, 0], [1, 1, 1, 1]])
+    stab = allocation.allocation_stability(results, ["x"], ["right"]).iloc[0]
+    assert stab["stable"] == 1.0 and stab["windows"] == 2
+    fig = figures.gate_curves(results)
+    lines = fig.axes[4].get_lines()  # bottom row, actor, left: one line per rank
+    assert [line.get_label() for line in lines[:4]] == [
+        "top at the end",
+        "runner-up",
+        "third",
+        "fourth",
+    ]
+    np.testing.assert_allclose(lines[0].get_ydata(), 0.834, atol=1e-3)
+
+
+def test_model_in_force_from_the_resolved_configs():
+    """The section 9 options with their defaults, and the parameters that differ from
+    their defaults (here rank_base = 20 in one cell, with the manifest's defaults)."""
+    from mjx_reach.analysis import report
+
+    cells = [_cell("a", "two", "left+right", 0), _cell("b", "two", "left+right", 0, rank_base=20.0)]
+    results = _results(cells, [_test("a", 3, "left", 0.9), _test("b", 3, "left", 0.9)])
+    params = {
+        "noise_reading": "calibrated",
+        "noise_max": 10.0,
+        "actor_distance_scale": 1.0,
+        "init_expert_scale": 0.0,
+        "actor_gate_critic_mix": 0.0,
+        "rank_base": 6.0,
+    }
+    results.manifest = {
+        **MANIFEST,
+        "defaults": params,
+        "resolved": {"a": {"params": params}, "b": {"params": {**params, "rank_base": 20.0}}},
+    }
+    options, differing = report.model_in_force(results)
+    options = options.set_index("option (docs/model.md section 9)")
+    assert options.loc["rank_base", "in force"] == "6, 20"
+    assert options.loc["rank_base", "default"] == "6"
+    assert options.loc["gating", "in force"] == "rank"
+    assert options.loc["ability", "in force"].startswith("-")  # no sequential training
+    assert list(differing["parameter"]) == ["rank_base"]
+    assert differing.iloc[0]["values here"] == "20" and differing.iloc[0]["cells"] == "1 of 2"
+
+
+def test_model_labels_and_pairs_from_columns():
+    from mjx_reach.analysis.results import model_labels, pair_label
+
+    cells = pd.DataFrame(
+        [
+            _cell("a", "two", "left+right", 0, rank_base=2.0),
+            _cell("b", "two", "left+right", 0, gating="softmax", rank_base=2.0),
+            _cell("c", "two", "left+right", 0, rank_base=20.0),
+        ]
+    )
+    assert list(model_labels(cells)) == [
+        "4E rank rank_base=2",
+        "4E softmax rank_base=2",
+        "4E rank rank_base=20",
+    ]
+    assert list(pair_label(cells)) == ["4E rank_base=2", "4E rank_base=2", "4E rank_base=20"]

@@ -1,7 +1,9 @@
 """Reports and notebooks from the smoke sweep's results; statistics by hand."""
 
-import os
+import html
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import nbformat
@@ -108,7 +110,9 @@ def test_specialisation_index_and_runner_up():
     # rank gates shared by three handles: rounding must not make the information negative
     rank = np.tile(6.0 ** -np.arange(4.0), (3, 1))  # raw formula: -1.1e-16 here
     assert allocation.specialisation_index(rank / rank.sum(axis=1, keepdims=True)) == 0.0
-    assert allocation.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(0.139)
+    assert allocation.runner_up_gate(np.array([[0.834, 0.139, 0.023, 0.004]])) == pytest.approx(
+        0.139
+    )
 
 
 def test_sharing_summary_three_handles():
@@ -283,20 +287,110 @@ def test_notebooks_are_committed_without_outputs():
                 assert "def " not in cell.source  # no copied package code
 
 
+def _html(cell) -> str:
+    return "".join(o.get("data", {}).get("text/html", "") for o in cell.outputs)
+
+
+def _text(cell) -> str:
+    parts = [o.get("text", "") for o in cell.outputs if o.output_type == "stream"]
+    parts += [o.get("data", {}).get("text/plain", "") for o in cell.outputs if "data" in o]
+    return "".join(parts)
+
+
+def _shows_table(cell, frame: pd.DataFrame) -> None:
+    """The cell's HTML output is ``frame``: its columns, and one body row per row."""
+    out = _html(cell)
+    assert out, cell.source
+    for column in frame.columns:
+        assert html.escape(str(column)) in out, (column, cell.source)
+    body = out[out.index("<tbody>") : out.index("</tbody>")]
+    assert body.count("<tr>") == len(frame), cell.source
+
+
+def _expected_tables(results) -> dict:
+    """Per notebook: the source of a cell -> the table the package gives for it."""
+    from mjx_reach.analysis import capacity, claims, continual, knockouts, readings, report
+
+    table = readings.readings_table(results)
+    return {
+        "01_paper_reproduction": {
+            "report.table1(results)": report.table1(results),
+            "claims.claims_table(results)": claims.claims_table(results),
+            "report.allocation_table(results)": report.allocation_table(results),
+        },
+        "02_gating_ablation": {
+            "report.allocation_table(results)": report.allocation_table(results)
+        },
+        "04_readings": {"readings.public(table)": readings.public(table)},
+        "05_knockouts": {"knockouts.knockout_table(results)": knockouts.knockout_table(results)},
+        "06_sequential": {
+            "continual.phase_matrix(results)": continual.phase_matrix(results),
+            "continual.continual_table(results)": continual.continual_table(results),
+        },
+        "07_capacity": {"capacity.capacity_table(results)": capacity.capacity_table(results)},
+    }
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
+    """Each notebook runs on the study's results and shows what the package computes
+    from them: the first cell's count of finished cells, every table named in
+    ``_expected_tables`` with its columns and rows, a figure (or its repr) for every
+    figure cell, and notebook 01's Table 1 with the paper's numbers beside ours."""
+    from mjx_reach.analysis.results import load_results
+
     monkeypatch.setenv("MJX_REACH_RESULTS", str(study_results))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
     client = NotebookClient(
         nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
     )
-    client.execute()
-    errors = [
-        o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"
-    ]
-    assert not errors
-    assert os.environ["MJX_REACH_RESULTS"] == str(study_results)
+    client.execute()  # raises on the first error
+    results = load_results(study_results)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.execution_count is not None for c in code)
+    finished = f"{len(results.done)} of {len(results.cells)} cells finished in {study_results}"
+    assert _text(code[0]).strip() == finished
+    expected = _expected_tables(results).get(path.stem, {})
+    for source, frame in expected.items():
+        (cell,) = [c for c in code if c.source.strip() == source]
+        if frame.empty:
+            continue
+        _shows_table(cell, frame)
+    for cell in code:
+        last = cell.source.strip().splitlines()[-1]
+        if last.endswith(("_figure(results)", "profiles(results)")):
+            shown = _text(cell) + "".join(
+                "image/png" for o in cell.outputs if "image/png" in o.get("data", {})
+            )
+            assert "Figure" in shown or "image/png" in shown, cell.source
+    if path.stem == "01_paper_reproduction":
+        table1 = _html(next(c for c in code if c.source.strip() == "report.table1(results)"))
+        assert "98.44" in table1 and "82.81" in table1
+        from mjx_reach.analysis import report
+
+        headline = next(c for c in code if "report.headline" in c.source)
+        assert _text(headline).strip() == report.headline(results)
+
+
+def test_analysis_imports_and_loads_results_without_jax(smoke_results):
+    """Importing the analysis and loading a results directory (and its claims) import
+    neither JAX nor MJX: a fresh interpreter has neither module afterwards."""
+    script = (
+        "import sys\n"
+        "import mjx_reach.analysis, mjx_reach.analysis.report, mjx_reach.analysis.compare\n"
+        "import mjx_reach.analysis.docs_tables\n"
+        "from mjx_reach.analysis import claims\n"
+        "from mjx_reach.analysis.results import load_results\n"
+        f"r = load_results({str(smoke_results)!r})\n"
+        "claims.claims_table(r)\n"
+        "loaded = [m for m in ('jax', 'jaxlib', 'mujoco.mjx', 'mujoco') if m in sys.modules]\n"
+        "print(loaded)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=REPO
+    )
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
 def test_a_saved_figure_is_the_same_bytes_every_time(tmp_path):

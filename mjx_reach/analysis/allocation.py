@@ -116,20 +116,17 @@ STABLE_FRACTION = 0.5
 """The part of training whose windows :func:`allocation_stability` reads: the last half."""
 
 
-def _own_steps(results: Results, cell_id: str) -> pd.Index:
-    """The steps of the cell's own log windows (others in the sweep may run longer)."""
-    steps = results.curves["metric"] == "steps" if "metric" in results.curves else None
-    if steps is not None and steps.any():
-        return results.curve("steps")[cell_id].dropna().index
-    return results.curve("handle_touches")[cell_id].dropna().index
-
-
 def gate_matrix(results: Results, cell_id: str, condition: str, net: str = "actor"):
-    """[E, W] mean gates of one condition over each of the cell's own log windows (NaN in
-    a window without a step of that condition)."""
+    """[E, W] mean gates of one condition over each of the cell's own log windows (its
+    ``steps`` curve; NaN in a window without a step of that condition)."""
     n_experts = int(results.done.set_index("cell_id").loc[cell_id, "n_experts"])
     columns = [results.curve(f"{net}_gate/{condition}/{k}")[cell_id] for k in range(n_experts)]
-    wide = pd.concat(columns, axis=1).reindex(_own_steps(results, cell_id))
+    wide = pd.concat(columns, axis=1)
+    steps = results.curve("steps")
+    if cell_id in steps:
+        wide = wide.reindex(steps[cell_id].dropna().index)
+    else:  # tables without the steps curve: the windows where some gate was logged
+        wide = wide.dropna(how="all")
     return wide.to_numpy().T
 
 

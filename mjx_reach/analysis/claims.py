@@ -87,10 +87,11 @@ def _cells(results: Results, experiment: str, n_experts: int, gating: str = RANK
 
 
 def _success(results: Results, ev, experiment: str, n_experts: int, condition, gating=RANK):
-    """Final success per seed [seeds] of one model and condition."""
+    """Final success per seed [seeds] of one model and condition, indexed by (variant,
+    seed): seeds match across models by number within a variant."""
     ids = set(_cells(results, experiment, n_experts, gating)["cell_id"])
     g = ev[ev["cell_id"].isin(ids) & (ev["condition"] == condition)]
-    return g.set_index("seed")["success"].sort_index()
+    return g.set_index(["variant", "seed"])["success"].sort_index()
 
 
 def _on_mean(key, claim, values: pd.Series, threshold: float, paper: str) -> ClaimRow:
