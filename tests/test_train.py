@@ -167,8 +167,13 @@ def test_experiment_mask_rejects_unknown_conditions():
         experiment_mask(["up"])
 
 
-def test_params_vmap_over_a_numeric_hyperparameter(trainer):
-    """A sweep can vmap over any numeric parameter: here two gating kinds in one batch."""
+def test_params_vmap_over_a_numeric_hyperparameter(trainer, world):
+    """A sweep can vmap over any numeric parameter: here two gating kinds in one batch,
+    from the same key. What the gating kind does not touch agrees between the two
+    replicates (every initial weight, and the action: the experts' weights start at 0);
+    what it does differs: replicate 0's gates of each handle are eq. 1's rank values
+    (b = 6: 0.834, 0.139, 0.023, 0.004 in the order of the potentials), replicate 1's the
+    softmax of the same potentials (near uniform under the small initial gate weights)."""
     params = Params(agent=agent_lib.AgentParams(gating_kind=jnp.array([0, 1])))
     in_axes = Params(
         world=None,
@@ -177,10 +182,30 @@ def test_params_vmap_over_a_numeric_hyperparameter(trainer):
             *[0 if f == "gating_kind" else None for f in agent_lib.AgentParams._fields]
         ),
     )
-    keys = jax.random.split(jax.random.key(0), 2)
+    keys = jnp.stack([jax.random.key(0)] * 2)
     init = jax.vmap(trainer.init, in_axes=(0, in_axes, None))
     carry = jax.jit(init)(keys, params, experiment_mask(["right"]))
-    assert carry.agent.actor_weights.shape[0] == 2
+    agent = carry.agent
+    assert agent.actor_weights.shape[0] == 2
+    for leaf in jax.tree.leaves(agent):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            np.testing.assert_array_equal(np.asarray(leaf[0]), np.asarray(leaf[1]))
+    policy = jax.vmap(agent_lib.policy, in_axes=(in_axes.agent, 0, None))
+    rank = 6.0 ** -np.arange(4.0) / (6.0 ** -np.arange(4.0)).sum()
+    for c in range(3):
+        state = world.reset_to(Params().world, world.test_grid(c)[0], c)
+        observation = trainer.observe(Params(), state)
+        out = policy(params.agent, agent, observation)
+        for net in ("actor", "critic"):
+            gates = np.asarray(getattr(out, f"{net}_gates"))  # [2, E]
+            weights = np.asarray(getattr(agent, f"{net}_gate_weights")[0])
+            potential = weights @ np.asarray(observation.gaze)
+            order = np.argsort(-potential)
+            np.testing.assert_allclose(gates[0][order], rank, rtol=1e-5)
+            softmax = np.exp(potential - potential.max())
+            np.testing.assert_allclose(gates[1], softmax / softmax.sum(), rtol=1e-5)
+            assert np.abs(gates[0] - gates[1]).max() > 0.5  # 0.834 against about 0.25
+        np.testing.assert_array_equal(np.asarray(out.action[0]), np.asarray(out.action[1]))
 
 
 @pytest.mark.slow
