@@ -15,6 +15,7 @@ from nbclient import NotebookClient
 from mjx_reach.analysis import allocation, stats
 from mjx_reach.analysis.report import build_report
 from mjx_reach.cli import main as cli_main
+from mjx_reach.names import MODEL_OPTIONS
 from mjx_reach.sweep import SweepRun, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -136,13 +137,29 @@ def test_report_from_smoke_results(smoke_results, tmp_path):
     assert "Expert allocation" in text
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["experiment"]) == {"one", "two"}
-    claims = pd.read_csv(out / "claims.csv")
+    claims = pd.read_csv(out / "claims.csv", keep_default_na=False)  # "n/a" is a verdict
     assert "The paper's claims" in text
     # the smoke sweep has one and two handles with 1 and 4 experts, not three handles
     assert any(claims["claim"].str.startswith("one handle, 1 expert(s)"))
     assert any(claims["claim"].str.contains("different actor experts for the two handles"))
     assert not any(claims["claim"].str.startswith("three handles"))
     assert set(claims["verdict"]) <= {"holds", "does NOT hold", "n/a"}
+    # issue 22: numbers beside the text, Wilson intervals, the stability measure, the
+    # Table 1 headline, tolerance intervals and the model in force
+    numbers = {"value": float, "ci_low": float, "ci_high": float}
+    seeds = claims[claims["kind"] == "seeds"].astype(numbers)
+    assert (seeds["ci_low"] <= seeds["value"]).all() and (seeds["value"] <= seeds["ci_high"]).all()
+    stable = claims[claims["claim"] == "one handle, 4 experts: mainly one actor expert"]
+    assert stable["measure"].str.contains("last half's log windows").all()
+    assert "A single seed gives the paper's Table 1 pattern" in text
+    table1 = pd.read_csv(out / "table1.csv", keep_default_na=False)
+    assert set(table1["ours 4E, 90% of seeds (95% conf.)"]) <= {"n too small (2 < 29)", "-"}
+    assert "## The model this ran" in text
+    model = pd.read_csv(out / "model.csv", keep_default_na=False)
+    assert list(model["option (docs/model.md section 9)"]) == list(MODEL_OPTIONS)
+    assert model.set_index("option (docs/model.md section 9)").loc["noise_reading", "default"] == (
+        "calibrated"
+    )
 
 
 def test_report_picks_its_sections_from_what_the_results_hold(study_results, tmp_path):
@@ -151,7 +168,7 @@ def test_report_picks_its_sections_from_what_the_results_hold(study_results, tmp
     out = tmp_path / "report"
     assert cli_main(["report", str(study_results), "--out", str(out)]) == 0
     text = (out / "report.md").read_text()
-    assert "Table 1" not in text
+    assert "## Table 1" not in text
     for heading in (
         "## Readings: which open choice decides what",
         "## Knock-outs: does a runner-up expert take over?",
@@ -238,7 +255,7 @@ def test_compare_a_directory_with_itself(smoke_results, tmp_path, capsys):
     assert "default against option" in text and "The paper's claims" in text
     success = pd.read_csv(out / "success_side_by_side.csv")
     assert len(success) > 0 and (success["P(option > default)"] == 0.5).all()
-    side = pd.read_csv(out / "claims_side_by_side.csv")
+    side = pd.read_csv(out / "claims_side_by_side.csv", keep_default_na=False)
     assert (side["default verdict"] == side["option verdict"]).all()
     assert cli_main(["compare", str(smoke_results), str(tmp_path / "none"), "--out", str(out)]) == 2
     assert "no such results directory" in capsys.readouterr().err
@@ -303,8 +320,11 @@ def _shows_table(cell, frame: pd.DataFrame) -> None:
     assert out, cell.source
     for column in frame.columns:
         assert html.escape(str(column)) in out, (column, cell.source)
-    body = out[out.index("<tbody>") : out.index("</tbody>")]
-    assert body.count("<tr>") == len(frame), cell.source
+    if len(frame) > pd.get_option("display.max_rows"):  # pandas shows head and tail
+        assert f"{len(frame)} rows × {len(frame.columns)} columns" in out, cell.source
+    else:
+        body = out[out.index("<tbody>") : out.index("</tbody>")]
+        assert body.count("<tr>") == len(frame), cell.source
 
 
 def _expected_tables(results) -> dict:
@@ -353,7 +373,7 @@ def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
     assert _text(code[0]).strip() == finished
     expected = _expected_tables(results).get(path.stem, {})
     for source, frame in expected.items():
-        (cell,) = [c for c in code if c.source.strip() == source]
+        (cell,) = [c for c in code if c.source.strip().splitlines()[-1] == source]
         if frame.empty:
             continue
         _shows_table(cell, frame)
