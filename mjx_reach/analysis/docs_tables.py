@@ -27,7 +27,7 @@ import pandas as pd
 from mjx_reach.analysis import stats
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.paper import TABLE1, paper_success
-from mjx_reach.names import EXPERIMENTS
+from mjx_reach.names import EXPERIMENTS, GATING_KINDS, NETWORKS, RANK
 
 README = "README.md"
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end -->)", re.S)
@@ -230,17 +230,17 @@ def ablation(docs: Path) -> pd.DataFrame:
 def knockouts(docs: Path) -> pd.DataFrame:
     """Top actor expert removed (``gating_ablation/knockouts.csv``)."""
     k = _csv(docs, "gating_ablation/knockouts.csv")
-    k = k[k["removed"] == "actor"]
+    k = k[k["removed"] == NETWORKS[0]]  # the actor
     rows = []
     for (experiment, condition), g in k.groupby(["experiment", "condition"], sort=False):
         row = {"experiment": experiment, "condition": condition}
-        for gating in ("rank", "softmax"):
+        for gating in GATING_KINDS:
             r = g[g["model"] == f"4E {gating}"].iloc[0]
             row[f"{gating}: intact -> knocked out (kept)"] = (
                 f"{r['intact %'].split(' ')[0]} -> {r['knocked out %'].split(' ')[0]} "
                 f"({_short(r['kept, IQM [CI]'])})"
             )
-        rank = g[g["model"] == "4E rank"].iloc[0]
+        rank = g[g["model"] == f"4E {RANK}"].iloc[0]
         row["P(rank keeps more)"] = rank["P(rank keeps more than softmax)"]
         rows.append(row)
     return pd.DataFrame(rows)
