@@ -331,6 +331,36 @@ def capacity(docs: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+# ------------------------------------------------------------------ section 8
+def diagnosis(docs: Path) -> pd.DataFrame:
+    """The actor-gate step traces (``diagnosis/summary.csv``, blocks of 1000 steps):
+    ranges over seeds and blocks, and at the last block the seeds whose two handles share
+    a top actor expert and the range of the potential margins."""
+    d = _csv(docs, "diagnosis/summary.csv")
+    rows = []
+    for model, g in d.groupby("model", sort=False):
+        last = g[g["steps"] == g["steps"].iloc[-1]]
+        margins = pd.concat([last["margin_left"], last["margin_right"]])
+
+        def span(column, digits=3, frame=g):
+            return f"{frame[column].min():.{digits}f}-{frame[column].max():.{digits}f}"
+
+        rows.append(
+            {
+                "model": model,
+                "seeds": g["seed"].nunique(),
+                "executed action to posture": span("exec_to_posture"),
+                "executed action to the actor's": span("exec_to_action"),
+                "spread of the experts' distances": span("expert_distance_spread", 4),
+                f"last block ({last['steps'].iloc[0]}): handles share a top actor expert": (
+                    f"{int((last['top_left'] == last['top_right']).sum())}/{len(last)}"
+                ),
+                "last block: potential margins": f"{margins.min():.2f}-{margins.max():.2f}",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 def extract_table(report: Path, heading: str) -> pd.DataFrame:
     """The first markdown table under ``heading`` in a committed report.md (for tables a
     report printed but did not save as CSV: ``gating_ablation/ablation.csv`` was made so,
@@ -358,6 +388,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "knockouts": knockouts,
     "sequential": sequential,
     "capacity": capacity,
+    "diagnosis": diagnosis,
 }
 """Every generated block of docs/results/README.md, by name."""
 
