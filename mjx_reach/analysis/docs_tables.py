@@ -331,6 +331,17 @@ def capacity(docs: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+# ------------------------------------------------------------------ section 7
+def after_linalg(docs: Path) -> pd.DataFrame:
+    """``paper.toml`` at 3f23ce8 against its rerun at 69878f0
+    (``paper_after_linalg/success_side_by_side.csv``)."""
+    t = _csv(docs, "paper_after_linalg/success_side_by_side.csv")
+    for column in t.columns:
+        if column.endswith("IQM %"):
+            t[column] = t[column].map(_short)
+    return t.drop(columns=["gating"])
+
+
 # ------------------------------------------------------------------ section 8
 def diagnosis(docs: Path) -> pd.DataFrame:
     """The actor-gate step traces (``diagnosis/summary.csv``, blocks of 1000 steps):
@@ -388,6 +399,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "knockouts": knockouts,
     "sequential": sequential,
     "capacity": capacity,
+    "after-linalg": after_linalg,
     "diagnosis": diagnosis,
 }
 """Every generated block of docs/results/README.md, by name."""
