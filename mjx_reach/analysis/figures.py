@@ -262,7 +262,7 @@ def save(fig, directory, name: str) -> list[str]:
     creation date, so a report rebuilt from the same results is byte for byte the same."""
     import io
 
-    from mjx_reach.io import atomic_write_bytes
+    from mjx_reach.atomic import atomic_write_bytes
 
     names = []
     for ext in ("png", "pdf"):

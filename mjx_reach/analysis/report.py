@@ -36,7 +36,7 @@ from mjx_reach.analysis.paper import (
     TOLERANCE_COVERAGE,
 )
 from mjx_reach.analysis.results import Results, load_results, pair_label, parameter_columns
-from mjx_reach.io import atomic_write_bytes
+from mjx_reach.atomic import atomic_write_bytes
 from mjx_reach.names import (
     ABILITY_SCHEDULES,
     CONDITIONS,

@@ -35,6 +35,10 @@ NOT_PARAMETERS = frozenset(
         "status",
         "diverged_step",
         "model",
+        "code_commit",
+        "code_dirty",
+        "code_digest",
+        "checkpoint_code",
     }
 )
 """The cells table's columns that are not model parameters (nor world settings)."""
