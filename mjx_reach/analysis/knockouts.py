@@ -19,7 +19,7 @@ import pandas as pd  # noqa: E402
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
-from mjx_reach.analysis.results import Results, pair_label  # noqa: E402
+from mjx_reach.analysis.results import Results  # noqa: E402
 from mjx_reach.names import NETWORKS as GATED  # noqa: E402
 from mjx_reach.names import RANK, SOFTMAX  # noqa: E402
 
@@ -34,7 +34,7 @@ def knockout_frame(results: Results) -> pd.DataFrame:
     if k.empty:
         return k
     columns = ["cell_id", "experiment", "n_experts", "gating", "variant", "model", "seed"]
-    config = results.done[columns].assign(pair=pair_label(results.done))
+    config = results.done[columns].assign(pair=results.pairs().to_numpy())
     k = k[k["in_experiment"]].merge(config, on="cell_id")
     intact = k["intact_success"].to_numpy()
     with np.errstate(invalid="ignore", divide="ignore"):

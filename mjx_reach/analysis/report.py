@@ -35,7 +35,7 @@ from mjx_reach.analysis.paper import (
     TOLERANCE_CONFIDENCE,
     TOLERANCE_COVERAGE,
 )
-from mjx_reach.analysis.results import Results, load_results, pair_label, parameter_columns
+from mjx_reach.analysis.results import Results, load_results
 from mjx_reach.atomic import atomic_write_bytes
 from mjx_reach.names import (
     ABILITY_SCHEDULES,
@@ -131,7 +131,7 @@ def cell_settings(results: Results) -> pd.DataFrame:
     resolved = results.manifest.get("resolved", {})
     done = results.done.set_index("cell_id")
     rows = {}
-    params = parameter_columns(results.done)
+    params = results.parameters
     for cell_id, cell in done.iterrows():
         config = resolved.get(cell_id)
         row = dict(config["params"]) if config else {p: cell[p] for p in params}
@@ -272,7 +272,7 @@ def ablation_table(results: Results) -> pd.DataFrame:
     speed = figures.learning_speed(results)
     metrics = allocation.allocation_metrics(ev)
     rows = []
-    pairs = pair_label(results.done).set_axis(results.done["cell_id"])
+    pairs = results.pairs()
     ev = ev.assign(pair=ev["cell_id"].map(pairs))
     for (experiment, label), group in ev.groupby(["experiment", "pair"], sort=False):
         if set(group["gating"]) != set(GATING_KINDS):

@@ -55,21 +55,38 @@ def last_tests(evals: pd.DataFrame) -> pd.DataFrame:
     return evals[evals["window"] == last]
 
 
-def parameter_columns(cells: pd.DataFrame) -> list[str]:
-    """The model parameters among the cells table's columns, in its order."""
+def parameter_names(manifest: dict) -> list[str] | None:
+    """The model parameters of a sweep, from the data: the keys of a resolved cell's
+    ``params`` in the manifest (None where the manifest has no resolved cells)."""
+    resolved = (manifest or {}).get("resolved") or {}
+    for config in resolved.values():
+        return list(config.get("params", {}))
+    return None
+
+
+def parameter_columns(cells: pd.DataFrame, names: list[str] | None = None) -> list[str]:
+    """The model parameters among the cells table's columns, in its order: ``names``
+    (:func:`parameter_names`) where known, else every column that is not a config column
+    or a world setting."""
+    if names is not None:
+        return [c for c in cells.columns if c in set(names)]
     return [c for c in cells.columns if c not in NOT_PARAMETERS and not c.startswith("world.")]
 
 
-def pair_label(cells: pd.DataFrame) -> pd.Series:
+def pair_label(cells: pd.DataFrame, names: list[str] | None = None) -> pd.Series:
     """The model label without the gating kind (rank and softmax of one model share
     it): built from the columns, as :func:`model_labels` builds ``model``."""
-    return model_labels(cells, gating=False)
+    return model_labels(cells, gating=False, names=names)
 
 
-def model_labels(cells: pd.DataFrame, gating: bool = True) -> pd.Series:
+def model_labels(
+    cells: pd.DataFrame, gating: bool = True, names: list[str] | None = None
+) -> pd.Series:
     """``"4E rank"`` plus the variant and every swept parameter (``name=value``) of each
     cell; parameters a variant sets are named by the variant."""
-    swept = [name for name in parameter_columns(cells) if cells[name].nunique(dropna=False) > 1]
+    swept = [
+        name for name in parameter_columns(cells, names) if cells[name].nunique(dropna=False) > 1
+    ]
     if (cells["variant"] != "").any():
         by_variant = cells.groupby("variant")
         swept = [n for n in swept if by_variant[n].nunique(dropna=False).max() > 1]
@@ -105,8 +122,19 @@ class Results:
             if column not in cells:  # results written before these columns existed
                 cells[column] = default
         if "model" not in cells:
-            cells["model"] = model_labels(cells)
+            cells["model"] = model_labels(cells, names=parameter_names(self.manifest))
         self.cells = cells
+
+    @property
+    def parameters(self) -> list[str]:
+        """The model parameters among the cells table's columns (:func:`parameter_columns`
+        with the manifest's names)."""
+        return parameter_columns(self.cells, parameter_names(self.manifest))
+
+    def pairs(self) -> pd.Series:
+        """Per done cell (index cell_id): its model label without the gating kind."""
+        done = self.done
+        return pair_label(done, parameter_names(self.manifest)).set_axis(done["cell_id"])
 
     @property
     def done(self) -> pd.DataFrame:
