@@ -3,10 +3,10 @@ memory, measured in one run on one machine, written as JSON and printed as a tab
 
 - full training loop (world substeps, perception, agent, learning; float32):
   replicate-steps/s per batch size, on one device and sharded over all local devices;
-- the strong CPU peer (``mjx_reach.peer``): the same model batched over replicates in
+- the strong CPU peer (``mjx_reach.baselines.peer``): the same model batched over replicates in
   NumPy float32 with native MuJoCo physics for the whole batch, on one process and on one
   process per core, at every batch size: the comparison a user would make;
-- the NumPy / native-MuJoCo twin (``mjx_reach.reference``), one replicate: steps/s;
+- the NumPy / native-MuJoCo twin (``mjx_reach.baselines.twin``), one replicate: steps/s;
 - the world alone: MJX ``World.step`` (all substeps, touch checks) per batch size against
   native MuJoCo stepping the same MJCF from Python, in control steps/s;
 - the floor kernel: a jitted read-modify-write of exactly the weights and traces of B
@@ -129,13 +129,13 @@ def peer_steps(batch: int, quick: bool) -> int:
 def measure_peer(batch: int, n_experts: int, processes: int, quick: bool) -> float:
     """Replicate-steps/s of the batched NumPy/MuJoCo peer: ``batch`` replicates split over
     ``processes`` worker processes (one core each)."""
-    from mjx_reach import peer
+    from mjx_reach.baselines import peer
 
     return peer.measure_peer(batch, n_experts, peer_steps(batch, quick), processes)
 
 
 def measure_twin(seconds: float, n_experts: int) -> float:
-    from mjx_reach.reference import train_reference
+    from mjx_reach.baselines.twin import train_reference
 
     _, stats = train_reference(n_experts=n_experts, conditions=(0, 2), train_seconds=seconds)
     return stats["steps_per_second"]
@@ -175,10 +175,10 @@ def measure_world_mjx(batch: int, steps: int, world=None) -> float:
 
 def measure_world_native(steps: int) -> float:
     """Control steps/s of native MuJoCo (float64) on the same MJCF, substeps and touch
-    checks, stepped from a Python loop (``reference.NativeWorld``)."""
+    checks, stepped from a Python loop (``twin.NativeWorld``)."""
     import numpy as np
 
-    from mjx_reach.reference import NativeWorld
+    from mjx_reach.baselines.twin import NativeWorld
 
     world = NativeWorld()
     rng = np.random.default_rng(0)

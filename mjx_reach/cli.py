@@ -139,7 +139,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     (cell,) = spec.cells()
     table = summarise(trace_cell(cell, args.steps), block=args.block)
     if args.csv:
-        from mjx_reach.io import atomic_write_bytes
+        from mjx_reach.atomic import atomic_write_bytes
 
         atomic_write_bytes(Path(args.csv), table.to_csv(index=False).encode())
     with pd_options():
@@ -261,7 +261,9 @@ def _report(args: argparse.Namespace) -> int:
     from mjx_reach.sweep import ResultsError
 
     try:
-        report = build_report(Path(args.dir), Path(args.out) if args.out else None)
+        report = build_report(
+            Path(args.dir), Path(args.out) if args.out else None, agents=not args.no_agents
+        )
     except ResultsError as err:
         return _fail(str(err))
     print(f"report -> {report}")
@@ -282,7 +284,7 @@ def _bench(args: argparse.Namespace) -> int:
     table = bench.format_table(result)
     print(table)
     if args.out:
-        from mjx_reach.io import atomic_write_bytes, atomic_write_json
+        from mjx_reach.atomic import atomic_write_bytes, atomic_write_json
 
         out = Path(args.out)
         atomic_write_json(out / "bench.json", result)
@@ -296,6 +298,66 @@ Train the hierarchical mixture-of-experts actor-critic of Caligiore et al. (2010
 reach a cup handle with a simulated 2-DOF arm, many replicates at once, and report
 what it learned. Start with `mjx-reach demo`; a sweep file (sweeps/*.toml) describes a
 study; `mjx-reach COMMAND --help` explains each command."""
+
+
+def _split(values: list[str] | None) -> list[str] | None:
+    """``["a,b", "c"]`` -> ``["a", "b", "c"]`` (arguments given either way)."""
+    if not values:
+        return None
+    return [v for value in values for v in value.split(",") if v]
+
+
+def _test(args: argparse.Namespace) -> int:
+    from mjx_reach.agents import AgentError
+    from mjx_reach.atomic import atomic_write_parquet
+    from mjx_reach.retest import retest
+    from mjx_reach.sweep import ResultsError
+
+    out = Path(args.out)
+    if out.suffix != ".parquet":
+        return _fail(f"--out: {out}: the table is written as .parquet")
+    if not out.parent.is_dir():
+        return _fail(f"--out: {out}: no directory {out.parent}")
+    selection = {}
+    if args.cells:
+        selection["cell_id"] = _split(args.cells)
+    try:
+        table = retest(
+            args.results,
+            conditions=_split(args.conditions),
+            knockouts=_split(args.knockout) if args.knockout else None,
+            window=args.window,
+            **selection,
+        )
+    except (AgentError, ResultsError) as err:
+        return _fail(str(err))
+    atomic_write_parquet(out, table)
+    with pd_options():
+        shown = table[["cell_id", "condition", "knockout", "success"]]
+        print(shown.to_string(index=False, max_rows=40))
+    print(f"{len(table)} rows -> {out}")
+    return 0
+
+
+def _watch(args: argparse.Namespace) -> int:
+    from mjx_reach.agents import AgentError, load_agents
+    from mjx_reach.sweep import ResultsError
+    from mjx_reach.watch import watch
+
+    t0 = time.perf_counter()
+    try:
+        (agent,) = load_agents(args.results, window=args.snapshot, cell_id=args.cell)
+        out, clip = watch(agent, args.condition, args.out, starts=args.starts, fps=args.fps)
+    except (AgentError, ResultsError) as err:
+        return _fail(str(err))
+    except (FileNotFoundError, ValueError) as err:
+        return _fail(str(err).splitlines()[0])
+    outcomes = ", ".join(clip.outcome)
+    print(
+        f"{len(clip.time)} frames ({clip.time[-1] + 0.05:.2f} s simulated; trials: {outcomes}) "
+        f"in {time.perf_counter() - t0:.1f} s -> {out}"
+    )
+    return 0
 
 
 def _command(sub, name: str, func, summary: str, example: str, details: str = ""):
@@ -384,6 +446,11 @@ def _add_report(sub) -> None:
     )
     report.add_argument("dir", help="results directory")
     report.add_argument("--out", default=None, help="output directory (default DIR/report)")
+    report.add_argument(
+        "--no-agents",
+        action="store_true",
+        help="skip the sections that re-run saved agents (contact sheets, policy field)",
+    )
 
 
 def _add_compare(sub) -> None:
@@ -483,6 +550,49 @@ def _add_rollout(sub) -> None:
     )
 
 
+def _add_test(sub) -> None:
+    test = _command(
+        sub,
+        "test",
+        _test,
+        "re-test saved agents: the noise-free grid test on any condition and knock-out",
+        "mjx-reach test results/worlds --conditions left,a150 --knockout none,actor:top "
+        "--out retest.parquet",
+        "Loads the agents a sweep saved (DIR/agents/) and runs the grid test of\n"
+        "docs/model.md section 7: on the cells' trained conditions, or on named ones\n"
+        "(left, centre, right, a sweep's own) or angles around the cup (a150), with\n"
+        "experts knocked out (NETWORK:top or NETWORK:E, NETWORK = actor, critic, both).",
+    )
+    test.add_argument("results", help="results directory of a sweep that saved its agents")
+    test.add_argument("--cells", nargs="+", help="cell ids (default: every cell)")
+    test.add_argument("--conditions", nargs="+", help="conditions (default: the trained ones)")
+    test.add_argument(
+        "--knockout", nargs="+", help="knock-outs: none, actor:top, critic:1, both:top ..."
+    )
+    test.add_argument("--window", type=int, help="test the snapshots after this window")
+    test.add_argument("--out", required=True, help="the table to write (.parquet)")
+
+
+def _add_watch(sub) -> None:
+    watch = _command(
+        sub,
+        "watch",
+        _watch,
+        "render a saved agent reaching, with its gates, to a video",
+        "mjx-reach watch results/smoke --cell 1a2b3c4d5e6f7a8b --condition right --out r.mp4",
+        "Noise-free trials from test-grid starts, rendered by MuJoCo headless (EGL, else\n"
+        "OSMesa; where neither works, drawn in 2-D with matplotlib, said in one line), the\n"
+        "actor and critic gates as bars beside the arm, the time and each trial's outcome.",
+    )
+    watch.add_argument("results", help="results directory of a sweep that saved its agents")
+    watch.add_argument("--cell", required=True, help="cell id (cells.parquet)")
+    watch.add_argument("--condition", required=True, help="a condition name, or an angle a150")
+    watch.add_argument("--starts", type=int, default=4, help="trials, from spread grid starts")
+    watch.add_argument("--snapshot", type=int, help="watch the snapshot after this window")
+    watch.add_argument("--fps", type=int, default=20, help="frames per second (20 = real time)")
+    watch.add_argument("--out", required=True, help="the video to write (.mp4 or .gif)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mjx-reach",
@@ -509,6 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
         _add_diagnose,
         _add_bench,
         _add_rollout,
+        _add_test,
+        _add_watch,
     ):
         add(sub)
     return parser

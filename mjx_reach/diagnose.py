@@ -25,8 +25,9 @@ import numpy as np
 import pandas as pd
 
 from mjx_reach.agent import experts, gating
-from mjx_reach.train import Carry, Params, Trainer, experiment_mask
-from mjx_reach.world import CONDITIONS, HANDLE_REWARD
+from mjx_reach.names import CONDITIONS
+from mjx_reach.train import Carry, Trainer
+from mjx_reach.world import HANDLE_REWARD
 
 
 class StepTrace(NamedTuple):
@@ -44,39 +45,34 @@ class StepTrace(NamedTuple):
 
 
 def make_tracer(trainer: Trainer):
-    """``trace(carry, params, experiment, steps)`` -> (carry, StepTrace [steps, ...])."""
-
-    def one(carry: Carry, params: Params, draws):
-        world = trainer.world_seen(carry, draws)
-        obs = trainer.observe(params, world)
-        new_carry, step = trainer.control_step(carry, params, draws)
-        info = step.info
-        # The step's actor forward (eq. 14, eqs. 6-7) runs after this step's expert and gate
-        # updates, so the weights it used are the updated ones.
-        weights = new_carry.agent
-        trace = StepTrace(
-            condition=step.condition,
-            potentials=gating.potentials(weights.actor_gate_weights, obs.gaze),
-            gates=info.actor_gates,
-            responsibility=info.actor_responsibility,
-            expert_actions=experts.actor_outputs(weights.actor_weights, obs.arm),
-            action=info.action,
-            executed=info.executed_action,
-            posture=trainer.normalised_posture(world.qpos),
-            handle_touch=step.terminated & (step.reward == HANDLE_REWARD),
-        )
-        return new_carry, trace
+    """``trace(carry, params, experiment, steps)`` -> (carry, StepTrace [steps, ...]):
+    the training loop itself (``Trainer.run_window``, phases included), window by window,
+    with every step's trace emitted."""
 
     def trace(carry, params, experiment, steps: int):
-        # window by window, drawing as ``Trainer.run_window`` does, so that the trace is
-        # the sweep's own run
-        window_steps = trainer.config.window_steps
+        def emit(carry: Carry, draws, new_carry: Carry, step) -> StepTrace:
+            world = trainer.world_seen(carry, draws)
+            obs = trainer.observe(params, world)
+            # The step's actor forward (eq. 14, eqs. 6-7) runs after this step's expert and
+            # gate updates, so the weights it used are the updated ones.
+            weights = new_carry.agent
+            return StepTrace(
+                condition=step.condition,
+                potentials=gating.potentials(weights.actor_gate_weights, obs.gaze),
+                gates=step.info.actor_gates,
+                responsibility=step.info.actor_responsibility,
+                expert_actions=experts.actor_outputs(weights.actor_weights, obs.arm),
+                action=step.info.action,
+                executed=step.info.executed_action,
+                posture=trainer.normalised_posture(world.qpos),
+                handle_touch=step.terminated & (step.reward == HANDLE_REWARD),
+            )
 
         def window(carry, _):
-            carry, draws = trainer.next_draws(carry, params, experiment, window_steps)
-            return jax.lax.scan(lambda c, d: one(c, params, d), carry, draws)
+            carry, _, traces = trainer.run_window(carry, params, experiment, emit)
+            return carry, traces
 
-        n_windows = -(-steps // window_steps)
+        n_windows = -(-steps // trainer.config.window_steps)
         carry, traces = jax.lax.scan(window, carry, None, length=n_windows)
         flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:])[:steps], traces)
         return carry, flat
@@ -86,22 +82,22 @@ def make_tracer(trainer: Trainer):
 
 def trace_cell(cell, steps: int = 4000) -> StepTrace:
     """The first ``steps`` control steps of a sweep cell's replicate, exactly as the sweep
-    trains it (same key, parameters and run length, hence the same ability schedule), as
-    NumPy arrays [steps, ...]."""
-    from mjx_reach.sweep.plan import Batch, stack_params
+    trains it (same key, parameters, run length and schedule of phases, hence the same
+    ability schedule), as NumPy arrays [steps, ...]."""
+    from mjx_reach.sweep.plan import Batch, cell_phases, stack_params
 
     batch = Batch(batch_id="diagnose", cells=(cell,))
     trainer = Trainer(
         batch.train_config(max_trial_seconds=cell.resolved()["params"]["trial_timeout"])
     )
     params = jax.tree.map(lambda leaf: leaf[0], stack_params((cell,), trainer.world))
-    mask = experiment_mask(cell.conditions, trainer.world.condition_names)
-    carry = trainer.init(jax.random.key(cell.seed), params, mask)
-    _, trace = make_tracer(trainer)(carry, params, mask, steps)
+    phases = cell_phases(cell)
+    carry = trainer.init(jax.random.key(cell.seed), params, phases)
+    _, trace = make_tracer(trainer)(carry, params, phases, steps)
     return jax.tree.map(np.asarray, trace)
 
 
-def summarise(trace: StepTrace, block: int = 500) -> pd.DataFrame:
+def summarise(trace: StepTrace, block: int = 500, conditions=CONDITIONS) -> pd.DataFrame:
     """Per block of ``block`` steps and condition: the figures listed in the module doc."""
     n, e = trace.gates.shape
     rows = []
@@ -117,7 +113,7 @@ def summarise(trace: StepTrace, block: int = 500) -> pd.DataFrame:
             dist = np.linalg.norm(trace.expert_actions[sl][m] - executed[:, None, :], axis=-1)
             row = {
                 "steps": f"{start}-{sl.stop}",
-                "condition": CONDITIONS[int(c)],
+                "condition": conditions[int(c)],
                 "n": int(m.sum()),
                 "top_expert": int(np.argmax(gates)),
                 "top_gate": float(gates.max()),

@@ -8,7 +8,7 @@ test (issue 13), per condition, with no retraining.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -19,8 +19,20 @@ from mjx_reach.names import CONDITIONS
 from mjx_reach.phases import Phases, as_phases
 from mjx_reach.world import HANDLE_REWARD, Layout, WorldState
 
-if TYPE_CHECKING:
-    from mjx_reach.train import Params, Trainer
+Params = Any
+"""A :class:`mjx_reach.train.Params` (not imported: ``train`` builds on this module)."""
+
+
+class Trainer(Protocol):
+    """What the tests need of a :class:`mjx_reach.train.Trainer` (structural, so that this
+    module does not import ``train``, which imports it)."""
+
+    world: Any
+    config: Any
+
+    def observe(self, params, state: WorldState): ...
+
+    def equilibrium_point(self, action: jax.Array) -> jax.Array: ...
 
 
 class Evaluation(NamedTuple):

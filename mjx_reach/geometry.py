@@ -187,7 +187,7 @@ def check_geometry(arm: Arm, geometry: GeometryParams, angles: dict[str, float])
         raise GeometryError(
             f"cup_x, cup_y = ({geometry.cup_x:g}, {geometry.cup_y:g}) m puts the cup over the "
             f"shoulder (closer than {clear_of_shoulder:g} m)",
-            "cup_x",
+            "cup",
         )
     if geometry.handle_distance < arm.cup_radius:
         raise GeometryError(
@@ -201,5 +201,5 @@ def check_geometry(arm: Arm, geometry: GeometryParams, angles: dict[str, float])
             raise GeometryError(
                 f"the handle of {name!r} ({angle:g} deg) at ({handle[0]:.3f}, {handle[1]:.3f})"
                 " m is out of the arm's reach",
-                "cup_x" if name in CANONICAL_ANGLES else f"conditions.{name}.angle",
+                "geometry" if name in CANONICAL_ANGLES else f"conditions.{name}.angle",
             )

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -379,22 +380,32 @@ class Trainer:
         return carry._replace(key=key), draws
 
     def run_window(
-        self, carry: Carry, params: Params, experiment: jax.Array | Phases
+        self,
+        carry: Carry,
+        params: Params,
+        experiment: jax.Array | Phases,
+        emit: Callable | None = None,
     ) -> tuple[Carry, WindowMetrics]:
         """Advance one log window (``window_steps`` control steps, fewer at the end of
-        training: steps past ``total_steps`` are frozen no-ops) and sum its metrics."""
+        training: steps past ``total_steps`` are frozen no-ops) and sum its metrics.
+
+        ``emit(carry, draws, new_carry, transition)``, if given, is called at every step
+        and its outputs come back stacked as a third result [window_steps, ...]: the
+        diagnosis traces the training loop itself this way (``mjx_reach.diagnose``)."""
 
         def body(state, draws):
             carry, metrics = state
             new_carry, transition = self.control_step(carry, params, draws, phases)
-            return (new_carry, metrics.add(transition, carry.step)), None
+            out = None if emit is None else emit(carry, draws, new_carry, transition)
+            return (new_carry, metrics.add(transition, carry.step)), out
 
         phases = as_phases(experiment)
 
         metrics = WindowMetrics.zeros(self.config.agent.n_experts, self.n_conditions)
         carry, draws = self.next_draws(carry, params, experiment, self.config.window_steps)
-        (carry, metrics), _ = jax.lax.scan(body, (carry, metrics), draws)
-        return carry, metrics._replace(weights_finite=all_finite(carry.agent))
+        (carry, metrics), outputs = jax.lax.scan(body, (carry, metrics), draws)
+        metrics = metrics._replace(weights_finite=all_finite(carry.agent))
+        return (carry, metrics) if emit is None else (carry, metrics, outputs)
 
     def train(
         self, key: jax.Array, params: Params, experiment: jax.Array | Phases

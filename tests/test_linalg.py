@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_reach import linalg
-from mjx_reach.reference import NativeWorld
+from mjx_reach.baselines.twin import NativeWorld
 from mjx_reach.world import World, WorldConfig, WorldParams
 
 

@@ -1,20 +1,21 @@
-"""The CPU peer (``mjx_reach.peer``) against the float64 twin (``mjx_reach.reference``)."""
+"""The CPU peer (``mjx_reach.baselines.peer``) against the float64 twin
+(``mjx_reach.baselines.twin``)."""
 
 import numpy as np
 from parity import CASES, relative_error
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.peer import (
+from mjx_reach.baselines.peer import (
+    BaselineGeometry,
     BatchedAgent,
     BatchedWorld,
     BatchTrainer,
-    PeerGeometry,
     denormals_flushed,
     measure_peer,
     train_batch,
 )
+from mjx_reach.baselines.twin import NativeWorld, NumpyAgent, arm_code, gaussian_map
 from mjx_reach.perception import PerceptionConfig, PerceptionParams
-from mjx_reach.reference import NativeWorld, NumpyAgent, arm_code, gaussian_map
 
 
 @CASES
@@ -104,7 +105,7 @@ def test_batched_agent_matches_numpy_twin(world, n_experts, gating_kind, critic_
 
 
 def test_peer_geometry_from_mjcf_equals_world(world):
-    native, ours = PeerGeometry.native(), PeerGeometry.from_world(world)
+    native, ours = BaselineGeometry.native(), BaselineGeometry.from_world(world)
     for field in (
         "joint_low",
         "joint_high",
@@ -127,7 +128,7 @@ def test_peer_geometry_from_mjcf_equals_world(world):
 def test_batched_world_matches_native_mujoco(world):
     """3 replicates, 60 control periods with a 1 s time-out: one aims at its handle, one at
     the cup, one wanders; the same equilibrium points give joint angles within 1e-6 rad of
-    ``reference.NativeWorld`` and the same touches and time-outs, across the resets."""
+    ``twin.NativeWorld`` and the same touches and time-outs, across the resets."""
     timeout = 1.0
     rng = np.random.default_rng(2)
     conditions = (2, 0, 1)

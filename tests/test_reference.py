@@ -6,8 +6,14 @@ import numpy as np
 from parity import CASES, relative_error
 
 from mjx_reach import agent as agent_lib
+from mjx_reach.baselines.twin import (
+    NativeWorld,
+    NumpyAgent,
+    arm_code,
+    gaussian_map,
+    train_reference,
+)
 from mjx_reach.perception import Observation, PerceptionConfig, PerceptionParams
-from mjx_reach.reference import NativeWorld, NumpyAgent, arm_code, gaussian_map, train_reference
 from mjx_reach.world import WorldParams
 
 

@@ -160,13 +160,17 @@ def test_report_from_smoke_results(smoke_results, tmp_path):
     assert model.set_index("option (docs/model.md section 9)").loc["noise_reading", "default"] == (
         "calibrated"
     )
+    # issue 20: the saved agents' section (a contact sheet per experiment, a policy field)
+    assert "## Saved agents" in text
+    for fig in ("contact_one", "contact_two", "policy_field"):
+        assert (out / f"{fig}.png").stat().st_size > 5000 and f"({fig}.png)" in text
 
 
 def test_report_picks_its_sections_from_what_the_results_hold(study_results, tmp_path):
     """A sweep with variants, knock-outs and sequences gets the readings table (and no
     Table 1: its rows would mix readings), knock-outs, and sequential training."""
     out = tmp_path / "report"
-    assert cli_main(["report", str(study_results), "--out", str(out)]) == 0
+    assert cli_main(["report", str(study_results), "--out", str(out), "--no-agents"]) == 0
     text = (out / "report.md").read_text()
     assert "## Table 1" not in text
     for heading in (
@@ -267,7 +271,7 @@ def test_partial_results_report_what_is_missing(smoke_results, tmp_path):
     cells = pd.read_parquet(partial / "cells.parquet")
     cells.loc[cells["n_experts"] == 4, "status"] = "pending"
     cells.to_parquet(partial / "cells.parquet", index=False)
-    report = build_report(partial)
+    report = build_report(partial, agents=False)
     text = report.read_text()
     assert "Missing cells" in text and "cells finished: 4 of 8" in text
     assert "| one | 4E rank | pending | 2 |" in text

@@ -745,3 +745,28 @@ def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
     from mjx_reach.sweep.store import ResultsError
 
     assert issubclass(checkpoint.CheckpointMismatchError, ResultsError)
+
+
+def test_diagnose_traces_a_sequence_cell_through_its_phases(sequence_results):
+    """The tracer is the training loop: on a left-then-right cell, the first phase's
+    trials are all left and the second's all right, and every window's mean gates equal
+    the sweep's logged ones (the copy of the loop it replaced drew the first phase's
+    conditions throughout)."""
+    from mjx_reach.diagnose import trace_cell
+
+    spec_path, out = sequence_results
+    cell = next(
+        c
+        for c in load_spec(spec_path).cells()
+        if c.experiment == "left-then-right" and c.gating == "rank" and c.seed == 1
+    )
+    trace = trace_cell(cell, steps=100)
+    assert set(trace.condition[:50]) == {0} and set(trace.condition[50:]) == {2}
+    curves = pd.read_parquet(out / "curves.parquet")
+    mine = curves[curves["cell_id"] == cell.cell_id]
+    for window in range(4):
+        steps = slice(25 * window, 25 * window + 25)
+        c = int(trace.condition[steps][0])
+        name = ("left", "centre", "right")[c]
+        logged = mine[(mine["window"] == window) & (mine["metric"] == f"actor_gate/{name}/0")]
+        assert trace.gates[steps, 0].mean() == pytest.approx(logged["value"].item(), rel=1e-5)

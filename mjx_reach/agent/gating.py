@@ -12,11 +12,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-RANK = 0
+from mjx_reach import names
+
+GATING_KINDS = {name: code for code, name in enumerate(names.GATING_KINDS)}
+"""Gating kinds by name and traced code, in the order of :data:`mjx_reach.names.GATING_KINDS`."""
+RANK = GATING_KINDS[names.RANK]
 """Gating kind: rank-based competition, eq. 1 (the paper's)."""
-SOFTMAX = 1
+SOFTMAX = GATING_KINDS[names.SOFTMAX]
 """Gating kind: softmax of the potentials (ablation)."""
-GATING_KINDS = {"rank": RANK, "softmax": SOFTMAX}
 
 
 def potentials(gate_weights: jax.Array, gaze_code: jax.Array) -> jax.Array:

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mjx_reach import names
+
 UNITS_PER_RANGE = 20.0
 """A joint range spans 20 grid spacings of the 21-unit posture map."""
 
@@ -25,16 +27,17 @@ def filter_noise(
     return (1.0 - noise_sigma) * noise_buffer + noise_sigma * uniform_draw
 
 
-LITERAL = 0
+NOISE_READINGS = {name: code for code, name in enumerate(names.NOISE_READINGS)}
+"""The readings of eq. 14's normalisation, by name (a traced integer in ``AgentParams``), in
+the order of :data:`mjx_reach.names.NOISE_READINGS`."""
+LITERAL = NOISE_READINGS["literal"]
 """Noise reading: ``N^o`` = ``N^b`` clipped to the unit disc (the first reading; the clip
 never fires, since ``|N^b|`` stays near its rms length 0.131)."""
-CALIBRATED = 1
+CALIBRATED = NOISE_READINGS["calibrated"]
 """Noise reading: ``N^b / rho`` clipped to the unit disc, ``rho`` the buffer's stationary rms
 length (docs/model.md section 6; the default)."""
-UNIT = 2
+UNIT = NOISE_READINGS["unit"]
 """Noise reading: ``N^o = N^b / |N^b|`` always (constant intensity ``N^max``)."""
-NOISE_READINGS = {"literal": LITERAL, "calibrated": CALIBRATED, "unit": UNIT}
-"""The readings of eq. 14's normalisation, by name (a traced integer in ``AgentParams``)."""
 
 
 def stationary_rms_length(noise_sigma: jax.Array | float) -> jax.Array:

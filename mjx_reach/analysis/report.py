@@ -25,6 +25,7 @@ from mjx_reach.analysis import (
     figures,
     knockouts,
     readings,
+    sections,
     stats,
 )
 from mjx_reach.analysis.format import markdown_table, tolerance
@@ -559,18 +560,23 @@ def _model(report: _Report) -> None:
 
 SECTIONS: tuple[Callable[[_Report], None], ...] = (
     _model,
+    sections.code_mix,
     _paper_models,
     _readings,
     _success_and_allocation,
     _knockouts,
     _sequential,
     _capacity,
+    sections.geometries,
     _paper_figures,
 )
+AGENT_SECTIONS: tuple[Callable[[_Report], None], ...] = (sections.saved_agents,)
+"""Sections that re-run saved agents (they import JAX): skipped with ``agents=False``."""
 
 
-def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
-    """Write the figures and ``report.md``; returns the path of ``report.md``."""
+def build_report(directory: str | Path, out: str | Path | None = None, agents: bool = True) -> Path:
+    """Write the figures and ``report.md``; returns the path of ``report.md``. ``agents``:
+    also the sections that re-run the saved agents (contact sheets, the policy field)."""
     results = load_results(directory)
     out = Path(out) if out else Path(directory) / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -603,7 +609,7 @@ def build_report(directory: str | Path, out: str | Path | None = None) -> Path:
     if done == 0:
         report.add("No cell has finished yet: nothing to report.")
     else:
-        for section in SECTIONS:
+        for section in SECTIONS + (AGENT_SECTIONS if agents else ()):
             section(report)
     path = out / "report.md"
     atomic_write_bytes(path, ("\n".join(report.lines) + "\n").encode())

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from mjx_reach.io import atomic_write_bytes
+from mjx_reach.atomic import atomic_write_bytes
 from mjx_reach.sweep.store import ResultsError
 from mjx_reach.train import Carry
 
@@ -76,36 +76,46 @@ def save(
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def unflatten_checked(stored: dict[str, np.ndarray], template: Carry, path: Path) -> Carry:
+    """The carry of ``{tree path: array}`` (``carry.*`` keys), checked against the tree of
+    ``template`` (names, shapes, dtypes): :class:`CheckpointMismatchError` naming the
+    first leaf that differs. The key comes back as a typed PRNG key."""
+    # Shapes and dtypes of the template, concrete or abstract (``jax.eval_shape``).
+    raw = jax.eval_shape(lambda t: t._replace(key=jax.random.key_data(t.key)), template)
+    flat, treedef = jax.tree_util.tree_flatten_with_path(raw)
+    expected = {CARRY_PREFIX + jax.tree_util.keystr(p): leaf for p, leaf in flat}
+    stored = {k: v for k, v in stored.items() if k.startswith(CARRY_PREFIX)}
+    missing = sorted(set(expected) - set(stored))
+    extra = sorted(set(stored) - set(expected))
+    if missing or extra:
+        what = f"has no {missing[0]}" if missing else f"has an unexpected {extra[0]}"
+        raise CheckpointMismatchError(f"{path}: its carry {what}; it was written by other code")
+    for name, want in expected.items():
+        got = stored[name]
+        if tuple(got.shape) != tuple(want.shape) or got.dtype != want.dtype:
+            raise CheckpointMismatchError(
+                f"{path}: {name} is {got.dtype}{list(got.shape)}, this program expects "
+                f"{want.dtype}{list(want.shape)}"
+            )
+    leaves = [jax.numpy.asarray(stored[name]) for name in expected]  # in tree order
+    carry = jax.tree.unflatten(treedef, leaves)
+    return carry._replace(key=jax.random.wrap_key_data(carry.key))
+
+
 def _load_one(path: Path, template: Carry, history_names) -> Restored:
-    expected = carry_arrays(template)
     with np.load(path) as data:
         if "format" not in data.files or int(data["format"]) != FORMAT:
             raise CheckpointMismatchError(
                 f"{path}: written by an older mjx-reach (carry stored by position)"
             )
         stored = {k: data[k] for k in data.files if k.startswith(CARRY_PREFIX)}
-        missing = sorted(set(expected) - set(stored))
-        extra = sorted(set(stored) - set(expected))
-        if missing or extra:
-            what = f"has no {missing[0]}" if missing else f"has an unexpected {extra[0]}"
-            raise CheckpointMismatchError(f"{path}: its carry {what}; it was written by other code")
-        for name, want in expected.items():
-            got = stored[name]
-            if got.shape != want.shape or got.dtype != want.dtype:
-                raise CheckpointMismatchError(
-                    f"{path}: {name} is {got.dtype}{list(got.shape)}, this program expects "
-                    f"{want.dtype}{list(want.shape)}"
-                )
-        treedef = jax.tree.structure(template._replace(key=jax.random.key_data(template.key)))
-        leaves = [jax.numpy.asarray(stored[name]) for name in expected]  # in tree order
-        carry = jax.tree.unflatten(treedef, leaves)
+        carry = unflatten_checked(stored, template, path)
         history = {
             name: list(data[HISTORY_PREFIX + name]) if HISTORY_PREFIX + name in data.files else []
             for name in history_names
         }
         next_window = int(data["next_window"])
         code = json.loads(str(data["code"])) if "code" in data.files else None
-    carry = carry._replace(key=jax.random.wrap_key_data(carry.key))
     return Restored(carry, next_window, history, path, code)
 
 

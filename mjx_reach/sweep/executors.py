@@ -19,10 +19,10 @@ from pathlib import Path
 import jax
 from tqdm.auto import tqdm
 
-from mjx_reach.io import atomic_write_json
+from mjx_reach.atomic import atomic_write_json
 from mjx_reach.provenance import code_version, describe, same_code
 from mjx_reach.sweep import plan, runner, store, tables
-from mjx_reach.sweep.spec import SweepSpec
+from mjx_reach.sweep.spec import SweepSpec, default_settings
 
 EXECUTORS = ("local", "dask")
 
@@ -76,8 +76,15 @@ class SweepRun:
 
     # ---------------------------------------------------------------- checks
     def check_directory(self) -> dict | None:
-        """Refuse what would clobber results; returns the old manifest on resume."""
+        """Refuse what would clobber results (and a sweep whose ``init_from`` agents do not
+        fit its cells); returns the old manifest on resume."""
         d = self.directory
+        if self.spec.init_from is not None:
+            from mjx_reach.sweep.init import check_sources
+
+            if Path(self.spec.init_from).resolve() == d.resolve():
+                raise store.ResultsError(f"{d}: init_from names the results directory itself")
+            check_sources(self.spec)
         if d.exists() and not d.is_dir():
             raise store.ResultsError(f"{d}: exists and is not a directory")
         if store.is_locked(d):
@@ -134,6 +141,7 @@ class SweepRun:
             "batch_code": store.batch_codes(self.directory, [b.batch_id for b in self.batches]),
             "cell_ids": [c.cell_id for c in self.spec.cells()],
             "resolved": {c.cell_id: c.resolved() for c in self.spec.cells()},
+            "defaults": default_settings(),
             "batches": {b.batch_id: [c.cell_id for c in b.cells] for b in self.batches},
             "replicate_steps_total": sum(b.replicate_steps for b in self.batches),
         }

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from mjx_reach import agents
 from mjx_reach.evaluate import generalisation_tests
 from mjx_reach.parallel import replicate_map, shard_replicates
 from mjx_reach.provenance import code_version, describe, same_code
@@ -101,6 +102,17 @@ def run_batch(
     carry = fns.init(keys, params, phases)
     history: dict[str, list] = {name: [] for name in HISTORY_NAMES}
     start_window = 0
+    if spec.init_from is not None:  # training that starts from saved agents
+        from mjx_reach.parallel import padded_size
+        from mjx_reach.sweep.init import initial_carry
+
+        n = padded_size(batch.size, len(devices))
+        cells = list(batch.cells) + [batch.cells[-1]] * (n - batch.size)
+        host, start_window = initial_carry(
+            spec, cells, jax.device_get(carry), config.total_steps, config.window_steps
+        )
+        carry = shard_replicates(host, devices)
+    first_window = start_window
     code = code_version()
     checkpoint_code = ""
     restored = checkpoint.restore(
@@ -138,19 +150,23 @@ def run_batch(
             break
         if done in test_windows:
             record_tests(done, final=False)
+        if spec.save_every and done % spec.save_every == 0:
+            agents.save_batch(directory, batch.cells, carry, done, code, snapshot=True)
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
         if done % spec.checkpoint_every == 0 or stopping:
             checkpoint.save(ckpt, carry, done, history, code)
         if stopping:
             return
     record_tests(config.n_windows, final=True)
+    if spec.save_agents:
+        agents.save_batch(directory, batch.cells, carry, config.n_windows, code, snapshot=False)
     knockouts = None
     if spec.knockouts and config.agent.n_experts > 1:
         knockouts = _knockout_tests(fns, carry.agent, params, phases, history)
     generalisation = None
     if spec.generalisation is not None:
         generalisation = _generalisation_tests(fns, batch, spec, carry.agent, params)
-    tables = batch_tables(batch, spec, config, history, knockouts, generalisation)
+    tables = batch_tables(batch, spec, config, history, knockouts, generalisation, first_window)
     tables["cells"] = tables["cells"].assign(
         code_commit=code["commit"] or "",
         code_dirty=pd.array([code["dirty"]] * batch.size, "boolean"),

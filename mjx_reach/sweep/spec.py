@@ -53,17 +53,13 @@ from mjx_reach.geometry import (
     check_angles,
     check_geometry,
 )
-from mjx_reach.names import CONDITIONS
+from mjx_reach.names import CONDITIONS, EXPERIMENTS
 from mjx_reach.parameters import Choice, Declaration, declarations
 from mjx_reach.perception import PerceptionParams
 from mjx_reach.train import MAX_PHASES
 from mjx_reach.world import WorldConfig, WorldParams, check_world_setting
 
-NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
-    "one": ("right",),
-    "two": ("left", "right"),
-    "three": ("left", "centre", "right"),
-}
+NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = EXPERIMENTS
 """The paper's experiments (Table 1: one condition is the right handle)."""
 
 PARAMETER_TYPES = {
@@ -241,6 +237,24 @@ class SweepSpec(BaseModel):
     """Windows between two intermediate evaluations (0: only after training)."""
     max_batch: Annotated[int, Field(ge=1, le=65536)] = 256
     """Largest number of cells in one compiled batch (bounds memory)."""
+    save_agents: bool = True
+    """Keep every finished replicate's agent in ``DIR/agents/`` (:mod:`mjx_reach.agents`)."""
+    save_every: Annotated[int, Field(ge=0)] = 0
+    """Windows between two snapshots of every agent (0: none), ``DIR/agents/snapshots/``."""
+    init_from: str | None = None
+    """Start every cell from the saved agent of another results directory with the same
+    seed, number of experts and gating (and variant, where both have it)."""
+    init_window: Annotated[int, Field(ge=1)] | None = None
+    """With ``init_from``: start from the snapshot after this window (default: the final
+    agents)."""
+    init_experiment: str | None = None
+    """With ``init_from``: take the agents of this experiment of the other directory (needed
+    when it has several)."""
+    init_schedules: Literal["continue", "restart"] = "continue"
+    """With ``init_from``: ``continue`` goes on with the saved run (its step counter, so the
+    ability and noise schedules, its trial in progress, traces, noise buffer and key) to
+    this cell's ``train_seconds``; ``restart`` keeps the learned weights and starts the
+    schedules, the trial, the traces and the noise anew from this cell's seed."""
 
     @field_validator("seeds")
     @classmethod
@@ -343,6 +357,14 @@ class SweepSpec(BaseModel):
         return [[name, float(c.angle)] for name, c in self.conditions.items()]
 
     @model_validator(mode="after")
+    def _init_options_need_init_from(self):
+        if self.init_from is None:
+            for name in ("init_window", "init_experiment"):
+                if getattr(self, name) is not None:
+                    raise ValueError(f"{name}: set only with init_from")
+        return self
+
+    @model_validator(mode="after")
     def _variants_apart_from_overrides(self):
         for variant, settings in self.variants.items():
             both = sorted(set(settings) & set(self.overrides))
@@ -440,12 +462,23 @@ class SweepSpec(BaseModel):
                     train_seconds=experiment.seconds,
                     window_steps=self.window_steps,
                     world=world,
+                    init=self.init_settings(),
                 )
             )
         ids = [c.cell_id for c in cells]
         if len(set(ids)) != len(ids):
             raise SpecError(f"{self.name}: two cells resolve to the same configuration")
         return cells
+
+    def init_settings(self) -> dict[str, Any]:
+        if self.init_from is None:
+            return {}
+        return {
+            "from": self.init_from,
+            "window": self.init_window,
+            "schedules": self.init_schedules,
+            "experiment": self.init_experiment,
+        }
 
     def digest(self) -> str:
         """Hash of the resolved sweep (what --resume checks)."""
@@ -469,6 +502,9 @@ class Cell(BaseModel):
     train_seconds: float
     window_steps: int
     world: dict[str, Any]
+    init: dict[str, Any] = {}
+    """Training from saved agents: ``{"from", "window", "schedules", "experiment"}`` of the
+    sweep's ``init_from`` options; {} for a fresh start."""
 
     @property
     def static_key(self) -> tuple:
@@ -516,6 +552,8 @@ class Cell(BaseModel):
         if self.phases:
             out["phases"] = [{"conditions": list(c), "seconds": s} for c, s in self.phases]
             out["ability"] = self.ability
+        if self.init:
+            out["init"] = dict(self.init)
         return out
 
     @property
@@ -718,7 +756,7 @@ def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
             GeometryParams().cup_y,
         ):
             raise SpecError(
-                f"{source}: field '{_setting_field(spec, cell, 'cup_x')}': contact_mode 'mjx' "
+                f"{source}: field '{_setting_field(spec, cell, 'cup')}': contact_mode 'mjx' "
                 "reads the MJCF's cup, so it keeps the cup where the MJCF puts it"
             )
         try:
@@ -729,9 +767,15 @@ def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
 
 
 def _setting_field(spec: SweepSpec, cell: Cell, name: str) -> str:
-    """Where a cell's value of parameter ``name`` came from: its variant or overrides."""
-    if name in spec.variants.get(cell.variant, {}):
-        return f"variants.{cell.variant}.{name}"
-    if name == "cup_x" and "cup_x" not in spec.overrides and "cup_y" in spec.overrides:
-        return "overrides.cup_y"
-    return f"overrides.{name}"
+    """Where a cell's value of parameter ``name`` came from: its variant or overrides.
+    ``"cup"`` is cup_x or cup_y, ``"geometry"`` any of the three geometry parameters:
+    the first of them the sweep file sets."""
+    names = {"cup": ("cup_x", "cup_y"), "geometry": GEOMETRY_FIELDS}.get(name, (name,))
+    variant = spec.variants.get(cell.variant, {})
+    for candidate in names:
+        if candidate in variant:
+            return f"variants.{cell.variant}.{candidate}"
+    for candidate in names:
+        if candidate in spec.overrides:
+            return f"overrides.{candidate}"
+    return f"overrides.{names[0]}"

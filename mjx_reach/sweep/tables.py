@@ -7,6 +7,8 @@ of ``Evaluation`` to [V, B', ...] (``eval_hand_path``: the final test only) and
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 
@@ -32,16 +34,17 @@ def batch_tables(
     history: dict,
     knockouts: dict | None = None,
     generalisation: tuple | None = None,
+    first_window: int = 0,
 ) -> dict[str, pd.DataFrame]:
     """The batch's rows of every results table (``knockouts``: the knock-out tests of
     ``runner._knockout_tests``, if the sweep ran them; ``generalisation``: ``(angles,
-    reachable [B, K], Evaluation [B, K, ...])`` of the untrained handles)."""
+    reachable [B, K], Evaluation [B, K, ...])`` of the untrained handles; ``first_window``:
+    the window the history starts at, >0 for a run continued from a saved agent)."""
     n = batch.size
     h = {k: np.stack(v) for k, v in history.items() if v}
     h = {k: (v[:, :n] if k != "eval_window" else v) for k, v in h.items()}
-    window_ends = np.minimum(
-        (np.arange(h["steps"].shape[0]) + 1) * config.window_steps, config.total_steps
-    )
+    windows = first_window + np.arange(h["steps"].shape[0])
+    window_ends = np.minimum((windows + 1) * config.window_steps, config.total_steps)
     diverged = divergence_steps(h, window_ends)
     cells = pd.DataFrame(
         [
@@ -106,7 +109,7 @@ def curve_rows(
                         counts[:, c] > 0, sums[:, k] / counts[:, c], np.nan
                     )
     wide = pd.DataFrame(columns)
-    wide["window"] = np.arange(len(window_ends), dtype=np.int32)
+    wide["window"] = (window_ends - 1) // config.window_steps
     wide["step"] = window_ends.astype(np.int64)
     tidy = wide.melt(id_vars=["window", "step"], var_name="metric", value_name="value")
     tidy.insert(0, "cell_id", cell.cell_id)
@@ -245,7 +248,12 @@ def cells_frame(spec: SweepSpec, batches: list[Batch]) -> pd.DataFrame:
             "train_seconds": cell.train_seconds,
             "window_steps": cell.window_steps,
         }
-        row.update({f"world.{k}": v for k, v in resolved["world"].items()})
+        row.update(
+            {
+                f"world.{k}": json.dumps(v) if isinstance(v, list) else v
+                for k, v in resolved["world"].items()
+            }
+        )
         row.update(resolved["params"])
         row["status"] = "pending"
         row["diverged_step"] = pd.NA

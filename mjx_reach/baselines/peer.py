@@ -1,7 +1,7 @@
 """The CPU peer of the package: the same model, batched over replicates in NumPy float32,
 the arm stepped natively by MuJoCo for the whole batch, one worker process per core.
 
-What it is. ``mjx_reach.reference`` is the check of the JAX code: one replicate, float64,
+What it is. ``mjx_reach.baselines.twin`` is the check of the JAX code: one replicate, float64,
 written for clarity. It is not what a good engineer without JAX would run to train many
 replicates, so it is not a fair baseline for the package's throughput. This module is: it
 computes exactly the model of the twin (docs/model.md sections 2-6, the update order of
@@ -25,7 +25,7 @@ eq. 14, ``actor_gate_critic_mix``, ``actor_distance_scale``), but
 
 What it shares with the package: the MJCF (``assets/arm.xml``, loaded and configured as
 ``World`` does: timestep = control period / substeps, contacts off), the world geometry
-(joint ranges, handle poses, cup, radii, gaze angles, link lengths; :class:`PeerGeometry`
+(joint ranges, handle poses, cup, radii, gaze angles, link lengths; :class:`BaselineGeometry`
 reads them from a ``World`` or, with the same formulas, from the MJCF alone), the map
 ranges (``PerceptionConfig.for_world``), the parameter defaults (``AgentParams``,
 ``PerceptionParams``, ``WorldParams.trial_timeout``). What it does not share: any JAX
@@ -71,7 +71,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
-import dataclasses
 import math
 import multiprocessing as mp
 import os
@@ -80,34 +79,28 @@ import queue
 import time
 import traceback
 from collections.abc import Iterator, Sequence
-from types import SimpleNamespace
 from typing import Any
 
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from mjx_reach.agent import gating, noise
 from mjx_reach.agent.model import AgentParams
+from mjx_reach.baselines.geometry import BaselineGeometry, as_geometry
 from mjx_reach.perception import (
     ARM_UNITS,
     GAZE_UNITS,
     MAP_SIDE,
     N_DISPLACEMENT,
-    PerceptionConfig,
     PerceptionParams,
 )
 from mjx_reach.world import (
-    CONDITIONS,
     CUP_REWARD,
     HANDLE_REWARD,
-    WorldConfig,
-    default_model_path,
-    gaze_angles,
 )
 
 F32 = np.float32
-_SOFTMAX = 1  # gating.SOFTMAX
-_LITERAL, _CALIBRATED, _UNIT = 0, 1, 2  # noise.NOISE_READINGS
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -150,148 +143,12 @@ def denormals_flushed() -> Iterator[bool]:
         lib.fesetenv(env)
 
 
-# --------------------------------------------------------------------------- geometry
-@dataclasses.dataclass(frozen=True)
-class PeerGeometry:
-    """The world's fixed geometry in plain NumPy (picklable, JAX-free).
-
-    Attributes:
-      model_path: the MJCF; control_period (s) and substeps as in ``WorldConfig``.
-      joint_low, joint_high: [2] joint ranges (rad).
-      link_lengths: shoulder-elbow and elbow-hand-centre distances (m).
-      shoulder_xy: [2] shoulder position on the plane.
-      handle_xy: [3, 2] handle centres of the conditions (left, centre, right).
-      cup_xy: [2] cup centre.
-      handle_reach, cup_reach: hand radius + handle radius, hand radius + cup radius (m):
-        a touch is a centre distance below these.
-      handle_gaze: [3, 2] pan and tilt of the eye fixating each handle.
-      joint_range, gaze_range: the map ranges of ``PerceptionConfig.for_world``.
-    """
-
-    model_path: str
-    control_period: float
-    substeps: int
-    joint_low: np.ndarray
-    joint_high: np.ndarray
-    link_lengths: tuple[float, float]
-    shoulder_xy: np.ndarray
-    handle_xy: np.ndarray
-    cup_xy: np.ndarray
-    handle_reach: float
-    cup_reach: float
-    handle_gaze: np.ndarray
-    joint_range: tuple[tuple[float, float], tuple[float, float]]
-    gaze_range: tuple[tuple[float, float], tuple[float, float]]
-
-    @classmethod
-    def from_world(cls, world: Any) -> PeerGeometry:
-        """The geometry of a :class:`mjx_reach.world.World` (values copied)."""
-        perception = PerceptionConfig.for_world(world)
-        return cls(
-            model_path=world.config.model_path or default_model_path(),
-            control_period=float(world.config.control_period),
-            substeps=int(world.config.substeps),
-            joint_low=np.array(world.joint_low, np.float64),
-            joint_high=np.array(world.joint_high, np.float64),
-            link_lengths=tuple(float(v) for v in world.link_lengths),
-            shoulder_xy=np.array(world.shoulder_pos[:2], np.float64),
-            handle_xy=np.array(world.handle_poses[:, :2], np.float64),
-            cup_xy=np.array(world.cup_pos[:2], np.float64),
-            handle_reach=float(world.hand_radius + world.handle_radius),
-            cup_reach=float(world.hand_radius + world.cup_radius),
-            handle_gaze=np.array(world.handle_gaze, np.float64),
-            joint_range=perception.joint_range,
-            gaze_range=perception.gaze_range,
-        )
-
-    @classmethod
-    def native(cls, config: WorldConfig | None = None) -> PeerGeometry:
-        """The same geometry read from the MJCF with MuJoCo alone (no JAX backend), by the
-        formulas of ``World.__init__`` and ``World.link_lengths`` (tested equal)."""
-        config = config or WorldConfig()
-        path = config.model_path or default_model_path()
-        m = mujoco.MjModel.from_xml_path(path)
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-
-        def ident(kind: mujoco.mjtObj, name: str) -> int:
-            return mujoco.mj_name2id(m, kind, name)
-
-        geom, body, site = (
-            mujoco.mjtObj.mjOBJ_GEOM,
-            mujoco.mjtObj.mjOBJ_BODY,
-            mujoco.mjtObj.mjOBJ_SITE,
-        )
-        hand, handle, cup = ident(geom, "hand"), ident(geom, "handle"), ident(geom, "cup")
-        radius = m.geom_size[:, 0]
-        handles = np.stack([d.site_xpos[ident(site, f"handle_{c}")].copy() for c in CONDITIONS])
-        eye = d.site_xpos[ident(site, "eye")].copy()
-        forearm = ident(body, "forearm")
-        lengths = (
-            float(np.linalg.norm(m.body_pos[forearm][:2])),
-            float(np.linalg.norm(m.geom_pos[hand][:2])),
-        )
-
-        low = np.array(m.jnt_range[:2, 0], np.float64)
-        high = np.array(m.jnt_range[:2, 1], np.float64)
-        gaze = np.stack([gaze_angles(eye, p) for p in handles])
-        # PerceptionConfig.for_world reads only these three
-        ranges = SimpleNamespace(handle_gaze=gaze, joint_low=low, joint_high=high)
-        perception = PerceptionConfig.for_world(ranges)
-        return cls(
-            model_path=path,
-            control_period=float(config.control_period),
-            substeps=int(config.substeps),
-            joint_low=low,
-            joint_high=high,
-            link_lengths=lengths,
-            shoulder_xy=np.array(m.body_pos[ident(body, "upper_arm")][:2], np.float64),
-            handle_xy=handles[:, :2].copy(),
-            cup_xy=d.geom_xpos[cup][:2].copy(),
-            handle_reach=float(radius[hand] + radius[handle]),
-            cup_reach=float(radius[hand] + radius[cup]),
-            handle_gaze=gaze,
-            joint_range=perception.joint_range,
-            gaze_range=perception.gaze_range,
-        )
-
-    def hand_xy(self, qpos: np.ndarray) -> np.ndarray:
-        """Hand centres [..., 2] of postures ``qpos`` [..., 2] (planar two-link formula)."""
-        upper, fore = self.link_lengths
-        shoulder = qpos[..., 0]
-        total = shoulder + qpos[..., 1]
-        out = np.empty(qpos.shape, np.result_type(qpos.dtype, np.float32))
-        out[..., 0] = upper * np.cos(shoulder) + fore * np.cos(total) + self.shoulder_xy[0]
-        out[..., 1] = upper * np.sin(shoulder) + fore * np.sin(total) + self.shoulder_xy[1]
-        return out
-
-    def touches(self, hand: np.ndarray, condition: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(on_handle, on_cup) bool [B, ...] of hand centres ``hand`` [B, ..., 2] in
-        conditions [B], as ``reference.NativeWorld.touch`` (centre distance < reach)."""
-        handle = self.handle_xy[condition].reshape(
-            (len(condition),) + (1,) * (hand.ndim - 2) + (2,)
-        )
-        d_handle = hand - handle
-        d_cup = hand - self.cup_xy
-        on_handle = np.sqrt(np.sum(d_handle * d_handle, -1)) < self.handle_reach
-        on_cup = np.sqrt(np.sum(d_cup * d_cup, -1)) < self.cup_reach
-        return on_handle, on_cup
-
-
-def _as_geometry(geometry: Any) -> PeerGeometry:
-    if geometry is None:
-        return PeerGeometry.native()
-    if isinstance(geometry, PeerGeometry):
-        return geometry
-    return PeerGeometry.from_world(geometry)
-
-
 # --------------------------------------------------------------------------- perception
 class BatchedPerception:
     """The population codes of docs/model.md section 2 for B replicates, float32, as
-    ``reference.gaussian_map`` / ``reference.arm_code`` vectorised."""
+    ``twin.gaussian_map`` / ``twin.arm_code`` vectorised."""
 
-    def __init__(self, geometry: PeerGeometry, params: PerceptionParams | None = None):
+    def __init__(self, geometry: BaselineGeometry, params: PerceptionParams | None = None):
         params = params or PerceptionParams()
         self._units = np.arange(MAP_SIDE, dtype=F32)
         (lo0, hi0), (lo1, hi1) = geometry.joint_range
@@ -380,19 +237,19 @@ def posterior_shift(
 
 
 def batched_normalised_noise(buffer: np.ndarray, reading: int, sigma: float) -> np.ndarray:
-    """``N^o`` [B, 2] of eq. 14 for noise buffers [B, 2] under ``reading`` (0 literal, 1
-    calibrated, 2 unit), as ``reference.normalised_noise``."""
+    """``N^o`` [B, 2] of eq. 14 for noise buffers [B, 2] under ``reading`` (a code of
+    ``noise.NOISE_READINGS``), as ``twin.normalised_noise``."""
     norm = np.sqrt(np.sum(buffer * buffer, axis=-1, keepdims=True))  # [B, 1]
-    if reading == _UNIT:
+    if reading == noise.UNIT:
         return np.where(norm > 0, buffer / np.where(norm > 0, norm, 1), 0).astype(buffer.dtype)
-    if reading == _CALIBRATED:  # on the scale of the stationary rms length rho
+    if reading == noise.CALIBRATED:  # on the scale of the stationary rms length rho
         rho = math.sqrt(2 * sigma / (3 * (2 - sigma)))
         buffer, norm = buffer / rho, norm / rho
     return np.where(norm > 1, buffer / np.maximum(norm, 1), buffer)
 
 
 class BatchedAgent:
-    """The mixture-of-experts actor-critic of ``reference.NumpyAgent`` for B replicates,
+    """The mixture-of-experts actor-critic of ``twin.NumpyAgent`` for B replicates,
     float32, one parameter set for the whole batch.
 
     Attributes (B replicates, E experts, N = 2205 arm units, G = 441 gaze units):
@@ -420,7 +277,7 @@ class BatchedAgent:
         self._decay = float(p.gamma) * float(p.lam)
         self._eta_ae, self._eta_ce = float(p.eta_actor_expert), float(p.eta_critic_expert)
         self._eta_ag, self._eta_cg = float(p.eta_actor_gate), float(p.eta_critic_gate)
-        self._softmax = int(p.gating_kind) == _SOFTMAX
+        self._softmax = int(p.gating_kind) == gating.SOFTMAX
         self._temperature = float(p.softmax_temperature)
         self._log_base = math.log(float(p.rank_base))
         self._rank_log_norm = math.log(sum(float(p.rank_base) ** -k for k in range(e)))
@@ -640,7 +497,7 @@ class BatchedAgent:
 class BatchedWorld:
     """B copies of the arm in native MuJoCo (float64), one ``mujoco.rollout`` call per
     control period for the whole batch; touches and time-outs as
-    ``reference.NativeWorld.step``. The state carries only time, joint angles and
+    ``twin.NativeWorld.step``. The state carries only time, joint angles and
     velocities (the arm has no activation state); the handle, a mocap body, takes no part
     in the physics with contacts off, so the touch test reads the handle of each
     replicate's condition from the geometry.
@@ -657,7 +514,7 @@ class BatchedWorld:
         geometry: Any = None,
         trial_timeout: float = 4.0,
     ):
-        self.geometry = g = _as_geometry(geometry)
+        self.geometry = g = as_geometry(geometry)
         self.n_replicates = b = int(n_replicates)
         self.model = m = mujoco.MjModel.from_xml_path(g.model_path)
         m.opt.timestep = g.control_period / g.substeps
@@ -778,7 +635,7 @@ class BatchedWorld:
 
 # --------------------------------------------------------------------------- training
 class BatchTrainer:
-    """The full training loop of ``reference.train_reference`` for B replicates in one
+    """The full training loop of ``twin.train_reference`` for B replicates in one
     process: perception, agent step and physics, for ``steps`` control steps. Set up in
     the constructor, timed in :meth:`run`."""
 
@@ -795,7 +652,7 @@ class BatchTrainer:
         trial_timeout: float = 4.0,
     ):
         self.params = params or AgentParams()
-        self.geometry = _as_geometry(geometry)
+        self.geometry = as_geometry(geometry)
         self.steps = int(steps)
         self.conditions = tuple(int(c) for c in conditions)
         self.rng = np.random.default_rng(seed)
@@ -893,7 +750,7 @@ def measure_peer(
     rates (their loops run side by side from the barrier on)."""
     ctx = mp.get_context("spawn")
     per_worker = max(1, int(n_replicates) // int(processes))
-    geometry = PeerGeometry.native()
+    geometry = BaselineGeometry.native()
     barrier = ctx.Barrier(processes)
     results = ctx.Queue()
     saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}

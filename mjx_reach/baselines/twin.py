@@ -3,8 +3,9 @@ time: the check of the JAX implementation and the speed baseline of ``mjx-reach 
 
 Written the way a researcher without JAX would write it: one class for the agent, one for
 the world, one loop. It follows docs/model.md sections 2-7 line by line and shares no code with
-the JAX package except the MJCF, the world's fixed geometry (handle poses, map ranges,
-test grid) and the default parameter values.
+the JAX package except the MJCF, the world's fixed geometry (handle poses, map ranges:
+:class:`~mjx_reach.baselines.geometry.BaselineGeometry`, read from the MJCF with MuJoCo
+alone) and the default parameter values.
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from mjx_reach.agent import gating, noise
 from mjx_reach.agent.model import AgentParams
+from mjx_reach.baselines.geometry import BaselineGeometry, as_geometry
 from mjx_reach.perception import PerceptionConfig, PerceptionParams
-from mjx_reach.world import CUP_REWARD, HANDLE_REWARD, World, WorldConfig
+from mjx_reach.world import CUP_REWARD, HANDLE_REWARD, WorldConfig
 
 
 # --------------------------------------------------------------------------- perception
@@ -52,11 +55,11 @@ def rank_gates(potentials, b):
 
 
 def normalised_noise(buffer, reading, sigma):
-    """``N^o`` of eq. 14 under each reading (0 literal, 1 calibrated, 2 unit)."""
+    """``N^o`` of eq. 14 under each reading (``noise.LITERAL``, ``CALIBRATED``, ``UNIT``)."""
     norm = np.linalg.norm(buffer)
-    if reading == 2:
+    if reading == noise.UNIT:
         return buffer / norm if norm > 0 else np.zeros(2)
-    if reading == 1:  # the buffer on the scale of its stationary rms length rho
+    if reading == noise.CALIBRATED:  # the buffer on the scale of its stationary rms length rho
         rho = np.sqrt(2 * sigma / (3 * (2 - sigma)))
         buffer, norm = buffer / rho, norm / rho
     return buffer / norm if norm > 1 else buffer
@@ -96,7 +99,7 @@ class NumpyAgent:
     def gates(self, weights, gaze):
         p = self.params
         potentials = weights @ gaze
-        if int(p.gating_kind) == 1:
+        if int(p.gating_kind) == gating.SOFTMAX:
             return softmax(potentials / p.softmax_temperature)
         return rank_gates(potentials, p.rank_base)
 
@@ -200,21 +203,24 @@ class NumpyAgent:
 class NativeWorld:
     """The same MJCF in native MuJoCo (float64), stepped from Python."""
 
-    def __init__(self, config: WorldConfig | None = None, geometry: World | None = None):
+    def __init__(self, config: WorldConfig | None = None, geometry=None):
         self.config = config or WorldConfig()
-        geometry = geometry or World(self.config)
+        geometry = as_geometry(geometry or BaselineGeometry.native(self.config))
         self.geometry = geometry
-        self.model = mujoco.MjModel.from_xml_path(geometry.config.model_path or _default_path())
+        self.model = mujoco.MjModel.from_xml_path(geometry.model_path)
         self.model.opt.timestep = self.config.control_period / self.config.substeps
         self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.data = mujoco.MjData(self.model)
-        self.hand = geometry.hand_geom
+        self.hand = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "hand")
+        handle = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "handle")
+        self.handle_mocap = int(self.model.body_mocapid[handle])
+        self.handle_z = float(self.model.body_pos[handle][2])
         self.low, self.high = geometry.joint_low, geometry.joint_high
         self.condition = 0
         self.trial_time = 0.0
 
     def handle_xy(self):
-        return self.geometry.handle_poses[self.condition][:2]
+        return self.geometry.handle_xy[self.condition]
 
     def hand_xy(self):
         return self.data.geom_xpos[self.hand, :2].copy()
@@ -222,7 +228,10 @@ class NativeWorld:
     def reset_to(self, qpos, condition):
         mujoco.mj_resetData(self.model, self.data)
         self.condition = int(condition)
-        self.data.mocap_pos[self.geometry.handle_mocap] = self.geometry.handle_poses[condition]
+        self.data.mocap_pos[self.handle_mocap] = [
+            *self.geometry.handle_xy[condition],
+            self.handle_z,
+        ]
         self.data.qpos[:] = qpos
         self.data.ctrl[:] = qpos
         mujoco.mj_kinematics(self.model, self.data)
@@ -231,9 +240,9 @@ class NativeWorld:
     def touch(self):
         g = self.geometry
         hand = self.hand_xy()
-        if np.linalg.norm(hand - self.handle_xy()) < g.hand_radius + g.handle_radius:
+        if np.linalg.norm(hand - self.handle_xy()) < g.handle_reach:
             return HANDLE_REWARD
-        if np.linalg.norm(hand - g.cup_pos[:2]) < g.hand_radius + g.cup_radius:
+        if np.linalg.norm(hand - g.cup_xy) < g.cup_reach:
             return CUP_REWARD
         return None
 
@@ -262,12 +271,6 @@ class NativeWorld:
         return (result or 0.0), terminated, truncated
 
 
-def _default_path():
-    from mjx_reach.world import default_model_path
-
-    return default_model_path()
-
-
 def train_reference(
     n_experts: int = 4,
     conditions=(2,),
@@ -285,7 +288,7 @@ def train_reference(
     perception_params = perception_params or PerceptionParams()
     rng = np.random.default_rng(seed)
     world = NativeWorld()
-    perception = PerceptionConfig.for_world(world.geometry)
+    perception = PerceptionConfig(world.geometry.joint_range, world.geometry.gaze_range)
     agent = NumpyAgent(n_experts, params)
     if init_gate_weights is None:
         s = params.init_gate_scale

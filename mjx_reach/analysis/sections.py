@@ -1,0 +1,165 @@
+"""Report sections of issues 19, 20 and 22: the geometries and the generalisation test,
+the saved agents (contact sheets, the policy field), and the code a mixed directory ran.
+
+Each section takes the report (``report._Report``) and adds to it only when the results
+hold what it needs. The saved-agents section re-runs agents, so it imports JAX, lazily:
+the rest of the analysis stays JAX-free.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mjx_reach.analysis import worlds
+from mjx_reach.analysis.format import markdown_table
+
+CONTACT_FRAMES = 6
+
+
+def code_mix(report) -> None:
+    """Where a directory was resumed under other code (``--allow-mixed-code``): which
+    cells ran with which code."""
+    manifest = report.results.manifest
+    if not manifest.get("mixed_code"):
+        return
+    cells = report.results.cells
+    columns = [
+        c for c in ("code_commit", "code_dirty", "code_digest", "checkpoint_code") if c in cells
+    ]
+    mix = cells.groupby(columns, dropna=False).size().rename("cells").reset_index()
+    report.add(
+        "## Mixed code",
+        "",
+        "**This directory was resumed under other code** (`--allow-mixed-code`): results of "
+        "different code are different results. The invocations:",
+        "",
+    )
+    for entry in manifest.get("code_history", []):
+        code = entry.get("code") or {}
+        state = "dirty" if code.get("dirty") else "clean"
+        report.add(
+            f"- {entry.get('started_at')}: commit {str(code.get('commit'))[:12]}, {state}, "
+            f"source {str(code.get('source_digest'))[:10]}"
+        )
+    report.add("", "Cells by the code they ran with (a checkpoint's other code named):", "")
+    report.table(mix)
+
+
+def geometries(report) -> None:
+    """Findings per geometry (when the sweep varies it) and the generalisation test."""
+    results = report.results
+    cells = results.done
+    varied = [c for c in worlds.GEOMETRY if c in cells and cells[c].nunique() > 1]
+    if varied:
+        table = worlds.robustness_table(results)
+        if not table.empty:
+            report.add(
+                "## Findings across geometries",
+                "",
+                "Each finding judged seed by seed; a cell gives k/n seeds where it holds and "
+                "the 95% Wilson interval of the fraction (%).",
+                "",
+            )
+            report.table(worlds.robustness_matrix(table).reset_index(), None)
+            report.table(table, "robustness.csv")
+            report.add("### Which findings depend on the geometry", "")
+            report.table(worlds.verdicts(table), "robustness_verdicts.csv")
+            report.figure(
+                "separation_curve",
+                "Separation against handle distance",
+                worlds.separation_curve(table),
+            )
+    gen = worlds.generalisation_table(results)
+    if gen.empty:
+        return
+    report.add(
+        "## Generalisation: handles never trained",
+        "",
+        f"The noise-free grid test with the handle every few degrees around the cup; 'away' "
+        f"is the mean over the reachable handles at least {worlds.AWAY:g} degrees from every "
+        "trained one, per seed, then IQM [95% CI] over seeds.",
+        "",
+    )
+    away = worlds.away_from_training(results)
+    report.table(away, "generalisation_away.csv")
+    gen.to_csv(report.out / "generalisation.csv", index=False)
+    default = {"cup_x": 0.04, "cup_y": 0.25, "handle_distance": 0.04}
+    frame = worlds.generalisation_frame(results)
+    chosen = (
+        default
+        if all(np.isclose(frame[k], v).any() for k, v in default.items() if k in frame)
+        else None
+    )
+    fig = worlds.generalisation_figure(results, chosen)
+    if fig is not None:
+        report.figure("generalisation_polar", "Success around the cup (default geometry)", fig)
+
+
+def saved_agents(report) -> None:
+    """Saved agents: the size per replicate, a contact sheet per experiment and a 4-expert
+    replicate's policy field."""
+    directory = Path(report.results.directory)
+    files = sorted((directory / "agents").glob("*.npz"))
+    if not files:
+        return
+    import mjx_reach
+    from mjx_reach import render
+    from mjx_reach.watch import policy_field, rollout_clip
+
+    cells = report.results.done.set_index("cell_id")
+    sizes = pd.DataFrame(
+        {"cell_id": [p.stem for p in files], "bytes": [p.stat().st_size for p in files]}
+    )
+    sizes = sizes[sizes["cell_id"].isin(cells.index)]
+    sizes["n_experts"] = cells.loc[sizes["cell_id"], "n_experts"].to_numpy()
+    size_table = sizes.groupby("n_experts")["bytes"].agg(["count", "mean"]).reset_index()
+    size_table["kB per replicate"] = (size_table.pop("mean") / 1000).round(1)
+    report.add(
+        "## Saved agents",
+        "",
+        "Every finished replicate's agent is in `agents/` (`mjx_reach.load_agents`, "
+        "`mjx-reach test`, `mjx-reach watch`).",
+        "",
+        markdown_table(size_table.rename(columns={"count": "replicates"})),
+        "",
+    )
+    messages: list[str] = []
+    for experiment, group in report.results.done.groupby("experiment", sort=False):
+        pick = group.sort_values(["n_experts", "seed"], ascending=[False, True]).iloc[0]
+        (agent,) = mjx_reach.load_agents(directory, cell_id=pick["cell_id"])
+        rows = {}
+        for condition in agent.cell.conditions:
+            clip = rollout_clip(agent, condition, starts=1)
+            frames, _ = render.arm_frames(clip, 240, 240, on_fallback=messages.append)
+            index = np.linspace(0, len(frames) - 1, CONTACT_FRAMES).round().astype(int)
+            rows[f"{condition}: {clip.outcome[0]}"] = frames[index]
+        title = f"{experiment}: {pick['model']}, seed {pick['seed']} (cell {pick['cell_id']})"
+        report.figure(
+            f"contact_{experiment}", f"Reaching, {experiment}", render.contact_sheet(rows, title)
+        )
+    if messages:
+        report.add(f"({messages[0]})", "")
+    four = report.results.done[report.results.done["n_experts"] > 1]
+    if four.empty:
+        return
+    pick = four.sort_values(["n_conditions", "seed"], ascending=[False, True]).iloc[0]
+    (agent,) = mjx_reach.load_agents(directory, cell_id=pick["cell_id"])
+    postures, eps, top, names = policy_field(agent)
+    fig = render.policy_field_figure(
+        postures,
+        eps,
+        top,
+        names,
+        int(pick["n_experts"]),
+        title=f"{pick['experiment']}: {pick['model']}, seed {pick['seed']}: the actor's "
+        "equilibrium point minus the posture, coloured by the top actor expert",
+    )
+    report.add(
+        "The actor gate sees only the eye's gaze on the handle, so within a condition one "
+        "expert is on top everywhere: the colours show which expert serves which handle.",
+        "",
+    )
+    report.figure("policy_field", "The actor's policy field", fig)

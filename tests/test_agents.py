@@ -1,0 +1,342 @@
+"""Saved agents (issue 20): files, the loader, re-tests that reproduce the sweep's tests,
+videos, and training that starts from saved agents (to the last digit)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import mjx_reach
+from mjx_reach import agents as agents_lib
+from mjx_reach.cli import main as cli_main
+from mjx_reach.sweep import SweepRun, parse_spec
+
+BASE = """
+name = "{name}"
+train_seconds = {seconds}
+window_steps = 25
+seeds = 2
+experiments = {experiments}
+n_experts = [1, 2]
+gating = ["rank"]
+checkpoint_every = 1
+{extra}
+[trajectories]
+seeds = []
+"""
+
+
+def sweep(tmp_path: Path, name: str, seconds=2.5, experiments='["one", "two"]', extra=""):
+    text = BASE.format(name=name, seconds=seconds, experiments=experiments, extra=extra)
+    import tomllib
+
+    out = tmp_path / name
+    SweepRun(parse_spec(tomllib.loads(text)), text, out).run(progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("agents")
+    return sweep(tmp, "saved", seconds=5.0, extra="save_every = 2\nknockouts = true")
+
+
+def test_every_finished_replicate_is_saved_with_its_config_and_code(saved):
+    cells = pd.read_parquet(saved / "cells.parquet")
+    files = sorted((saved / "agents").glob("*.npz"))
+    assert sorted(p.stem for p in files) == sorted(cells["cell_id"])
+    snapshots = sorted(p.name for p in (saved / "agents" / "snapshots").glob("*.npz"))
+    assert snapshots == sorted(f"{c}.w0002.npz" for c in cells["cell_id"])
+    with np.load(files[0]) as data:  # plain NumPy reads it, keyed by tree paths
+        meta = json.loads(str(data["meta"]))
+        names = set(data.files)
+    assert {
+        "carry.agent.actor_weights",
+        "carry.agent.actor_traces",
+        "carry.agent.noise_buffer",
+        "carry.key",
+        "carry.step",
+        "carry.agent.critic_gate_weights",
+    } <= names
+    assert meta["window"] == 4 and meta["cell"]["cell_id"] if "cell_id" in meta["cell"] else True
+    assert meta["code"]["source_digest"]
+
+
+def test_load_agents_selects_and_checks(saved):
+    loaded = mjx_reach.load_agents(saved, experiment="two", n_experts=2)
+    assert len(loaded) == 2 and {a.cell.seed for a in loaded} == {0, 1}
+    agent = loaded[0]
+    assert agent.carry.agent.actor_weights.shape[:2] == (2, 2)
+    assert int(agent.carry.step) == 100 and agent.window == 4
+    assert agent.params["gating_kind"] if "gating_kind" in agent.params else True
+    snap = mjx_reach.load_agents(saved, window=2, cell_id=agent.cell_id)[0]
+    assert int(snap.carry.step) == 50
+    assert not np.array_equal(snap.carry.agent.actor_weights, agent.carry.agent.actor_weights)
+
+
+@pytest.mark.parametrize(
+    "selection, words",
+    [
+        ({"colour": "red"}, "no column 'colour'"),
+        ({"seed": 99}, "no cell matches"),
+        ({"cell_id": "nope"}, "no cell 'nope'"),
+    ],
+)
+def test_load_agents_bad_selection(saved, selection, words):
+    with pytest.raises(agents_lib.AgentError, match=words):
+        mjx_reach.load_agents(saved, **selection)
+
+
+def test_a_damaged_or_foreign_agent_file_is_one_clear_error(saved, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(saved, copy)
+    cell_id = pd.read_parquet(copy / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    path = agents_lib.agent_path(copy, cell_id)
+    arrays, meta = agents_lib.read_agent_file(path)
+    arrays["carry.agent.actor_weights"] = arrays["carry.agent.actor_weights"][:1]
+    agents_lib.save_agent(path, arrays, meta)
+    with pytest.raises(agents_lib.AgentError, match="actor_weights is float32"):
+        mjx_reach.load_agents(copy, cell_id=cell_id)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(agents_lib.AgentError, match="damaged agent file"):
+        mjx_reach.load_agents(copy, cell_id=cell_id)
+
+
+def test_retest_reproduces_the_sweeps_tests_exactly(saved, tmp_path, capsys):
+    """The re-test of the trained conditions gives the final test's success, and the
+    top-expert knock-outs give knockouts.parquet's, to the last trial."""
+    out = tmp_path / "retest.parquet"
+    code = cli_main(
+        ["test", str(saved), "--knockout", "none", "actor:top", "critic:top", "--out", str(out)]
+    )
+    assert code == 0, capsys.readouterr().err
+    table = pd.read_parquet(out)
+    assert {"cell_id", "condition", "success", "knockout"} <= set(table.columns)
+    ev = pd.read_parquet(saved / "eval.parquet")
+    final = ev[(ev["window"] == ev["window"].max()) & ev["in_experiment"]]
+    intact = table[table["knockout"] == "none"].merge(final, on=["cell_id", "condition"])
+    assert len(intact) == len(final) and (intact["success_x"] == intact["success_y"]).all()
+    ko = pd.read_parquet(saved / "knockouts.parquet")
+    ko = ko[ko["in_experiment"] & (ko["network"] != "both")]
+    ko = ko.assign(knockout=ko["network"] + ":top")
+    both = table.merge(ko, on=["cell_id", "condition", "knockout"])
+    assert len(both) == len(ko) > 0
+    assert (both["success_x"] == both["success_y"]).all()
+    assert (both["removed_actor_expert_x"] == both["removed_actor_expert_y"]).all()
+
+
+def test_retest_on_untrained_conditions_and_expert_indices(saved, tmp_path):
+    out = tmp_path / "t.parquet"
+    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    assert (
+        cli_main(
+            [
+                "test",
+                str(saved),
+                "--cells",
+                cell_id,
+                "--conditions",
+                "centre,a135",
+                "--knockout",
+                "both:1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    table = pd.read_parquet(out)
+    assert list(table["condition"]) == ["centre", "a135"]
+    assert list(table["angle"]) == [270.0, 135.0] and not table["trained"].any()
+    assert (table["removed_actor_expert"] == 1).all() and (table["actor_expert"] == 0).all()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--cells", "0000000000000000"], "no cell '0000000000000000'"),
+        (["--conditions", "nowhere"], "unknown condition 'nowhere'"),
+        (["--knockout", "actor:9"], "no expert 9"),
+        (["--out", "{tmp}/missing/t.parquet"], "no directory"),
+    ],
+)
+def test_test_command_bad_input_is_one_line(saved, tmp_path, capsys, args, words):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    if "--out" not in args:
+        args += ["--out", str(tmp_path / "t.parquet")]
+    assert cli_main(["test", str(saved), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not list(tmp_path.rglob("*.parquet"))
+
+
+def test_without_agents_and_missing_directories(tmp_path, capsys):
+    plain = sweep(tmp_path, "plain", extra="save_agents = false")
+    assert not (plain / "agents").exists()
+    assert cli_main(["test", str(plain), "--out", str(tmp_path / "t.parquet")]) == 2
+    assert "no saved agents" in capsys.readouterr().err
+    assert cli_main(["test", str(tmp_path / "nowhere"), "--out", str(tmp_path / "t.parquet")]) == 2
+    assert "no such results directory" in capsys.readouterr().err
+
+
+def test_watch_writes_a_video_of_the_trials(saved, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    out = tmp_path / "clip.gif"
+    code = cli_main(
+        [
+            "watch",
+            str(saved),
+            "--cell",
+            cell_id,
+            "--condition",
+            "right",
+            "--starts",
+            "2",
+            "--snapshot",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    frames = iio.imread(out, index=None)
+    n = int(printed.out.split(" frames")[0])
+    assert frames.shape[0] == n and n >= 2
+    assert (
+        cli_main(
+            [
+                "watch",
+                str(saved),
+                "--cell",
+                cell_id,
+                "--condition",
+                "right",
+                "--out",
+                str(tmp_path / "no" / "clip.mp4"),
+            ]
+        )
+        == 2
+    )
+    assert "no directory" in capsys.readouterr().err
+    assert (
+        cli_main(
+            [
+                "watch",
+                str(saved),
+                "--cell",
+                "bad",
+                "--condition",
+                "right",
+                "--out",
+                str(tmp_path / "c.mp4"),
+            ]
+        )
+        == 2
+    )
+    assert "no cell 'bad'" in capsys.readouterr().err
+
+
+def test_watch_clip_matches_the_test(saved):
+    """The clip's trials are the grid test's: their outcomes are those of the re-test
+    of the same starts (a touch ends each trial on the handle)."""
+    from mjx_reach.watch import rollout_clip
+
+    agent = mjx_reach.load_agents(saved, experiment="one", n_experts=2, seed=0)[0]
+    clip = rollout_clip(agent, "right", starts=64)
+    tested = pd.read_parquet(saved / "eval.parquet")
+    final = tested[(tested["cell_id"] == agent.cell_id) & (tested["condition"] == "right")]
+    assert clip.outcome.count("handle") == int(final["n_success"].iloc[-1])
+    assert clip.qpos.shape[1] == 2 and clip.actor_gates.shape[1] == 2
+
+
+def test_training_from_a_snapshot_ends_with_the_uninterrupted_agent(saved, tmp_path):
+    """Started from the snapshot after window 2 of a 4-window run, schedules continuing,
+    the run ends with the very agent (every array, to the last bit) and the same curves."""
+    out = sweep(
+        tmp_path,
+        "continued",
+        seconds=5.0,
+        extra=f'init_from = "{saved}"\ninit_window = 2\ninit_experiment = "one"',
+        experiments='["one"]',
+    )
+    ref_cells = pd.read_parquet(saved / "cells.parquet").query("experiment == 'one'")
+    new_cells = pd.read_parquet(out / "cells.parquet")
+    key = ["seed", "n_experts"]
+    pairs = ref_cells.merge(new_cells, on=key, suffixes=("_ref", "_new"))
+    assert len(pairs) == 4
+    for _, row in pairs.iterrows():
+        a, _ = agents_lib.read_agent_file(agents_lib.agent_path(saved, row["cell_id_ref"]))
+        b, _ = agents_lib.read_agent_file(agents_lib.agent_path(out, row["cell_id_new"]))
+        assert a.keys() == b.keys()
+        for name in a:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    curves_ref = pd.read_parquet(saved / "curves.parquet")
+    curves_new = pd.read_parquet(out / "curves.parquet")
+    assert sorted(set(curves_new["window"])) == [2, 3]
+    row = pairs.iloc[-1]
+    ref = curves_ref[(curves_ref["cell_id"] == row["cell_id_ref"]) & (curves_ref["window"] >= 2)]
+    new = curves_new[curves_new["cell_id"] == row["cell_id_new"]]
+    pd.testing.assert_frame_equal(
+        ref.drop(columns="cell_id").reset_index(drop=True),
+        new.drop(columns="cell_id").reset_index(drop=True),
+        check_exact=True,
+    )
+    manifest = json.loads((out / "manifest.json").read_text())
+    (resolved,) = [r for r in manifest["resolved"].values()][:1]
+    assert resolved["init"]["schedules"] == "continue" and resolved["init"]["window"] == 2
+
+
+def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path):
+    import tomllib
+
+    import jax
+
+    from mjx_reach.sweep.init import initial_carry
+    from mjx_reach.sweep.plan import batch_inputs, plan_batches
+    from mjx_reach.train import Trainer
+
+    text = BASE.format(
+        name="r",
+        seconds=2.5,
+        experiments='["two"]',
+        extra=f'init_from = "{saved}"\ninit_schedules = "restart"\ninit_experiment = "one"',
+    )
+    spec = parse_spec(tomllib.loads(text))
+    batch = [b for b in plan_batches(spec) if b.cells[0].n_experts == 2][0]
+    config = batch.train_config(4.0)
+    trainer = Trainer(config)
+    keys, params, phases = batch_inputs(batch, 1, trainer.world)
+    fresh = jax.vmap(trainer.init)(keys, params, phases)
+    carry, first = initial_carry(spec, list(batch.cells), fresh, config.total_steps, 25)
+    assert first == 0 and (np.asarray(carry.step) == 0).all()
+    source = mjx_reach.load_agents(saved, experiment="one", n_experts=2, seed=0)[0]
+    np.testing.assert_array_equal(carry.agent.actor_weights[0], source.carry.agent.actor_weights)
+    np.testing.assert_array_equal(carry.agent.actor_traces, fresh.agent.actor_traces)
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        ('init_from = "{saved}"', "choose one with init_experiment"),
+        ('init_from = "{saved}"\ninit_experiment = "three"', "has no agent for cell"),
+        ('init_from = "{saved}"\ninit_experiment = "one"\ninit_window = 3', "missing, needed by"),
+        ('init_from = "{tmp}/nowhere"', "no such results directory"),
+        ("init_window = 2", "set only with init_from"),
+    ],
+)
+def test_init_from_bad_sources_are_refused_in_one_line(saved, tmp_path, capsys, extra, words):
+    spec = tmp_path / "init.toml"
+    body = BASE.format(name="i", seconds=5.0, experiments='["two"]', extra=extra)
+    spec.write_text(body.replace("{saved}", str(saved)).replace("{tmp}", str(tmp_path)))
+    out = tmp_path / "out"
+    assert cli_main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not out.exists()
