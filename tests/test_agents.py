@@ -258,25 +258,25 @@ def test_watch_clip_matches_the_test(saved):
 
 def test_training_from_a_snapshot_ends_with_the_uninterrupted_agent(saved, tmp_path):
     """Started from the snapshot after window 2 of a 4-window run, schedules continuing,
-    the run ends with the very agent (every array, to the last bit) and the same curves."""
+    the run ends with the very agent (every array, to the last bit) and the same curves
+    (the same cells in the same batches: each cell matched by its own experiment)."""
     out = sweep(
         tmp_path,
         "continued",
         seconds=5.0,
-        extra=f'init_from = "{saved}"\ninit_window = 2\ninit_experiment = "one"',
-        experiments='["one"]',
+        extra=f'init_from = "{saved}"\ninit_window = 2\nknockouts = true',
     )
-    ref_cells = pd.read_parquet(saved / "cells.parquet").query("experiment == 'one'")
+    ref_cells = pd.read_parquet(saved / "cells.parquet")
     new_cells = pd.read_parquet(out / "cells.parquet")
-    key = ["seed", "n_experts"]
+    key = ["experiment", "seed", "n_experts"]
     pairs = ref_cells.merge(new_cells, on=key, suffixes=("_ref", "_new"))
-    assert len(pairs) == 4
+    assert len(pairs) == 8
     for _, row in pairs.iterrows():
         a, _ = agents_lib.read_agent_file(agents_lib.agent_path(saved, row["cell_id_ref"]))
         b, _ = agents_lib.read_agent_file(agents_lib.agent_path(out, row["cell_id_new"]))
         assert a.keys() == b.keys()
-        for name in a:
-            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        differ = [name for name in a if not np.array_equal(a[name], b[name])]
+        assert not differ, (row["experiment"], row["n_experts"], row["seed"], differ)
     curves_ref = pd.read_parquet(saved / "curves.parquet")
     curves_new = pd.read_parquet(out / "curves.parquet")
     assert sorted(set(curves_new["window"])) == [2, 3]
@@ -322,21 +322,50 @@ def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path
 
 
 @pytest.mark.parametrize(
-    "extra, words",
+    "experiments, extra, words",
     [
-        ('init_from = "{saved}"', "choose one with init_experiment"),
-        ('init_from = "{saved}"\ninit_experiment = "three"', "has no agent for cell"),
-        ('init_from = "{saved}"\ninit_experiment = "one"\ninit_window = 3', "missing, needed by"),
-        ('init_from = "{tmp}/nowhere"', "no such results directory"),
-        ("init_window = 2", "set only with init_from"),
+        ('["three"]', 'init_from = "{saved}"', "choose one with init_experiment"),
+        ('["two"]', 'init_from = "{saved}"\ninit_experiment = "three"', "has no agent for cell"),
+        ('["two"]', 'init_from = "{saved}"\ninit_window = 3', "missing, needed by"),
+        ('["two"]', 'init_from = "{tmp}/nowhere"', "no such results directory"),
+        ('["two"]', "init_window = 2", "set only with init_from"),
     ],
 )
-def test_init_from_bad_sources_are_refused_in_one_line(saved, tmp_path, capsys, extra, words):
+def test_init_from_bad_sources_are_refused_in_one_line(
+    saved, tmp_path, capsys, experiments, extra, words
+):
     spec = tmp_path / "init.toml"
-    body = BASE.format(name="i", seconds=5.0, experiments='["two"]', extra=extra)
+    body = BASE.format(name="i", seconds=5.0, experiments=experiments, extra=extra)
     spec.write_text(body.replace("{saved}", str(saved)).replace("{tmp}", str(tmp_path)))
     out = tmp_path / "out"
     assert cli_main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and words in err, err
+    assert not out.exists()
+
+
+def test_init_from_an_agent_of_another_shape_names_the_cell(saved, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(saved, copy)
+    cells = pd.read_parquet(copy / "cells.parquet")
+    target = cells.query("n_experts == 2 and experiment == 'two' and seed == 0")["cell_id"].item()
+    path = agents_lib.agent_path(copy, target)
+    arrays, meta = agents_lib.read_agent_file(path)
+    arrays["carry.agent.critic_weights"] = arrays["carry.agent.critic_weights"][:, :10]
+    agents_lib.save_agent(path, arrays, meta)
+    spec = tmp_path / "init.toml"
+    spec.write_text(
+        BASE.format(
+            name="i",
+            seconds=5.0,
+            experiments='["two"]',
+            extra=f'init_from = "{copy}"\ninit_schedules = "restart"',
+        )
+    )
+    out = tmp_path / "out"
+    assert cli_main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "critic_weights" in err and "init_from: cell" in err
     assert not out.exists()

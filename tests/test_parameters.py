@@ -6,12 +6,13 @@ from typing import NamedTuple
 import pytest
 
 from mjx_reach.agent import AgentParams
+from mjx_reach.geometry import GeometryParams
 from mjx_reach.parameters import Choice, Range, declarations
 from mjx_reach.perception import PerceptionParams
 from mjx_reach.sweep.spec import DECLARATIONS, SETTABLE
 from mjx_reach.world import WorldParams
 
-PARAMETER_TYPES = (AgentParams, WorldParams, PerceptionParams)
+PARAMETER_TYPES = (AgentParams, WorldParams, PerceptionParams, GeometryParams)
 
 
 @pytest.mark.parametrize("params_type", PARAMETER_TYPES, ids=lambda t: t.__name__)

@@ -193,7 +193,7 @@ def test_conditions_differ_only_in_the_handle_pose(world):
         assert not np.array_equal(s.gaze, states[0].gaze)
     stepped = [world.jitted.step(PARAMS, s, jnp.asarray([1.0, 0.5]))[0] for s in states]
     assert all(np.array_equal(s.qpos, stepped[0].qpos) for s in stepped)
-    data = [world._data(q, jnp.zeros(2), q, c) for c in range(3)]
+    data = [world._data(q, jnp.zeros(2), q, s.handle_pos) for s in states]
     for d in data[1:]:
         diff = [
             name

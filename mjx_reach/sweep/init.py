@@ -1,12 +1,15 @@
 """Training that starts from saved agents (issue 20): a sweep's ``init_from`` names another
 results directory; every cell starts from the agent there with its seed, number of
-experts and gating (and variant and experiment, where that narrows it down).
+experts and gating (and, where that leaves several, its own variant and experiment, or
+the sweep's ``init_experiment``).
 
 ``init_schedules = "continue"`` goes on with the saved run: its whole carry (step counter,
 so the ability and noise schedules; the trial in progress; traces; noise buffer; random
 key), to this cell's ``train_seconds``, counted from the saved run's start. A run started
-from the snapshot at window w of a run of length T, continued to T, ends with the very
-agent of the uninterrupted run (tested). ``"restart"`` keeps only the learned weights
+from the snapshot at window w of a run of length T, continued to T in a batch of the same
+cells, ends with the very agent of the uninterrupted run (tested); in a batch of other
+cells it agrees to float32 rounding (XLA compiles another batch size differently), as a
+resumed sweep would. ``"restart"`` keeps only the learned weights
 (actor and critic experts, both gates) and starts everything else, schedules included,
 anew from this cell's own seed.
 """
@@ -42,8 +45,9 @@ def source_paths(spec: SweepSpec, cells: list[Cell] | None = None) -> dict[str, 
         match = saved[(saved["seed"] == cell.seed) & (saved["n_experts"] == cell.n_experts)]
         if cell.n_experts > 1:
             match = match[match["gating"] == cell.gating]
-        if len(match) > 1 and (match["variant"] == cell.variant).any():
-            match = match[match["variant"] == cell.variant]
+        for column, value in (("variant", cell.variant), ("experiment", cell.experiment)):
+            if len(match) > 1 and (match[column] == value).any():
+                match = match[match[column] == value]
         label = (
             f"cell {cell.cell_id} ({cell.experiment}, {cell.n_experts}E {cell.gating}, "
             f"seed {cell.seed})"
@@ -92,7 +96,7 @@ def initial_carry(spec: SweepSpec, cells, fresh, total_steps: int, window_steps:
     import jax
     import jax.numpy as jnp
 
-    paths = source_paths(spec, list(dict.fromkeys(cells)))
+    paths = source_paths(spec, list({c.cell_id: c for c in cells}.values()))
     loaded = []
     for cell in cells:
         arrays, _ = read_agent_file(paths[cell.cell_id])

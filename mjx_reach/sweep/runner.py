@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -115,6 +116,7 @@ def run_batch(
     first_window = start_window
     code = code_version()
     checkpoint_code = ""
+    saved_bytes, saving_seconds = 0, 0.0  # agents saved by this invocation (issue 20's cost)
     restored = checkpoint.restore(
         ckpt, carry, HISTORY_NAMES, warn=lambda line: print(line, file=sys.stderr)
     )
@@ -151,7 +153,9 @@ def run_batch(
         if done in test_windows:
             record_tests(done, final=False)
         if spec.save_every and done % spec.save_every == 0:
-            agents.save_batch(directory, batch.cells, carry, done, code, snapshot=True)
+            t0 = time.perf_counter()
+            saved_bytes += agents.save_batch(directory, batch.cells, carry, done, code, True)
+            saving_seconds += time.perf_counter() - t0
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
         if done % spec.checkpoint_every == 0 or stopping:
             checkpoint.save(ckpt, carry, done, history, code)
@@ -159,7 +163,11 @@ def run_batch(
             return
     record_tests(config.n_windows, final=True)
     if spec.save_agents:
-        agents.save_batch(directory, batch.cells, carry, config.n_windows, code, snapshot=False)
+        t0 = time.perf_counter()
+        saved_bytes += agents.save_batch(
+            directory, batch.cells, carry, config.n_windows, code, False
+        )
+        saving_seconds += time.perf_counter() - t0
     knockouts = None
     if spec.knockouts and config.agent.n_experts > 1:
         knockouts = _knockout_tests(fns, carry.agent, params, phases, history)
@@ -174,7 +182,15 @@ def run_batch(
         checkpoint_code=checkpoint_code,
     )
     store.write_shard(
-        directory, batch.batch_id, tables, {"code": code, "checkpoint_code": checkpoint_code}
+        directory,
+        batch.batch_id,
+        tables,
+        {
+            "code": code,
+            "checkpoint_code": checkpoint_code,
+            "agents_bytes": saved_bytes,
+            "agents_seconds": round(saving_seconds, 3),
+        },
     )
     checkpoint.remove(ckpt)
 
