@@ -761,12 +761,17 @@ def test_diagnose_traces_a_sequence_cell_through_its_phases(sequence_results):
         if c.experiment == "left-then-right" and c.gating == "rank" and c.seed == 1
     )
     trace = trace_cell(cell, steps=100)
-    assert set(trace.condition[:50]) == {0} and set(trace.condition[50:]) == {2}
+    later = trace.condition[50:]
+    assert set(trace.condition[:50]) == {0} and 2 in later
+    # the trial in progress at the boundary ends on the left; every later trial is right
+    assert set(later[np.argmax(later == 2) :]) == {2}
     curves = pd.read_parquet(out / "curves.parquet")
     mine = curves[curves["cell_id"] == cell.cell_id]
     for window in range(4):
         steps = slice(25 * window, 25 * window + 25)
-        c = int(trace.condition[steps][0])
-        name = ("left", "centre", "right")[c]
-        logged = mine[(mine["window"] == window) & (mine["metric"] == f"actor_gate/{name}/0")]
-        assert trace.gates[steps, 0].mean() == pytest.approx(logged["value"].item(), rel=1e-5)
+        for c in set(trace.condition[steps].tolist()):
+            name = ("left", "centre", "right")[c]
+            chosen = mine[(mine["window"] == window) & (mine["metric"] == f"actor_gate/{name}/0")]
+            mask = trace.condition[steps] == c
+            traced = trace.gates[steps, 0][mask].mean()
+            assert traced == pytest.approx(chosen["value"].item(), rel=1e-5)

@@ -10,10 +10,11 @@ the manifest holds the same values under ``resolved``)."""
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import pandas as pd
+
+from mjx_reach.sweep.store import ResultsError, read_manifest, read_table
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "mjx-reach-results"
@@ -194,38 +195,7 @@ class Results:
 
 
 def _error(message: str) -> Exception:
-    """The sweep store's ``ResultsError`` (what the command line reports in one line);
-    imported only on failure, since importing ``mjx_reach.sweep`` imports JAX."""
-    from mjx_reach.sweep.store import ResultsError
-
     return ResultsError(message)
-
-
-def read_manifest(directory: Path) -> dict:
-    """The manifest of a results directory (``mjx_reach.sweep.store.read_manifest``'s
-    checks, without importing the sweep package); ``ResultsError`` when missing or
-    foreign."""
-    directory = Path(directory)
-    if not directory.exists():
-        raise _error(f"{directory}: no such results directory")
-    if not directory.is_dir():
-        raise _error(f"{directory}: not a directory")
-    path = directory / MANIFEST
-    if not path.exists():
-        raise _error(f"{directory}: not an mjx-reach results directory (no {MANIFEST})")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise _error(f"{path}: unreadable manifest ({err})") from None
-    if manifest.get("format") != MANIFEST_FORMAT:
-        raise _error(f"{directory}: {MANIFEST} is not an mjx-reach manifest")
-    return manifest
-
-
-def read_table(directory: Path, name: str) -> pd.DataFrame:
-    """One of the top-level tables (empty frame if the sweep has not written it yet)."""
-    path = Path(directory) / f"{name}.parquet"
-    return pd.read_parquet(path) if path.exists() else pd.DataFrame()
 
 
 def load_results(directory: str | Path) -> Results:

@@ -319,34 +319,6 @@ class SweepSpec(BaseModel):
             seen[key] = variant
         return value
 
-    @model_validator(mode="after")
-    def _known_condition_names(self):
-        names = self.condition_names
-        for name in self.conditions:
-            if name in CONDITIONS:
-                raise ValueError(
-                    f"conditions.{name}: {name!r} is one of the paper's conditions "
-                    f"{list(CONDITIONS)}; name yours otherwise"
-                )
-        try:
-            check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in self.conditions.items()}})
-        except GeometryError as err:
-            raise ValueError(f"{err.field}: {err}") from None
-        for i, entry in enumerate(self.experiments or []):
-            if isinstance(entry, list):
-                bad = [c for c in entry if c not in names]
-                if bad:
-                    raise ValueError(f"experiments.{i}: unknown condition(s) {bad}; use {names}")
-        for sequence_name, sequence in self.sequences.items():
-            for i, phase in enumerate(sequence.phases):
-                bad = [c for c in phase.conditions if c not in names]
-                if bad:
-                    raise ValueError(
-                        f"sequences.{sequence_name}.phases.{i}.conditions: unknown condition(s) "
-                        f"{bad}; use {names}"
-                    )
-        return self
-
     @property
     def condition_names(self) -> list[str]:
         """Every condition of the sweep's world: the paper's three, then its own."""
@@ -702,6 +674,7 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
                     f"{spec.world.control_period:g} s = {window_seconds:g} s): the tests at a "
                     "phase's end run between windows"
                 )
+    _check_condition_names(spec, source)
     labels = [e.label for e in spec.experiment_list()]
     repeated = sorted({label for label in labels if labels.count(label) > 1})
     if repeated:
@@ -736,6 +709,37 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
 
 MAX_TRIAL_SECONDS = 10.0
 """Longest trial time-out a sweep may set (it sizes the noise-free test's scan)."""
+
+
+def _check_condition_names(spec: SweepSpec, source: str) -> None:
+    """The sweep's own conditions (not the paper's names, at distinct angles) and every
+    condition an experiment or a phase names; :class:`SpecError` naming the field."""
+    names = spec.condition_names
+    for name in spec.conditions:
+        if name in CONDITIONS:
+            raise SpecError(
+                f"{source}: field 'conditions.{name}': {name!r} is one of the paper's "
+                f"conditions {list(CONDITIONS)}; name yours otherwise"
+            )
+    try:
+        check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in spec.conditions.items()}})
+    except GeometryError as err:
+        raise SpecError(f"{source}: field '{err.field}': {err}") from None
+    for i, entry in enumerate(spec.experiments or []):
+        bad = [c for c in entry if c not in names] if isinstance(entry, list) else []
+        if bad:
+            raise SpecError(
+                f"{source}: field 'experiments.{i}': Value error, unknown condition(s) {bad}; "
+                f"use {names}"
+            )
+    for sequence_name, sequence in spec.sequences.items():
+        for i, phase in enumerate(sequence.phases):
+            bad = [c for c in phase.conditions if c not in names]
+            if bad:
+                raise SpecError(
+                    f"{source}: field 'sequences.{sequence_name}.phases.{i}.conditions': "
+                    f"Value error, unknown condition(s) {bad}; use {names}"
+                )
 
 
 def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
