@@ -372,6 +372,29 @@ def diagnosis(docs: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def worlds_robustness(docs: Path) -> pd.DataFrame:
+    """Findings x geometries (``worlds/robustness.csv``): k/n seeds [95% Wilson] %."""
+    from mjx_reach.analysis import worlds
+
+    table = pd.read_csv(docs / "worlds" / "robustness.csv")
+    return worlds.robustness_matrix(table).reset_index()
+
+
+def worlds_verdicts(docs: Path) -> pd.DataFrame:
+    """Which findings hold in every geometry (``worlds/robustness_verdicts.csv``)."""
+    return _csv(docs, "worlds/robustness_verdicts.csv")
+
+
+def worlds_away(docs: Path) -> pd.DataFrame:
+    """Success at untrained handles 30+ degrees from every trained one
+    (``worlds/generalisation_away.csv``), IQM [95% CI] %."""
+    from mjx_reach.analysis import worlds
+
+    return worlds.away_matrix(
+        pd.read_csv(docs / "worlds" / "generalisation_away.csv")
+    ).reset_index()
+
+
 def extract_table(report: Path, heading: str) -> pd.DataFrame:
     """The first markdown table under ``heading`` in a committed report.md (for tables a
     report printed but did not save as CSV: ``gating_ablation/ablation.csv`` was made so,
@@ -401,6 +424,9 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "capacity": capacity,
     "after-linalg": after_linalg,
     "diagnosis": diagnosis,
+    "worlds": worlds_robustness,
+    "worlds-verdicts": worlds_verdicts,
+    "worlds-away": worlds_away,
 }
 """Every generated block of docs/results/README.md, by name."""
 

@@ -392,6 +392,11 @@ def _readings(report: _Report) -> None:
     results = report.results
     if not _has_variants(results):
         return
+    per_variant = results.done.groupby(["variant", "experiment", "n_experts", "gating"])
+    if (per_variant["model"].nunique() > 1).any():
+        # another axis beside the variants (a geometry study's options): a readings row
+        # would pool models; the geometry section reports such sweeps
+        return
     table = readings.readings_table(results)
     ranked = readings.choose_reading(table)
     report.add(

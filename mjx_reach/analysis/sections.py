@@ -15,6 +15,7 @@ import pandas as pd
 
 from mjx_reach.analysis import worlds
 from mjx_reach.analysis.format import markdown_table
+from mjx_reach.atomic import atomic_write_bytes
 
 CONTACT_FRAMES = 6
 
@@ -64,7 +65,8 @@ def geometries(report) -> None:
                 "",
             )
             report.table(worlds.robustness_matrix(table).reset_index(), None)
-            report.table(table, "robustness.csv")
+            report.add("(Every fraction and interval: `robustness.csv`.)", "")
+            atomic_write_bytes(report.out / "robustness.csv", table.to_csv(index=False).encode())
             report.add("### Which findings depend on the geometry", "")
             report.table(worlds.verdicts(table), "robustness_verdicts.csv")
             report.figure(
@@ -84,8 +86,9 @@ def geometries(report) -> None:
         "",
     )
     away = worlds.away_from_training(results)
-    report.table(away, "generalisation_away.csv")
-    gen.to_csv(report.out / "generalisation.csv", index=False)
+    report.table(worlds.away_matrix(away).reset_index())
+    atomic_write_bytes(report.out / "generalisation_away.csv", away.to_csv(index=False).encode())
+    atomic_write_bytes(report.out / "generalisation.csv", gen.to_csv(index=False).encode())
     default = {"cup_x": 0.04, "cup_y": 0.25, "handle_distance": 0.04}
     frame = worlds.generalisation_frame(results)
     chosen = (

@@ -34,6 +34,15 @@ def geometry_label(row) -> str:
     )
 
 
+def model_kind(row) -> str:
+    """``"4E rank"``, ``"4E rank, paired critic"``: the model without its geometry."""
+    n = row["n_experts"]
+    label = f"{n}E" if n == 1 else f"{n}E {row['gating']}"
+    if row.get("actor_gate_critic_mix", 0.0) and n > 1:
+        label += ", paired critic"
+    return label
+
+
 def _final(results: Results) -> pd.DataFrame:
     ev = results.final_eval()
     cells = results.done
@@ -55,6 +64,7 @@ def per_seed(results: Results) -> pd.DataFrame:
             {
                 **dict(zip(keys, key, strict=True)),
                 **{f"success_{c}": s for c, s in success.items()},
+                **{f"actor_{c}": e for c, e in zip(g["condition"], g["actor_expert"], strict=True)},
                 "actors_apart": g["actor_expert"].nunique() == len(g),
                 "critics_apart": g["critic_expert"].nunique() == len(g),
                 "min_success": g["success"].min(),
@@ -113,6 +123,12 @@ FINDINGS: list[Finding] = [
         "three handles, 4E rank, eq. 10: the centre handle is the worst",
         {"experiment": "three", "n_experts": 4, "actor_gate_critic_mix": 0.0},
         lambda d: d["success_centre"] < d[["success_left", "success_right"]].min(axis=1),
+    ),
+    (
+        "three_left_centre_share",
+        "three handles, 4E rank, eq. 10: left and centre share an actor expert, right another",
+        {"experiment": "three", "n_experts": 4, "actor_gate_critic_mix": 0.0},
+        lambda d: (d["actor_left"] == d["actor_centre"]) & (d["actor_right"] != d["actor_left"]),
     ),
     (
         "two_paired_actors_apart",
@@ -242,7 +258,9 @@ def generalisation_frame(results: Results) -> pd.DataFrame:
     cells = results.done
     extra = [c for c in [*GEOMETRY, "actor_gate_critic_mix"] if c in cells]
     columns = ["cell_id", "experiment", "n_experts", "gating", "model", "seed", *extra]
-    return gen.merge(cells[columns], on="cell_id")
+    out = gen.merge(cells[columns], on="cell_id")
+    out["kind"] = out.apply(model_kind, axis=1) if len(out) else pd.Series(dtype=str)
+    return out
 
 
 def generalisation_table(results: Results) -> pd.DataFrame:
@@ -251,7 +269,7 @@ def generalisation_table(results: Results) -> pd.DataFrame:
     gen = generalisation_frame(results)
     if gen.empty:
         return gen
-    keys = [c for c in [*GEOMETRY, "experiment", "model", "angle"] if c in gen]
+    keys = [c for c in [*GEOMETRY, "experiment", "kind", "angle"] if c in gen]
     rows = []
     for key, g in gen.groupby(keys):
         agg = stats.aggregate(g["success"].to_numpy())
@@ -277,7 +295,7 @@ def away_from_training(results: Results, away: float = AWAY) -> pd.DataFrame:
     if gen.empty:
         return gen
     far = gen[(gen["from_trained"] >= away) & gen["reachable"]]
-    keys = [c for c in [*GEOMETRY, "experiment", "model"] if c in far]
+    keys = [c for c in [*GEOMETRY, "experiment", "kind"] if c in far]
     per_seed_mean = far.groupby([*keys, "seed"])["success"].mean().reset_index()
     rows = []
     for key, g in per_seed_mean.groupby(keys):
@@ -292,6 +310,18 @@ def away_from_training(results: Results, away: float = AWAY) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
+
+
+def away_matrix(away: pd.DataFrame) -> pd.DataFrame:
+    """The 'away' table as (experiment, model) x geometry, ``IQM [low, high]`` in %."""
+    if away.empty:
+        return away
+    cell = away.apply(
+        lambda r: f"{100 * r['iqm']:.0f} [{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]",
+        axis=1,
+    )
+    labelled = away.assign(cell=cell, geometry=away.apply(geometry_label, axis=1))
+    return labelled.pivot(index=["experiment", "kind"], columns="geometry", values="cell")
 
 
 def generalisation_figure(results: Results, geometry: dict | None = None):
@@ -318,7 +348,7 @@ def generalisation_figure(results: Results, geometry: dict | None = None):
     axes = np.atleast_1d(axes)
     for ax, experiment in zip(axes, experiments, strict=True):
         g = gen[gen["experiment"] == experiment]
-        for model, m in g.groupby("model"):
+        for model, m in g.groupby("kind"):
             q = m.groupby("angle")["success"].quantile([0.25, 0.5, 0.75]).unstack()
             theta = np.radians(np.r_[q.index.to_numpy(), q.index.to_numpy()[:1]])
             ring = {c: np.r_[q[c].to_numpy(), q[c].to_numpy()[:1]] * 100 for c in q.columns}
@@ -328,10 +358,11 @@ def generalisation_figure(results: Results, geometry: dict | None = None):
         for angle in trained:
             ax.axvline(np.radians(angle), color="k", lw=0.8, ls="--")
         ax.set_ylim(0, 100)
-        ax.set_title(f"{experiment} handle(s); dashed: trained", fontsize=9)
-    axes[0].legend(loc="upper left", bbox_to_anchor=(-0.25, 1.15), fontsize=7)
+        ax.set_title(f"{experiment} handle(s) trained (dashed)", fontsize=9, pad=14)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=max(len(labels), 1), fontsize=8)
     fig.suptitle("Success (%) at handles around the cup: median over seeds, IQR band", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
     return fig
 
 
