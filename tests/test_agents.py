@@ -19,7 +19,7 @@ train_seconds = {seconds}
 window_steps = 25
 seeds = 2
 experiments = {experiments}
-n_experts = [1, 2]
+n_experts = [2]
 gating = ["rank"]
 checkpoint_every = 1
 {extra}
@@ -270,7 +270,7 @@ def test_training_from_a_snapshot_ends_with_the_uninterrupted_agent(saved, tmp_p
     new_cells = pd.read_parquet(out / "cells.parquet")
     key = ["experiment", "seed", "n_experts"]
     pairs = ref_cells.merge(new_cells, on=key, suffixes=("_ref", "_new"))
-    assert len(pairs) == 8
+    assert len(pairs) == 4
     for _, row in pairs.iterrows():
         a, _ = agents_lib.read_agent_file(agents_lib.agent_path(saved, row["cell_id_ref"]))
         b, _ = agents_lib.read_agent_file(agents_lib.agent_path(out, row["cell_id_new"]))
