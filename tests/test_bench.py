@@ -9,6 +9,7 @@ from mjx_reach import bench
 from mjx_reach.cli import main as cli_main
 
 
+@pytest.mark.slow  # about 2.5 min cold: a dozen programs compiled; `pytest -m slow`
 def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     assert cli_main(["bench", "--quick", "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
@@ -71,3 +72,15 @@ def test_check_result_rejects_bad_figures():
         bench.check_result({"training": [{"batch": 1, "one_device": float("nan")}]})
     with pytest.raises(ValueError):
         bench.check_result({"twin_steps_per_s": 0.0})
+
+
+def test_the_committed_bench_result_is_checked_and_formatted():
+    """The last full bench run (docs/bench/bench.json) passes the checks and formats into
+    the table committed beside it."""
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "bench"
+    result = json.loads((docs / "bench.json").read_text())
+    bench.check_result(result)
+    table = bench.format_table(result)
+    assert table.strip() == (docs / "bench.txt").read_text().strip()

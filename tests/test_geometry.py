@@ -26,6 +26,7 @@ experiments = ["one", "two", "three"]
 n_experts = [2]
 gating = ["rank", "softmax"]
 eval_every = 2
+max_batch = 4
 [trajectories]
 seeds = []
 """

@@ -21,11 +21,14 @@ SPEC = """
 name = "prov"
 train_seconds = 2.5
 window_steps = 25
-seeds = 1
-experiments = ["one"]
+seeds = 2
+experiments = ["one", "two"]
 n_experts = [2]
 checkpoint_every = 1
+max_batch = 4
 """
+# Four cells of 2 experts in windows of 25 steps: the batch shape of test_sweep's tiny
+# sweep, so the compiled program is shared through JAX's persistent cache.
 
 OTHER_CODE = {"commit": "0" * 40, "dirty": False, "source_digest": "f" * 64}
 
@@ -94,7 +97,8 @@ def test_resume_under_the_same_code_records_no_mix(tmp_path, monkeypatch):
         _run(spec_path, out)
     _run(spec_path, out, resume=True)
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["mixed_code"] is False and len(manifest["code_history"]) == 1
+    assert manifest["mixed_code"] is False and len(manifest["code_history"]) == 2
+    assert len({json.dumps(h["code"], sort_keys=True) for h in manifest["code_history"]}) == 1
     cells = pd.read_parquet(out / "cells.parquet")
     assert (cells["checkpoint_code"] == "").all() and (cells["code_dirty"].notna()).all()
 

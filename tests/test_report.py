@@ -31,6 +31,7 @@ experiments = ["one", "two"]
 n_experts = [1, 4]
 gating = ["rank"]
 eval_every = 2
+max_batch = 4
 [trajectories]
 seeds = [0]
 """
@@ -46,6 +47,7 @@ n_experts = [1, 4]
 gating = ["rank", "softmax"]
 knockouts = true
 eval_every = 1
+max_batch = 4
 [variants.calibrated]
 noise_reading = "calibrated"
 [variants.literal-75]
@@ -58,8 +60,9 @@ phases = [{ conditions = ["right"], seconds = 10.0 }]
 [trajectories]
 seeds = [0]
 """
-# Both specs have windows of 100 steps and 1 and 4 experts, so
-# their compiled programs are shared through JAX's persistent cache.
+# Both specs have windows of 100 steps, 1 and 4 experts and batches of at most 4 cells,
+# so their compiled programs (one per number of experts) are shared through JAX's
+# persistent cache.
 
 
 def _run(tmp_path_factory, name: str, text: str) -> Path:

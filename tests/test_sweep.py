@@ -519,6 +519,7 @@ def test_divergent_replicate_is_flagged_and_the_others_finish(tmp_path):
     assert status(out)["diverged"] == int(should_diverge.sum())
 
 
+@pytest.mark.slow  # a local Dask cluster whose workers compile the batch again
 def test_dask_executor_equals_local(tmp_path):
     """Two batches on a local cluster of two worker processes (each with two CPU devices,
     as here, so that they compile the same program): the same tables as the local

@@ -133,7 +133,7 @@ def _plain_evaluation(trainer, agent_state, params):
     return jax.vmap(per_start)(grid, jnp.arange(3, dtype=jnp.int32))
 
 
-@pytest.mark.parametrize("slots", [7, 32])
+@pytest.mark.parametrize("slots", [pytest.param(7, marks=pytest.mark.slow), 32])
 def test_streamed_evaluation_equals_running_every_trial_alone(trainer, right_handle_run, slots):
     """``evaluate`` streams the 192 test trials through a few slots; every trial's outcome,
     length and touch step equal those of the plain scan, and its hand path to 1e-6 m (a
