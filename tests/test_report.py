@@ -302,6 +302,7 @@ def test_notebooks_are_committed_without_outputs():
         "05_knockouts.ipynb",
         "06_sequential.ipynb",
         "07_capacity.ipynb",
+        "08_worlds.ipynb",
     ]
     for path in NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)

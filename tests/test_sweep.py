@@ -416,6 +416,7 @@ def test_same_spec_twice_is_bitwise_identical(tiny_results, tmp_path):
     assert_same_results(out, again, exact=True)
 
 
+@pytest.mark.slow  # the tiny sweep again on one device (every other test runs on two)
 def test_one_device_against_two(tiny_results, tmp_path):
     """Two CPU devices shard the batch; one device runs it whole. Equal within 1e-4
     relative (XLA may vectorise differently); in practice bitwise here."""

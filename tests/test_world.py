@@ -149,6 +149,7 @@ def test_a_moving_hand_touches_in_the_middle_of_a_period(world):
     assert float(gap_cup_after) < 0
 
 
+@pytest.mark.slow  # builds and compiles the MJX-contact world
 def test_geometric_and_mjx_touch_detection_agree(world):
     """300 rollouts aimed at the cup region: both modes see the same touch events."""
     mjx_world = World(WorldConfig(contact_mode="mjx"))
