@@ -137,10 +137,11 @@ def test_touch_uses_the_layout_cup(world):
     hand_target = np.array([0.1 - 0.02, 0.22])  # 2 cm from the moved cup's centre
     q = world.posture_for_hand(hand_target)
     state = world.reset_to(None, q, 2, layout)
-    _, reward, terminated, _ = world.step(world_params(), state, jnp.asarray(q, jnp.float32))
+    step = world.jitted.step  # compiled once per world (the session's world fixture)
+    _, reward, terminated, _ = step(world_params(), state, jnp.asarray(q, jnp.float32))
     assert bool(terminated) and float(reward) == pytest.approx(-0.2)
     plain = world.reset_to(None, q, 2)
-    _, reward, _, _ = world.step(world_params(), plain, jnp.asarray(q, jnp.float32))
+    _, reward, _, _ = step(world_params(), plain, jnp.asarray(q, jnp.float32))
     assert float(reward) == 0.0
 
 

@@ -454,6 +454,7 @@ def test_directory_in_use_or_not_empty_is_refused(tiny_results, tmp_path):
     assert code.returncode == 2 and "in use by another sweep" in code.stderr
 
 
+@pytest.mark.slow  # a second process compiles the batch again; resume is also tested in-process
 def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
     spec = write_spec(tmp_path, "long.toml", seconds=60.0, window=100, ckpt=3, eval_every=0)
     reference = tmp_path / "reference"
