@@ -157,8 +157,8 @@ def saved_agents(report) -> None:
         top,
         names,
         int(pick["n_experts"]),
-        title=f"{pick['experiment']}: {pick['model']}, seed {pick['seed']}: the actor's "
-        "equilibrium point minus the posture, coloured by the top actor expert",
+        title=f"{pick['experiment']}: {pick['model']}, seed {pick['seed']}: toward the actor's "
+        "equilibrium point (0.3 of the way), coloured by the top actor expert",
     )
     report.add(
         "The actor gate sees only the eye's gaze on the handle, so within a condition one "
