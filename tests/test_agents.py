@@ -60,7 +60,8 @@ def test_every_finished_replicate_is_saved_with_its_config_and_code(saved):
         "carry.step",
         "carry.agent.critic_gate_weights",
     } <= names
-    assert meta["window"] == 4 and meta["cell"]["cell_id"] if "cell_id" in meta["cell"] else True
+    assert meta["window"] == 4 and meta["cell_id"] == files[0].stem
+    assert meta["cell"]["n_experts"] in (1, 2) and meta["cell"]["seed"] in (0, 1)
     assert meta["code"]["source_digest"]
 
 
@@ -70,7 +71,7 @@ def test_load_agents_selects_and_checks(saved):
     agent = loaded[0]
     assert agent.carry.agent.actor_weights.shape[:2] == (2, 2)
     assert int(agent.carry.step) == 100 and agent.window == 4
-    assert agent.params["gating_kind"] if "gating_kind" in agent.params else True
+    assert agent.params["noise_reading"] == "calibrated" and agent.cell.gating == "rank"
     snap = mjx_reach.load_agents(saved, window=2, cell_id=agent.cell_id)[0]
     assert int(snap.carry.step) == 50
     assert not np.array_equal(snap.carry.agent.actor_weights, agent.carry.agent.actor_weights)
