@@ -28,6 +28,7 @@ NOT_PARAMETERS = frozenset(
         "n_experts",
         "gating",
         "variant",
+        "named_model",
         "phases",
         "ability",
         "seed",
@@ -93,9 +94,12 @@ def model_labels(
         swept = [n for n in swept if by_variant[n].nunique(dropna=False).max() > 1]
 
     def label(row) -> str:
-        parts = [f"{row['n_experts']}E {row['gating']}" if gating else f"{row['n_experts']}E"]
-        if row["variant"]:
-            parts.append(row["variant"])
+        if row.get("named_model", False) is True:  # a [models] axis: the model's own name
+            parts = [row["variant"]]
+        else:
+            parts = [f"{row['n_experts']}E {row['gating']}" if gating else f"{row['n_experts']}E"]
+            if row["variant"]:
+                parts.append(row["variant"])
         parts += [
             f"{n}={row[n]:g}" if isinstance(row[n], float) else f"{n}={row[n]}" for n in swept
         ]

@@ -173,6 +173,27 @@ class SequenceSpec(BaseModel):
         return float(sum(p.seconds for p in self.phases))
 
 
+class ModelSpec(BaseModel):
+    """One named model of a sweep's ``[models]`` axis: its number of experts, its gating
+    kind and the parameters it sets (any other key: ``rank_base = 20``)."""
+
+    model_config = ConfigDict(extra="allow")
+    n_experts: Annotated[int, Field(ge=1, le=64)]
+    gating: Literal["rank", "softmax"] = "rank"
+
+    @model_validator(mode="after")
+    def _known_settings(self):
+        for name, value in self.settings.items():
+            if isinstance(value, bool) or not isinstance(value, int | float | str):
+                raise ValueError(f"{name} = {value!r}: a number or an option's name")
+            _check_setting(name, value)
+        return self
+
+    @property
+    def settings(self) -> dict[str, Setting]:
+        return dict(self.model_extra or {})
+
+
 class TrajectorySpec(BaseModel):
     """Which replicates keep their noise-free hand trajectories (Fig. 5)."""
 
@@ -220,6 +241,14 @@ class SweepSpec(BaseModel):
     """Named sets of parameter values, one axis: ``[variants.literal-75]`` then ``noise_reading
     = "literal"`` and ``noise_max = 75`` run every other cell of the sweep once under each
     set (for settings that a product of ``overrides`` axes would waste cells on)."""
+    models: dict[
+        Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
+        ModelSpec,
+    ] = {}
+    """Named models, one axis in place of ``n_experts`` x ``gating`` x ``variants`` (for
+    studies whose models are not a product): ``[models.4E-rank-b20]`` then ``n_experts =
+    4``, ``gating = "rank"``, ``rank_base = 20``. A cell's ``variant`` is its model's name,
+    and so is its model label in the report."""
     world: WorldSpec = WorldSpec()
     conditions: dict[
         Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")],
@@ -337,6 +366,28 @@ class SweepSpec(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _models_apart_from_the_product(self):
+        if not self.models:
+            return self
+        for name in ("n_experts", "gating", "variants"):
+            if name in self.model_fields_set:
+                raise ValueError(f"models: set either models or {name}, not both")
+        seen: dict[tuple, str] = {}
+        for model, spec in self.models.items():
+            both = sorted(set(spec.settings) & set(self.overrides))
+            if both:
+                raise ValueError(f"model {model!r} sets {both[0]!r}, which overrides also sets")
+            key = (
+                spec.n_experts,
+                spec.gating,
+                tuple(sorted((k, _canonical(v)) for k, v in spec.settings.items())),
+            )
+            if key in seen:
+                raise ValueError(f"models {seen[key]!r} and {model!r} are the same model")
+            seen[key] = model
+        return self
+
+    @model_validator(mode="after")
     def _variants_apart_from_overrides(self):
         for variant, settings in self.variants.items():
             both = sorted(set(settings) & set(self.overrides))
@@ -384,6 +435,21 @@ class SweepSpec(BaseModel):
             for combo in itertools.product(*axes)
         ]
 
+    def model_list(self) -> list[tuple[int, str, str, dict[str, Setting]]]:
+        """(n_experts, gating, name, settings) of every model: the ``[models]`` in their
+        order, else the product of ``n_experts``, ``gating`` and the variants."""
+        if self.models:
+            return [
+                (m.n_experts, m.gating, name, {k: _canonical(v) for k, v in m.settings.items()})
+                for name, m in self.models.items()
+            ]
+        return [
+            (n, gating, name, settings)
+            for n, gating, (name, settings) in itertools.product(
+                self.n_experts, self.gating, self.variant_list()
+            )
+        ]
+
     def variant_list(self) -> list[tuple[str, dict[str, Setting]]]:
         """(name, settings) of each variant; one unnamed empty variant if there are none."""
         if not self.variants:
@@ -403,20 +469,15 @@ class SweepSpec(BaseModel):
             if name in GATE_ONLY and isinstance(values, list)
         }
         cells = []
-        for experiment, n_experts, gating, variant, overrides, seed in itertools.product(
-            self.experiment_list(),
-            self.n_experts,
-            self.gating,
-            self.variant_list(),
-            self.override_grid(),
-            self.seed_list,
+        for experiment, model, overrides, seed in itertools.product(
+            self.experiment_list(), self.model_list(), self.override_grid(), self.seed_list
         ):
+            n_experts, gating, name, settings = model
             if n_experts == 1 and (
-                gating != self.gating[0]
+                (not self.models and gating != self.gating[0])
                 or any(overrides[n] != _canonical(v) for n, v in gate_only_first.items())
             ):
                 continue
-            name, settings = variant
             world = self.world.model_dump()
             if self.conditions:
                 world["extra_conditions"] = self.extra_conditions
@@ -429,6 +490,7 @@ class SweepSpec(BaseModel):
                     n_experts=n_experts,
                     gating=gating,
                     variant=name,
+                    named_model=bool(self.models),
                     overrides={**settings, **overrides},
                     seed=seed,
                     train_seconds=experiment.seconds,
@@ -469,6 +531,9 @@ class Cell(BaseModel):
     n_experts: int
     gating: str
     variant: str = ""
+    named_model: bool = False
+    """A cell of a ``[models]`` axis: its ``variant`` is the model's name and its label.
+    Not part of the identity (:meth:`resolved`): the settings make the cell."""
     overrides: dict[str, Setting]
     seed: int
     train_seconds: float

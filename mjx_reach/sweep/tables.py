@@ -242,6 +242,7 @@ def cells_frame(spec: SweepSpec, batches: list[Batch]) -> pd.DataFrame:
             "n_experts": cell.n_experts,
             "gating": cell.gating,
             "variant": cell.variant,
+            "named_model": cell.named_model,
             "phases": cell.phase_label,
             "ability": cell.ability,
             "seed": cell.seed,
