@@ -573,6 +573,7 @@ SECTIONS: tuple[Callable[[_Report], None], ...] = (
     _sequential,
     _capacity,
     sections.geometries,
+    sections.accommodation,
     _paper_figures,
 )
 AGENT_SECTIONS: tuple[Callable[[_Report], None], ...] = (sections.saved_agents,)

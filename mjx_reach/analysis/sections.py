@@ -166,3 +166,65 @@ def saved_agents(report) -> None:
         "",
     )
     report.figure("policy_field", "The actor's policy field", fig)
+
+
+def accommodation(report) -> None:
+    """Issue 21: new skills from old. Where the results hold moved cells (the sequence
+    ``[right, new handle]``): the recruitment classes against delta, transfer against the
+    fresh models of the stage-1 directory, forgetting, and the framing's verdicts."""
+    from mjx_reach.analysis import accommodation as acc
+
+    results = report.results
+    first_dir = acc.find_first_stage(results)
+    first = None
+    if first_dir is not None:
+        first = acc.load_results(first_dir)
+    elif acc._has_fresh(results):
+        first = results
+    rows = acc.seed_rows(acc.Study(results, first))
+    if rows.empty:
+        return
+    fresh = acc.fresh_rows(first)
+    report.add(
+        "## New skills from old: assimilation, latent duplication, accommodation",
+        "",
+        f"Each model learned the `{acc.OLD}` handle, then the handle moved by delta degrees "
+        "around the cup (0: it stayed) and training went on. The actor expert on top of the "
+        "moved handle at the end is classed against the old handle's ranking at the switch: "
+        "the old top (assimilation), the old runner-up (latent duplication used), or an "
+        "expert ranked third or lower (accommodation); with a new top drawn at random "
+        "among 4 the fractions would be 25 / 25 / 50 %. k/n seeds (% [95% Wilson CI]).",
+        "",
+        "Fresh baselines: " + (f"`{first_dir}`" if first_dir is not None else "this directory")
+        if first is not None
+        else "No stage-1 directory found: no transfer against fresh models.",
+        "",
+    )
+    report.table(acc.recruitment_table(rows), "accommodation_recruitment.csv")
+    atomic_write_bytes(
+        report.out / "accommodation_fractions.csv",
+        acc.fractions(rows).to_csv(index=False).encode(),
+    )
+    atomic_write_bytes(report.out / "accommodation_seeds.csv", rows.to_csv(index=False).encode())
+    fig = acc.recruitment_figure(rows)
+    if fig is not None:
+        report.figure("accommodation_recruitment", "Recruitment against delta", fig)
+    report.add(
+        "### Transfer, forgetting and the new skill's knock-out",
+        "",
+        "IQM [95% CI] over seeds. FT = (AUC - AUC_fresh) / (1 - AUC_fresh) over the second "
+        "phase (Continual World); time to 85 %: runs that never reach it count as the "
+        "phase's length; P(faster than fresh): probability that a moved seed reaches 85 % "
+        "before a fresh one. Forgetting: the old handle's success at the switch minus at "
+        "the end, in points. Kept: success on the new handle without its top actor expert "
+        "/ intact success.",
+        "",
+    )
+    report.table(acc.transfer_table(rows, fresh), "accommodation_transfer.csv")
+    fig = acc.transfer_figure(rows)
+    if fig is not None:
+        report.figure("accommodation_transfer", "Transfer and forgetting against delta", fig)
+    verdicts = acc.verdicts(rows)
+    if not verdicts.empty:
+        report.add("### The framing's claims, per model", "")
+        report.table(verdicts, "accommodation_verdicts.csv")

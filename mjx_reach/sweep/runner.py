@@ -139,8 +139,10 @@ def run_batch(
                 history[f"eval_{f}"].append(np.asarray(getattr(tests, f)))
         history["eval_window"].append(np.asarray(window))
 
-    if start_window == 0 and 0 in test_windows:
-        record_tests(0, final=False)
+    if restored is None and start_window in test_windows:
+        # before training, or where training from saved agents takes over (a phase's
+        # start: the first point of the transfer metrics' curves)
+        record_tests(start_window, final=False)
     for window in range(start_window, config.n_windows):
         carry, metrics = fns.window(carry, params, phases)
         for f, value in zip(WindowMetrics._fields, jax.device_get(metrics), strict=True):
