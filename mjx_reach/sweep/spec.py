@@ -366,28 +366,6 @@ class SweepSpec(BaseModel):
         return self
 
     @model_validator(mode="after")
-    def _models_apart_from_the_product(self):
-        if not self.models:
-            return self
-        for name in ("n_experts", "gating", "variants"):
-            if name in self.model_fields_set:
-                raise ValueError(f"models: set either models or {name}, not both")
-        seen: dict[tuple, str] = {}
-        for model, spec in self.models.items():
-            both = sorted(set(spec.settings) & set(self.overrides))
-            if both:
-                raise ValueError(f"model {model!r} sets {both[0]!r}, which overrides also sets")
-            key = (
-                spec.n_experts,
-                spec.gating,
-                tuple(sorted((k, _canonical(v)) for k, v in spec.settings.items())),
-            )
-            if key in seen:
-                raise ValueError(f"models {seen[key]!r} and {model!r} are the same model")
-            seen[key] = model
-        return self
-
-    @model_validator(mode="after")
     def _variants_apart_from_overrides(self):
         for variant, settings in self.variants.items():
             both = sorted(set(settings) & set(self.overrides))
@@ -752,6 +730,7 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
             f"{source}: field 'train_seconds': {spec.train_seconds:g} s is shorter than one "
             f"control period ({spec.world.control_period:g} s)"
         )
+    _check_models(spec, source)
     try:
         cells = spec.cells()
     except SpecError as err:
@@ -760,11 +739,14 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
     for cell in cells:
         timeout = cell.resolved()["params"]["trial_timeout"]
         if timeout > MAX_TRIAL_SECONDS:
-            field = (
-                f"variants.{cell.variant}.trial_timeout"
-                if "trial_timeout" in spec.variants.get(cell.variant, {})
-                else "overrides.trial_timeout"
-            )
+            field = "overrides.trial_timeout"
+            if "trial_timeout" in spec.variants.get(cell.variant, {}):
+                field = f"variants.{cell.variant}.trial_timeout"
+            elif (
+                cell.variant in spec.models
+                and "trial_timeout" in spec.models[cell.variant].settings
+            ):
+                field = f"models.{cell.variant}.trial_timeout"
             raise SpecError(
                 f"{source}: field '{field}': {timeout} s exceeds the supported maximum of "
                 f"{MAX_TRIAL_SECONDS} s"
@@ -774,6 +756,38 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
 
 MAX_TRIAL_SECONDS = 10.0
 """Longest trial time-out a sweep may set (it sizes the noise-free test's scan)."""
+
+
+def _check_models(spec: SweepSpec, source: str) -> None:
+    """A ``[models]`` axis replaces ``n_experts``, ``gating`` and ``variants``; its models
+    differ, and none sets what ``overrides`` sweeps. :class:`SpecError` naming the field."""
+    if not spec.models:
+        return
+    for name in ("n_experts", "gating", "variants"):
+        if name in spec.model_fields_set:
+            raise SpecError(
+                f"{source}: field 'models': set either models or {name}, not both (a model "
+                "names its own number of experts and gating kind)"
+            )
+    seen: dict[tuple, str] = {}
+    for model, entry in spec.models.items():
+        both = sorted(set(entry.settings) & set(spec.overrides))
+        if both:
+            raise SpecError(
+                f"{source}: field 'models.{model}.{both[0]}': also set by overrides; set it "
+                "in one place"
+            )
+        key = (
+            entry.n_experts,
+            entry.gating,
+            tuple(sorted((k, _canonical(v)) for k, v in entry.settings.items())),
+        )
+        if key in seen:
+            raise SpecError(
+                f"{source}: field 'models.{model}': models {seen[key]!r} and {model!r} are the "
+                "same model"
+            )
+        seen[key] = model
 
 
 def _check_condition_names(spec: SweepSpec, source: str) -> None:
