@@ -91,7 +91,7 @@ def test_models_axis_names_each_model(stages):
 @pytest.mark.parametrize(
     "extra, field",
     [
-        ('n_experts = [4]\n[models.a]\nn_experts = 4', "set either models or n_experts"),
+        ("n_experts = [4]\n[models.a]\nn_experts = 4", "set either models or n_experts"),
         ("[models.a]\nn_experts = 4\nrank_bse = 20", "unknown parameter 'rank_bse'"),
         ("[models.a]\nn_experts = 4\nrank_base = 0.5", "rank_base"),
         ("[models.a]\nn_experts = 4\n[models.b]\nn_experts = 4", "'a' and 'b' are the same"),
