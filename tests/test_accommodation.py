@@ -227,3 +227,34 @@ def test_verdicts_hold_and_fail_by_their_criteria():
     assert (row["k"], row["n"]) == (4, 16)
     assert row["ci_low"] == pytest.approx(0.1018, abs=1e-3)
     assert row["ci_high"] == pytest.approx(0.4950, abs=1e-3)
+
+
+def test_notebook_09_runs_on_both_stages(stages, monkeypatch):
+    """The notebook finds stage 1 from stage 2's init_from and shows the package's tables
+    (their rows) and both figures."""
+    import nbformat
+    from nbclient import NotebookClient
+
+    _, moved, _ = stages
+    path = REPO / "notebooks" / "09_accommodation.ipynb"
+    monkeypatch.setenv("MJX_REACH_RESULTS", str(moved))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = nbformat.read(path, as_version=4)
+    NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    ).execute()
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    text = "".join(o.get("text", "") for o in code[0].outputs)
+    assert text.strip() == f"4 of 4 cells finished in {moved}"
+    rows = acc.seed_rows(acc.load_study(moved))
+    by_source = {c.source.strip().splitlines()[-1]: c for c in code}
+    for source, frame in (
+        ("acc.recruitment_table(rows)", acc.recruitment_table(rows)),
+        ("acc.verdicts(rows)", acc.verdicts(rows)),
+    ):
+        html = "".join(o.get("data", {}).get("text/html", "") for o in by_source[source].outputs)
+        body = html[html.index("<tbody>") : html.index("</tbody>")]
+        assert body.count("<tr>") == len(frame) > 0, source
+    for source in ("acc.recruitment_figure(rows)", "acc.transfer_figure(rows)"):
+        shown = [o.get("data", {}) for o in by_source[source].outputs]
+        assert any("image/png" in d or "Figure" in d.get("text/plain", "") for d in shown), source

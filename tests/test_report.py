@@ -303,6 +303,7 @@ def test_notebooks_are_committed_without_outputs():
         "06_sequential.ipynb",
         "07_capacity.ipynb",
         "08_worlds.ipynb",
+        "09_accommodation.ipynb",
     ]
     for path in NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)
@@ -359,7 +360,11 @@ def _expected_tables(results) -> dict:
     }
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+STUDY_NOTEBOOKS = [p for p in NOTEBOOKS if p.stem != "09_accommodation"]
+"""09 needs two stages of results: tests/test_accommodation.py runs it on its own."""
+
+
+@pytest.mark.parametrize("path", STUDY_NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
     """Each notebook runs on the study's results and shows what the package computes
     from them: the first cell's count of finished cells, every table named in
