@@ -162,7 +162,7 @@ def test_the_report_has_the_section(stages, tmp_path):
     _, moved, _ = stages
     text = build_report(moved, tmp_path / "report", agents=False).read_text()
     assert "## New skills from old" in text
-    for name in ("recruitment", "transfer", "verdicts", "seeds", "fractions"):
+    for name in ("recruitment", "transfer", "verdicts", "seeds", "fractions", "by_class"):
         assert (tmp_path / "report" / f"accommodation_{name}.csv").exists()
     assert (tmp_path / "report" / "accommodation_recruitment.png").exists()
 

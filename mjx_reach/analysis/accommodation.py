@@ -325,6 +325,34 @@ def recruitment_table(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def by_class_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """What goes with each recruitment class, per multi-expert model, over every move
+    (delta > 0): seeds, how often the new top was the new handle's prior top, success on
+    the new handle before training on it, the old skill kept without its top actor expert
+    at the switch (the latent duplication the runner-up had), and the transfer; IQM [95%
+    CI] over the class's seeds."""
+    moves = rows[(rows["n_experts"] > 1) & (rows["delta"] > 0)]
+    out = []
+    for (model, c), g in moves.groupby(["model", "class"], sort=True):
+        out.append(
+            {
+                "model": model,
+                "class": c,
+                "seeds (all moves)": len(g),
+                "new top = prior top of the new handle": _proportion_text(g["kept_prior_top"]),
+                "new before %": iqm_ci(stats.aggregate(g["new_at_switch"]), n=False),
+                "old kept without its top at the switch %": iqm_ci(
+                    stats.aggregate(g["old_kept_at_switch"].dropna()), n=False
+                ),
+                "forward transfer FT": iqm_ci(
+                    stats.aggregate(g["forward_transfer"].dropna()), 1.0, n=False, digits=2
+                ),
+                "new at end %": iqm_ci(stats.aggregate(g["new_at_end"]), n=False),
+            }
+        )
+    return pd.DataFrame(out)
+
+
 def fractions(rows: pd.DataFrame) -> pd.DataFrame:
     """Per multi-expert model, delta and class: k, n, fraction and its Wilson interval
     (the numbers behind :func:`recruitment_table` and the figure)."""

@@ -395,6 +395,45 @@ def worlds_away(docs: Path) -> pd.DataFrame:
     ).reset_index()
 
 
+def accommodation_recruitment(docs: Path) -> pd.DataFrame:
+    """Recruitment classes per model and delta (``accommodation/accommodation_fractions.csv``):
+    k/n seeds [95% Wilson] % per class."""
+    frac = pd.read_csv(docs / "accommodation" / "accommodation_fractions.csv")
+    rows = []
+    for (model, delta), g in frac.groupby(["model", "delta"], sort=False):
+        row = {"model": model, "delta (deg)": f"{delta:g}"}
+        for _, r in g.iterrows():
+            row[r["class"]] = _k_of_n(int(r["k"]), int(r["n"]))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def accommodation_transfer(docs: Path) -> pd.DataFrame:
+    """Transfer, time to 85 %, forgetting and the new skill's knock-out per model and
+    delta (``accommodation/accommodation_transfer.csv``), IQM [95% CI]."""
+    t = _csv(docs, "accommodation/accommodation_transfer.csv")
+    columns = [
+        "model",
+        "delta (deg)",
+        "new before %",
+        "new at end %",
+        "fresh at end %",
+        "forward transfer FT",
+        "time to 85 % (s)",
+        "fresh time to 85 % (s)",
+        "reached 85 %",
+        "fresh reached 85 %",
+        "forgetting F (points)",
+        "new skill kept without its top actor",
+    ]
+    return t[columns]
+
+
+def accommodation_verdicts(docs: Path) -> pd.DataFrame:
+    """The framing's claims per model (``accommodation/accommodation_verdicts.csv``)."""
+    return _csv(docs, "accommodation/accommodation_verdicts.csv")
+
+
 def extract_table(report: Path, heading: str) -> pd.DataFrame:
     """The first markdown table under ``heading`` in a committed report.md (for tables a
     report printed but did not save as CSV: ``gating_ablation/ablation.csv`` was made so,
@@ -427,6 +466,9 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "worlds": worlds_robustness,
     "worlds-verdicts": worlds_verdicts,
     "worlds-away": worlds_away,
+    "accommodation-recruitment": accommodation_recruitment,
+    "accommodation-transfer": accommodation_transfer,
+    "accommodation-verdicts": accommodation_verdicts,
 }
 """Every generated block of docs/results/README.md, by name."""
 

@@ -209,6 +209,18 @@ def accommodation(report) -> None:
     fig = acc.recruitment_figure(rows)
     if fig is not None:
         report.figure("accommodation_recruitment", "Recruitment against delta", fig)
+    by_class = acc.by_class_table(rows)
+    if not by_class.empty:
+        report.add(
+            "### What goes with each class (every move, delta > 0)",
+            "",
+            "Per class: how often the new top was already the moved handle's top before "
+            "any training on it (prior top), the moved handle's success then, the old "
+            "skill kept without its top actor expert at the switch (the runner-up's "
+            "latent duplication), and the transfer. IQM [95% CI] over the class's seeds.",
+            "",
+        )
+        report.table(by_class, "accommodation_by_class.csv")
     report.add(
         "### Transfer, forgetting and the new skill's knock-out",
         "",
