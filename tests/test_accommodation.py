@@ -186,7 +186,7 @@ def test_time_to_criterion_interpolates_between_tests():
     assert acc.angular_distance(350.0, 10.0) == 20.0
 
 
-def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0) -> pd.DataFrame:
+def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0, kept=0.9) -> pd.DataFrame:
     rows = []
     for delta, seeds in classes.items():
         for seed, c in enumerate(seeds):
@@ -199,6 +199,7 @@ def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0) -> pd.DataFra
                     "class": c,
                     "forward_transfer": ft + 0.01 * seed,
                     "forgetting": forgetting,
+                    "old_kept_at_switch": kept + 0.001 * seed,
                 }
             )
     return pd.DataFrame(rows)
@@ -206,22 +207,29 @@ def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0) -> pd.DataFra
 
 def test_verdicts_hold_and_fail_by_their_criteria():
     a, d, c = acc.ASSIMILATION, acc.DUPLICATION, acc.ACCOMMODATION
+
+    def judged(rows):
+        return acc.verdicts(rows).set_index("id")["verdict"].to_dict()
+
     rows = _rows({15.0: [a] * 12 + [d] * 4, 30.0: [a] * 8 + [c] * 8, 180.0: [c] * 7 + [d] * 9})
-    v = acc.verdicts(rows).set_index("claim")["verdict"]
-    near, far, route, ft, kept = v.index
-    assert v[near] == "holds"  # 12/16 and 8/16: at least half
-    assert v[far] == "fails"  # 7/16 < half
+    v = judged(rows)
+    assert v["near-assimilated"] == "holds"  # 12/16 and 8/16: at least half
+    assert v["far-accommodated"] == "fails"  # 7/16 < half
     # 9/16 duplication: Wilson [33, 77] % lies above 25 %
-    assert v[route] == "holds"
-    assert v[ft] == "holds" and v[kept] == "holds"
-    rows = _rows({15.0: [a] * 7 + [d] * 9, 180.0: [c] * 12 + [d] * 4}, ft=-0.2, forgetting=0.2)
-    v = acc.verdicts(rows).set_index("claim")["verdict"]
+    assert v["duplication-route"] == "holds" and v["duplication-transfer"] == "holds"
+    assert v["near-transfer"] == "holds" and v["old-kept"] == "holds"
+    assert v["background"] == "holds"
+    rows = _rows(
+        {15.0: [a] * 7 + [d] * 9, 180.0: [c] * 12 + [d] * 4}, ft=-0.2, forgetting=0.2, kept=0.3
+    )
+    v = judged(rows)
     # 4/16 duplication: Wilson [10, 50] % does not clear 25 %; 9/16 at 15 deg does
-    assert v[near] == "fails" and v[far] == "holds" and v[route] == "holds"
-    assert v[ft] == "fails" and v[kept] == "fails"
+    assert v["near-assimilated"] == "fails" and v["far-accommodated"] == "holds"
+    assert v["duplication-route"] == "holds" and v["duplication-transfer"] == "fails"
+    assert v["near-transfer"] == "fails" and v["old-kept"] == "fails"
+    assert v["background"] == "fails"
     rows = _rows({15.0: [a] * 14 + [d] * 2, 180.0: [c] * 12 + [d] * 4})
-    v = acc.verdicts(rows).set_index("claim")["verdict"]
-    assert v[route] == "fails"
+    assert judged(rows)["duplication-route"] == "fails"
     f = acc.fractions(rows)
     row = f[(f["delta"] == 180.0) & (f["class"] == d)].iloc[0]
     assert (row["k"], row["n"]) == (4, 16)

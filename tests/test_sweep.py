@@ -616,7 +616,7 @@ experiments = [["right"]]
 train_seconds = 5.0
 knockouts = true
 checkpoint_every = 1
-max_batch = 8
+max_batch = 4
 
 [sequences.right-only]
 phases = [{conditions = ["right"], seconds = 5.0}]

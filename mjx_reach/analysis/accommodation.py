@@ -31,12 +31,15 @@ module is older than ``results/accommodation``):
 - **Knock-out kept of the new skill**: success on the new handle with its top actor
   expert knocked out / intact success, at the end (seeds with intact success 0 left out).
 
-Claims judged per model (:func:`verdicts`), each one that the data can refute:
-assimilation for near moves (delta <= 30: assimilation in at least half the seeds),
-accommodation for far ones (delta >= 135: accommodation in at least half), latent
+Claims judged per model (:func:`verdicts`), each one that the data can refute. The
+paper's: the runner-up learns the skill in background (without its top actor expert the
+old handle keeps at least half its success at the switch, IQM), and new skills grow from
+old ones through it (where the old runner-up is recruited, FT's CI lies above 0). The
+framing's: assimilation for near moves (delta <= 30: assimilation in at least half the
+seeds), accommodation for far ones (delta >= 135: accommodation in at least half), latent
 duplication as a route (at some delta the old runner-up is recruited more often than
-chance, its Wilson interval above 25 %), positive transfer for near moves (FT's CI above
-0), and the old skill kept (forgetting <= 10 points, IQM, at every delta).
+chance, its Wilson interval above 25 %). And: positive transfer for near moves (FT's CI
+above 0), the old skill kept (forgetting <= 10 points, IQM, at every delta).
 """
 
 from __future__ import annotations
@@ -453,19 +456,39 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
         def frac(p):
             return f"{p.k}/{p.n}"
 
-        for claim, holds, evidence in (
+        # the stage-1 agent is one per seed: its knock-out once per seed
+        per_seed = g.drop_duplicates("seed")["old_kept_at_switch"].dropna()
+        background = stats.aggregate(per_seed)
+        dup_ft = stats.aggregate(
+            moves.loc[moves["class"] == DUPLICATION, "forward_transfer"].dropna()
+        )
+
+        for key, claim, holds, evidence in (
             (
+                "background",
+                "the paper: the runner-up learns the skill in background (the old handle "
+                "without its top actor expert keeps >= 50 % of its success at the switch, IQM)",
+                background.n > 0 and background.iqm >= 0.5,
+                f"{100 * background.iqm:.1f} [{100 * background.ci_low:.1f}, "
+                f"{100 * background.ci_high:.1f}] % (n={background.n})"
+                if background.n
+                else "no knock-outs",
+            ),
+            (
+                "near-assimilated",
                 "near moves (delta <= 30) are assimilated: the old top wins in >= half the seeds",
                 bool(near_a) and all(p.fraction >= 0.5 for p in near_a.values()),
                 listing(near_a, frac),
             ),
             (
+                "far-accommodated",
                 "far moves (delta >= 135) are accommodated: an expert ranked 3rd or lower wins in "
                 ">= half the seeds",
                 bool(far_c) and all(p.fraction >= 0.5 for p in far_c.values()),
                 listing(far_c, frac),
             ),
             (
+                "duplication-route",
                 "latent duplication is a route: at some delta the old runner-up wins more often "
                 "than chance (Wilson interval above 25 %)",
                 bool(dup_route),
@@ -474,11 +497,22 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
                 ),
             ),
             (
+                "duplication-transfer",
+                "the paper: new skills from old via the runner-up: where the old runner-up wins, "
+                "the new skill comes faster than from scratch (FT's 95% CI above 0, every move)",
+                dup_ft.n > 1 and dup_ft.ci_low > 0,
+                f"{dup_ft.iqm:.2f} [{dup_ft.ci_low:.2f}, {dup_ft.ci_high:.2f}] (n={dup_ft.n})"
+                if dup_ft.n
+                else "never won",
+            ),
+            (
+                "near-transfer",
                 "near moves transfer forward: FT's 95% CI above 0",
                 bool(ft_near) and all(a.ci_low > 0 for a in ft_near.values()),
                 listing(ft_near, lambda a: f"{a.iqm:.2f} [{a.ci_low:.2f}, {a.ci_high:.2f}]"),
             ),
             (
+                "old-kept",
                 "the old skill survives every move: forgetting <= 10 points (IQM)",
                 bool(forget) and all(v <= MAX_FORGETTING for v in forget.values()),
                 listing(forget, lambda v: f"{100 * v:.1f}"),
@@ -487,6 +521,7 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
             out.append(
                 {
                     "model": model,
+                    "id": key,
                     "claim": claim,
                     "verdict": "holds" if holds else "fails",
                     "evidence (per delta)": evidence,
