@@ -122,6 +122,7 @@ def test_the_moved_run_from_saved_agents_is_the_whole_sequence(stages, tmp_path)
     ref = load_results(first).evals
     ref = ref[ref["window"] == 2].drop(columns="cell_id").sort_values("condition")
     assert start["success"].sum() == ref["success"].sum()
+    assert acc.switch_agreement(acc.load_study(moved)) == (4, 4)
     # the check can fail: one weight changed in a copy
     broken = tmp_path / "broken"
     shutil.copytree(whole, broken)
@@ -162,6 +163,7 @@ def test_the_report_has_the_section(stages, tmp_path):
     _, moved, _ = stages
     text = build_report(moved, tmp_path / "report", agents=False).read_text()
     assert "## New skills from old" in text
+    assert "to the last digit, in 4 of 4 cells" in text
     for name in ("recruitment", "transfer", "verdicts", "seeds", "fractions", "by_class"):
         assert (tmp_path / "report" / f"accommodation_{name}.csv").exists()
     assert (tmp_path / "report" / "accommodation_recruitment.png").exists()

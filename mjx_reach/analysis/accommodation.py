@@ -289,6 +289,33 @@ def seed_rows(study: Study) -> pd.DataFrame:
     return frame.sort_values(["model", "delta", "seed"]).reset_index(drop=True) if rows else frame
 
 
+def switch_agreement(study: Study) -> tuple[int, int]:
+    """(agreeing, compared): moved cells whose test at the switch (the continued run's
+    first test) equals, condition by condition, the final test of the stage-1 run it
+    started from: success, touch times and gates to the last digit. A moved directory
+    trained from scratch, or one without its stage 1, compares nothing."""
+    if study.first is None or study.first is study.moved:
+        return 0, 0
+    moved_ev, first_ev = _evals(study.moved), _evals(study.first)
+    columns = ["condition", "success", "n_success", "mean_time_to_touch", "actor_gates"]
+    agree = compared = 0
+    for _, cell in study.moved.done.iterrows():
+        phases = parse_phases(cell["phases"])
+        source = _source_cell(study.first.done, cell) if len(phases) == 2 else None
+        if source is None:
+            continue
+        w1 = int(round(phases[0][1] / study.moved.window_seconds))
+        a = moved_ev[(moved_ev["cell_id"] == cell["cell_id"]) & (moved_ev["window"] == w1)]
+        b = first_ev[(first_ev["cell_id"] == source) & (first_ev["window"] == w1)]
+        if a.empty or b.empty:
+            continue
+        compared += 1
+        a = a[columns].sort_values("condition").reset_index(drop=True)
+        b = b[columns].sort_values("condition").reset_index(drop=True)
+        agree += int(_rows_differing(a, b) == 0)
+    return agree, compared
+
+
 def _source_cell(first_cells: pd.DataFrame, cell: pd.Series) -> str | None:
     """The stage-1 cell a moved cell started from: same model and seed, the first skill
     alone (``[right T1]``)."""

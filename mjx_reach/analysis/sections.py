@@ -200,6 +200,13 @@ def accommodation(report) -> None:
         else "No stage-1 directory found: no transfer against fresh models.",
         "",
     )
+    agree, compared = acc.switch_agreement(acc.Study(results, first))
+    if compared:
+        report.add(
+            f"Each continued run's first test (at the switch) equals the final test of the "
+            f"stage-1 run it started from, to the last digit, in {agree} of {compared} cells.",
+            "",
+        )
     report.table(acc.recruitment_table(rows), "accommodation_recruitment.csv")
     atomic_write_bytes(
         report.out / "accommodation_fractions.csv",
