@@ -42,6 +42,10 @@ FIRST = """
 [sequences.alone-right]
 ability = "phase"
 phases = [{ conditions = ["right"], seconds = 2.5 }]
+
+[sequences.alone-left]
+ability = "phase"
+phases = [{ conditions = ["left"], seconds = 2.5 }]
 """
 MOVED = """
 [sequences.d180]
@@ -70,7 +74,7 @@ def stages(tmp_path_factory):
 def test_models_axis_names_each_model(stages):
     first, _, _ = stages
     cells = load_results(first).cells
-    assert sorted(cells["model"]) == ["2E-rank"] * 2 + ["2E-softmax"] * 2
+    assert sorted(cells["model"]) == ["2E-rank"] * 4 + ["2E-softmax"] * 4
     assert set(zip(cells["variant"], cells["gating"], strict=True)) == {
         ("2E-rank", "rank"),
         ("2E-softmax", "softmax"),
@@ -118,10 +122,6 @@ def test_the_moved_run_from_saved_agents_is_the_whole_sequence(stages, tmp_path)
     # the continued run is tested where it starts: the stage-1 run's final test
     ev = load_results(moved).evals
     assert ev["window"].min() == 2
-    start = ev[ev["window"] == 2].drop(columns="cell_id").sort_values("condition")
-    ref = load_results(first).evals
-    ref = ref[ref["window"] == 2].drop(columns="cell_id").sort_values("condition")
-    assert start["success"].sum() == ref["success"].sum()
     assert acc.switch_agreement(acc.load_study(moved)) == (4, 4)
     # the check can fail: one weight changed in a copy
     broken = tmp_path / "broken"
@@ -145,16 +145,57 @@ def test_seed_rows_read_both_stages(stages):
     assert len(rows) == 4 and set(rows["delta"]) == {180.0}
     assert set(rows["class"]) <= set(acc.CLASSES)
     final = load_results(first).evals
-    sources = study.first.done.set_index(["model", "seed"])["cell_id"]
+    alone = study.first.done[study.first.done["experiment"] == "alone-right"]
+    sources = alone.set_index(["model", "seed"])["cell_id"]
     for _, row in rows.iterrows():
-        source = sources[row["model"], row["seed"]]
+        source = sources.loc[(row["model"], row["seed"])]
         gates = final[(final["cell_id"] == source) & (final["condition"] == "right")]
         assert row["old_top"] == int(np.argmax(gates["actor_gates"].iloc[-1]))
         assert row["forgetting"] == pytest.approx(row["old_at_switch"] - row["old_at_end"])
-    # no fresh 'left' runs in stage 1 here: no baseline, no transfer
-    assert rows["baseline_auc"].isna().all() and rows["forward_transfer"].isna().all()
-    transfer = acc.transfer_table(rows, acc.fresh_rows(study.first))
+    # the baseline: the same model's fresh 'left' runs, AUC over [0, 2.5 s], mean of seeds
+    fresh = acc.fresh_rows(study.first)
+    assert len(fresh) == 8 and set(fresh["condition"]) == {"left", "right"}
+    for _, row in rows.iterrows():
+        f = fresh[(fresh["model"] == row["model"]) & (fresh["condition"] == "left")]
+        assert row["baseline_auc"] == pytest.approx(f["auc"].mean())
+        if row["baseline_auc"] < 1:
+            expected = (row["auc"] - row["baseline_auc"]) / (1 - row["baseline_auc"])
+            assert row["forward_transfer"] == pytest.approx(expected)
+    # class and knock-out from the raw tables
+    moved_ev = load_results(moved).evals
+    knock = load_results(moved).knockouts
+    row = rows.iloc[0]
+    final = moved_ev[(moved_ev["cell_id"] == row["cell_id"]) & (moved_ev["window"] == 4)]
+    gates = final.loc[final["condition"] == "left", "actor_gates"].iloc[0]
+    assert row["new_top"] == int(np.argmax(gates))
+    ranking = [int(x) for x in row["old_ranking"].split()]
+    assert row["class"] == acc.recruitment_class(ranking, row["new_top"])
+    k = knock[(knock["cell_id"] == row["cell_id"]) & (knock["condition"] == "left")]
+    k = k[k["network"] == "actor"].iloc[0]
+    if k["intact_success"] > 0:
+        assert row["new_kept"] == pytest.approx(k["success"] / k["intact_success"])
+    transfer = acc.transfer_table(rows, fresh)
     assert list(transfer["seeds"]) == [2, 2]
+    assert (transfer["fresh reached 85 %"] != "-").all()
+
+
+def test_without_stage_1_or_the_switch_test(stages, tmp_path):
+    """No stage 1: classes and forgetting, no transfer (its claims untested). A stage 2
+    without its test at the switch reads the switch from stage 1's final test."""
+    first, moved, _ = stages
+    alone = acc.seed_rows(acc.Study(load_results(moved), None))
+    assert len(alone) == 4 and alone["forward_transfer"].isna().all()
+    verdicts = acc.verdicts(alone).set_index(["model", "id"])["verdict"]
+    assert set(verdicts.xs("near-transfer", level="id")) == {"untested"}
+    assert set(verdicts.xs("background", level="id")) == {"untested"}
+    with_first = acc.seed_rows(acc.load_study(moved))
+    copy = tmp_path / "moved"
+    shutil.copytree(moved, copy)
+    ev = pd.read_parquet(copy / "eval.parquet")
+    ev[ev["window"] != 2].to_parquet(copy / "eval.parquet")
+    fallback = acc.seed_rows(acc.load_study(copy, first))
+    columns = ["old_ranking", "new_top", "class", "old_at_switch", "new_at_switch", "auc"]
+    pd.testing.assert_frame_equal(fallback[columns], with_first[columns])
 
 
 def test_the_report_has_the_section(stages, tmp_path):
@@ -176,6 +217,14 @@ def test_recruitment_class_against_the_old_ranking():
     assert acc.recruitment_class(ranking, 0) == acc.DUPLICATION
     assert acc.recruitment_class(ranking, 3) == acc.ACCOMMODATION
     assert acc.recruitment_class(ranking, 1) == acc.ACCOMMODATION
+
+
+def test_chance_and_faster_than_fresh():
+    assert acc.chance(4) == {acc.ASSIMILATION: 0.25, acc.DUPLICATION: 0.25, acc.ACCOMMODATION: 0.5}
+    assert acc.chance(2)[acc.DUPLICATION] == 0.5 and acc.chance(2)[acc.ACCOMMODATION] == 0.0
+    # moved seeds reach 85 % at 100 and 200 s, fresh ones at 3000 s and never (4000)
+    assert acc._faster(pd.Series([100.0, 200.0]), pd.Series([3000.0, 4000.0])) == "1.00"
+    assert acc._faster(pd.Series([4000.0, 4000.0]), pd.Series([4000.0, 4000.0])) == "0.50"
 
 
 def test_time_to_criterion_interpolates_between_tests():

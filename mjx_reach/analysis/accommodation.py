@@ -14,8 +14,9 @@ module is older than ``results/accommodation``):
 - **New top**: the expert with the largest actor gate of the new handle's test at the end
   of training. **Recruitment class** (multi-expert models only): *assimilation* if it is
   the old top, *latent duplication* if it is the old runner-up, *accommodation* if it
-  ranked third or lower for the old handle ("far from the top"). With 4 experts and a new
-  top drawn at random the fractions would be 25 / 25 / 50 %.
+  ranked third or lower for the old handle ("far from the top"). With E experts and a new
+  top drawn at random the fractions would be 1/E, 1/E and the rest (:func:`chance`; 25 /
+  25 / 50 % with 4).
 - **Prior top of the new handle**: the largest actor gate of the new handle's test at
   ``w1``, before any training on it. ``kept prior top`` says whether the new top is it:
   whether the gate's existing ranking of the new input decided the recruitment.
@@ -69,8 +70,16 @@ CRITERION = 0.85
 """Success that counts as learned (the paper's 85 %)."""
 ASSIMILATION, DUPLICATION, ACCOMMODATION = "assimilation", "latent duplication", "accommodation"
 CLASSES = (ASSIMILATION, DUPLICATION, ACCOMMODATION)
-CHANCE = {ASSIMILATION: 0.25, DUPLICATION: 0.25, ACCOMMODATION: 0.5}
-"""Class fractions of a new top expert drawn at random among 4."""
+
+
+def chance(n_experts: int) -> dict[str, float]:
+    """Class fractions of a new top expert drawn at random among ``n_experts``: 1/E for
+    the old top and for the old runner-up, the rest for accommodation (25 / 25 / 50 % with
+    the paper's 4)."""
+    one = 1.0 / n_experts
+    return {ASSIMILATION: one, DUPLICATION: one, ACCOMMODATION: max(1.0 - 2 * one, 0.0)}
+
+
 NEAR, FAR = 30.0, 135.0
 """Moves up to ``NEAR`` degrees are near, from ``FAR`` on far (the claims' ranges)."""
 MAX_FORGETTING = 0.10
@@ -170,8 +179,9 @@ def _gates(ev: pd.DataFrame, condition: str, window: int) -> np.ndarray | None:
 def fresh_rows(first: Results | None) -> pd.DataFrame:
     """One row per fresh one-phase cell of the stage-1 directory: model, condition, seed,
     phase length, AUC over it, time to 85 % and final success."""
+    columns = ["model", "condition", "seed", "seconds", "auc", "t85", "final"]
     if first is None:
-        return pd.DataFrame()
+        return pd.DataFrame(columns=columns)
     ev = _evals(first)
     rows = []
     for _, cell in first.done.iterrows():
@@ -192,7 +202,19 @@ def fresh_rows(first: Results | None) -> pd.DataFrame:
                 "final": float(p["success"].iloc[-1]) if len(p) else np.nan,
             }
         )
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=columns)
+
+
+def moved_cells(results: Results) -> pd.DataFrame:
+    """The done cells that are moved cells: two-phase sequences whose first phase trains
+    the old handle alone and whose second trains one handle."""
+
+    def moved(label: str) -> bool:
+        phases = parse_phases(label)
+        return len(phases) == 2 and phases[0][0] == (OLD,) and len(phases[1][0]) == 1
+
+    done = results.done
+    return done[done["phases"].map(moved)]
 
 
 def seed_rows(study: Study) -> pd.DataFrame:
@@ -210,11 +232,8 @@ def seed_rows(study: Study) -> pd.DataFrame:
     first_cells = study.first.done if study.first is not None else pd.DataFrame()
     first_ev = _evals(study.first) if study.first is not None else pd.DataFrame()
     rows = []
-    for _, cell in moved.done.iterrows():
-        phases = parse_phases(cell["phases"])
-        if len(phases) != 2 or phases[0][0] != (OLD,) or len(phases[1][0]) != 1:
-            continue
-        (_, t1), ((new,), t2) = phases
+    for _, cell in moved_cells(moved).iterrows():
+        (_, t1), ((new,), t2) = parse_phases(cell["phases"])
         w1 = int(round(t1 / moved.window_seconds))
         mine = ev[ev["cell_id"] == cell["cell_id"]]
         end = int(mine["window"].max())
@@ -239,8 +258,11 @@ def seed_rows(study: Study) -> pd.DataFrame:
 
         p = mine[mine["condition"] == new].sort_values("seconds")
         auc = phase_auc(p["seconds"], p["success"], t1, t1 + t2)
-        base = fresh[(fresh["model"] == cell["model"]) & (fresh["condition"] == new)]
-        base = base[np.isclose(base["seconds"], t2)] if not base.empty else base
+        base = fresh[
+            (fresh["model"] == cell["model"])
+            & (fresh["condition"] == new)
+            & np.isclose(fresh["seconds"].astype(float), t2)
+        ]
         baseline = float(base["auc"].mean()) if len(base) else np.nan
         row = {
             "cell_id": cell["cell_id"],
@@ -259,7 +281,9 @@ def seed_rows(study: Study) -> pd.DataFrame:
             "new_top": new_top,
             "new_top_gate": float(new_gates.max()),
             "class": recruitment_class(old_ranking, new_top) if old_gates.size > 1 else "",
-            "kept_prior_top": bool(new_prior is not None and new_top == int(np.argmax(new_prior))),
+            "kept_prior_top": (new_top == int(np.argmax(new_prior)))
+            if new_prior is not None
+            else np.nan,
             "old_at_switch": success(OLD, w1),
             "old_at_end": success(OLD, end),
             "new_at_switch": success(new, w1),
@@ -348,7 +372,9 @@ def recruitment_table(rows: pd.DataFrame) -> pd.DataFrame:
                 "model": model,
                 "delta (deg)": int(delta),
                 **{c: _proportion_text(g["class"] == c) for c in CLASSES},
-                "new top = prior top of the new handle": _proportion_text(g["kept_prior_top"]),
+                "new top = prior top of the new handle": _proportion_text(
+                    g["kept_prior_top"].dropna().astype(bool)
+                ),
                 "seeds": len(g),
             }
         )
@@ -369,7 +395,9 @@ def by_class_table(rows: pd.DataFrame) -> pd.DataFrame:
                 "model": model,
                 "class": c,
                 "seeds (all moves)": len(g),
-                "new top = prior top of the new handle": _proportion_text(g["kept_prior_top"]),
+                "new top = prior top of the new handle": _proportion_text(
+                    g["kept_prior_top"].dropna().astype(bool)
+                ),
                 "new before %": iqm_ci(stats.aggregate(g["new_at_switch"]), n=False),
                 "old kept without its top at the switch %": iqm_ci(
                     stats.aggregate(g["old_kept_at_switch"].dropna()), n=False
@@ -413,8 +441,12 @@ def transfer_table(rows: pd.DataFrame, fresh: pd.DataFrame) -> pd.DataFrame:
     out = []
     for (model, delta), g in rows.groupby(["model", "delta"], sort=True):
         new = g["new"].iloc[0]
-        f = fresh[(fresh["model"] == model) & (fresh["condition"] == new)] if len(fresh) else fresh
         t2 = float(g["phase_seconds"].iloc[0])
+        f = fresh[
+            (fresh["model"] == model)
+            & (fresh["condition"] == new)
+            & np.isclose(fresh["seconds"].astype(float), t2)
+        ]
         moved_t = g["t85"].fillna(t2)
         fresh_t = f["t85"].fillna(t2) if len(f) else pd.Series(dtype=float)
         out.append(
@@ -455,10 +487,12 @@ def _faster(moved: pd.Series, fresh: pd.Series) -> str:
 
 
 def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
-    """The framing's claims, judged per multi-expert model: holds / fails, with the
-    numbers that decide it (see the module docstring for each criterion)."""
+    """The framing's claims, judged per multi-expert model: holds / fails, or untested
+    where the data has nothing to judge (no move in range, no baseline, no knock-out),
+    with the numbers that decide it (see the module docstring for each criterion)."""
     out = []
     for model, g in rows[rows["n_experts"] > 1].groupby("model", sort=True):
+        by_chance = chance(int(g["n_experts"].iloc[0]))
         moves = g[g["delta"] > 0]
         near = moves[moves["delta"] <= NEAR]
         far = moves[moves["delta"] >= FAR]
@@ -471,11 +505,17 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
 
         near_a, far_c = by_delta(near, ASSIMILATION), by_delta(far, ACCOMMODATION)
         dup = by_delta(moves, DUPLICATION)
-        dup_route = [d for d, p in dup.items() if p.ci_low > CHANCE[DUPLICATION]]
+        dup_route = [d for d, p in dup.items() if p.ci_low > by_chance[DUPLICATION]]
         ft_near = {
-            d: stats.aggregate(x["forward_transfer"].dropna()) for d, x in near.groupby("delta")
+            d: stats.aggregate(x["forward_transfer"].dropna())
+            for d, x in near.groupby("delta")
+            if x["forward_transfer"].notna().sum() > 1
         }
-        forget = {d: stats.iqm(x["forgetting"]) for d, x in moves.groupby("delta")}
+        forget = {
+            d: stats.iqm(x["forgetting"].dropna())
+            for d, x in moves.groupby("delta")
+            if x["forgetting"].notna().any()
+        }
 
         def listing(values: dict, fmt) -> str:
             return "; ".join(f"{d:g}: {fmt(v)}" for d, v in values.items())
@@ -495,7 +535,7 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
                 "background",
                 "the paper: the runner-up learns the skill in background (the old handle "
                 "without its top actor expert keeps >= 50 % of its success at the switch, IQM)",
-                background.n > 0 and background.iqm >= 0.5,
+                None if background.n == 0 else background.iqm >= 0.5,
                 f"{100 * background.iqm:.1f} [{100 * background.ci_low:.1f}, "
                 f"{100 * background.ci_high:.1f}] % (n={background.n})"
                 if background.n
@@ -504,21 +544,21 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
             (
                 "near-assimilated",
                 "near moves (delta <= 30) are assimilated: the old top wins in >= half the seeds",
-                bool(near_a) and all(p.fraction >= 0.5 for p in near_a.values()),
+                None if not near_a else all(p.fraction >= 0.5 for p in near_a.values()),
                 listing(near_a, frac),
             ),
             (
                 "far-accommodated",
                 "far moves (delta >= 135) are accommodated: an expert ranked 3rd or lower wins in "
                 ">= half the seeds",
-                bool(far_c) and all(p.fraction >= 0.5 for p in far_c.values()),
+                None if not far_c else all(p.fraction >= 0.5 for p in far_c.values()),
                 listing(far_c, frac),
             ),
             (
                 "duplication-route",
                 "latent duplication is a route: at some delta the old runner-up wins more often "
-                "than chance (Wilson interval above 25 %)",
-                bool(dup_route),
+                f"than chance (Wilson interval above {100 * by_chance[DUPLICATION]:.0f} %)",
+                None if not dup else bool(dup_route),
                 listing(
                     dup, lambda p: f"{p.k}/{p.n} [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}]"
                 ),
@@ -526,22 +566,23 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
             (
                 "duplication-transfer",
                 "the paper: new skills from old via the runner-up: where the old runner-up wins, "
-                "the new skill comes faster than from scratch (FT's 95% CI above 0, every move)",
-                dup_ft.n > 1 and dup_ft.ci_low > 0,
+                "the new skill comes faster than from scratch (FT's 95% CI above 0, the seeds "
+                "of every move pooled)",
+                None if dup_ft.n < 2 else dup_ft.ci_low > 0,
                 f"{dup_ft.iqm:.2f} [{dup_ft.ci_low:.2f}, {dup_ft.ci_high:.2f}] (n={dup_ft.n})"
                 if dup_ft.n
-                else "never won",
+                else "no seed with both a runner-up win and a baseline",
             ),
             (
                 "near-transfer",
                 "near moves transfer forward: FT's 95% CI above 0",
-                bool(ft_near) and all(a.ci_low > 0 for a in ft_near.values()),
+                None if not ft_near else all(a.ci_low > 0 for a in ft_near.values()),
                 listing(ft_near, lambda a: f"{a.iqm:.2f} [{a.ci_low:.2f}, {a.ci_high:.2f}]"),
             ),
             (
                 "old-kept",
                 "the old skill survives every move: forgetting <= 10 points (IQM)",
-                bool(forget) and all(v <= MAX_FORGETTING for v in forget.values()),
+                None if not forget else all(v <= MAX_FORGETTING for v in forget.values()),
                 listing(forget, lambda v: f"{100 * v:.1f}"),
             ),
         ):
@@ -550,7 +591,7 @@ def verdicts(rows: pd.DataFrame) -> pd.DataFrame:
                     "model": model,
                     "id": key,
                     "claim": claim,
-                    "verdict": "holds" if holds else "fails",
+                    "verdict": "untested" if holds is None else "holds" if holds else "fails",
                     "evidence (per delta)": evidence,
                 }
             )
@@ -564,9 +605,9 @@ def recruitment_figure(rows: pd.DataFrame):
     """Stacked fractions of seeds per recruitment class against delta, one panel per
     multi-expert model."""
     frac = fractions(rows)
-    models = list(dict.fromkeys(frac["model"]))
-    if not models:
+    if frac.empty:
         return None
+    models = list(dict.fromkeys(frac["model"]))
     fig, axes = plt.subplots(
         1, len(models), figsize=(3.2 * len(models), 3.2), sharey=True, squeeze=False
     )

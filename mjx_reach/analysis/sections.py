@@ -178,8 +178,12 @@ def accommodation(report) -> None:
     first_dir = acc.find_first_stage(results)
     first = None
     if first_dir is not None:
-        first = acc.load_results(first_dir)
-    elif acc._has_fresh(results):
+        try:
+            first = acc.load_results(first_dir)
+        except acc.ResultsError as err:
+            report.add(f"(The stage-1 directory could not be read: {err}.)", "")
+            first_dir = None
+    if first is None and acc._has_fresh(results):
         first = results
     rows = acc.seed_rows(acc.Study(results, first))
     if rows.empty:
@@ -193,13 +197,21 @@ def accommodation(report) -> None:
         "moved handle at the end is classed against the old handle's ranking at the switch: "
         "the old top (assimilation), the old runner-up (latent duplication used), or an "
         "expert ranked third or lower (accommodation); with a new top drawn at random "
-        "among 4 the fractions would be 25 / 25 / 50 %. k/n seeds (% [95% Wilson CI]).",
+        "among E experts the fractions would be 1/E, 1/E and the rest (25 / 25 / 50 % with "
+        "4). k/n seeds (% [95% Wilson CI]).",
         "",
         "Fresh baselines: " + (f"`{first_dir}`" if first_dir is not None else "this directory")
         if first is not None
         else "No stage-1 directory found: no transfer against fresh models.",
         "",
     )
+    moved = acc.moved_cells(results)
+    if len(moved) > rows["cell_id"].nunique():
+        report.add(
+            f"{len(moved) - rows['cell_id'].nunique()} of {len(moved)} moved cells have no test "
+            "at the switch (in this directory or its stage 1) and are left out.",
+            "",
+        )
     agree, compared = acc.switch_agreement(acc.Study(results, first))
     if compared:
         report.add(
