@@ -112,7 +112,7 @@ def run_batch(
         host, start_window = initial_carry(
             spec, cells, jax.device_get(carry), config.total_steps, config.window_steps
         )
-        carry = shard_replicates(host, devices)
+        carry = _like(host, carry)
     first_window = start_window
     code = code_version()
     checkpoint_code = ""
@@ -121,7 +121,7 @@ def run_batch(
         ckpt, carry, HISTORY_NAMES, warn=lambda line: print(line, file=sys.stderr)
     )
     if restored is not None:
-        carry = shard_replicates(restored.carry, devices)
+        carry = _like(restored.carry, carry)
         start_window, history = restored.next_window, restored.history
         if not same_code(restored.code, code):  # allowed only by --allow-mixed-code
             checkpoint_code = describe(restored.code)
@@ -195,6 +195,13 @@ def run_batch(
         },
     )
     checkpoint.remove(ckpt)
+
+
+def _like(host, carry):
+    """``host`` (a carry read from disk) placed exactly as the fresh ``carry`` is: the same
+    shardings give the same input types, so the compiled window program is reused rather
+    than compiled again for a resumed or continued batch."""
+    return jax.device_put(host, jax.tree.map(lambda a: a.sharding, carry))
 
 
 def _test_windows(batch: Batch, spec: SweepSpec, config: TrainConfig) -> set[int]:
