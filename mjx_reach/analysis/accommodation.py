@@ -109,15 +109,19 @@ def find_first_stage(results: Results) -> Path | None:
     return None
 
 
-def load_study(directory: str | Path, first: str | Path | None = None) -> Study:
-    """The moved results in ``directory`` and the stage-1 results (``first``, else the
-    directory its ``init_from`` names; for a sweep of whole sequences, its own fresh
-    cells, if any)."""
-    moved = load_results(directory)
+def study_of(moved: Results, first: str | Path | None = None) -> Study:
+    """``moved`` with its stage-1 results: ``first``, else the directory its ``init_from``
+    names; for a sweep of whole sequences, its own fresh cells, if any. ResultsError when
+    the stage-1 directory is there but cannot be read."""
     path = Path(first) if first else find_first_stage(moved)
     if path is None:
         return Study(moved, moved if _has_fresh(moved) else None)
     return Study(moved, load_results(path))
+
+
+def load_study(directory: str | Path, first: str | Path | None = None) -> Study:
+    """:func:`study_of` the results in ``directory``."""
+    return study_of(load_results(directory), first)
 
 
 def _has_fresh(results: Results) -> bool:

@@ -175,17 +175,14 @@ def accommodation(report) -> None:
     from mjx_reach.analysis import accommodation as acc
 
     results = report.results
-    first_dir = acc.find_first_stage(results)
-    first = None
-    if first_dir is not None:
-        try:
-            first = acc.load_results(first_dir)
-        except acc.ResultsError as err:
-            report.add(f"(The stage-1 directory could not be read: {err}.)", "")
-            first_dir = None
-    if first is None and acc._has_fresh(results):
-        first = results
-    rows = acc.seed_rows(acc.Study(results, first))
+    try:
+        study = acc.study_of(results)
+    except acc.ResultsError as err:
+        report.add(f"(The stage-1 directory could not be read: {err}.)", "")
+        study = acc.Study(results, results if acc._has_fresh(results) else None)
+    first = study.first
+    first_dir = acc.find_first_stage(results) if first is not results else None
+    rows = acc.seed_rows(study)
     if rows.empty:
         return
     fresh = acc.fresh_rows(first)
@@ -212,7 +209,7 @@ def accommodation(report) -> None:
             "at the switch (in this directory or its stage 1) and are left out.",
             "",
         )
-    agree, compared = acc.switch_agreement(acc.Study(results, first))
+    agree, compared = acc.switch_agreement(study)
     if compared:
         report.add(
             f"Each continued run's first test (at the switch) equals the final test of the "
