@@ -88,7 +88,7 @@ def _one_cell_raw(args: argparse.Namespace, name: str) -> dict:
             overrides[key] = float(value)
         except ValueError:
             overrides[key] = value  # an option's name (noise_reading=literal)
-    from mjx_reach.world import CONDITIONS
+    from mjx_reach.world.env import CONDITIONS
 
     experiment = args.experiment
     if "," in experiment or experiment in CONDITIONS:  # a list of conditions
@@ -129,8 +129,8 @@ def _train(args: argparse.Namespace) -> int:
 
 def _diagnose(args: argparse.Namespace) -> int:
     """Trace the first steps of one replicate and print the allocation diagnosis."""
-    from mjx_reach.diagnose import summarise, trace_cell
     from mjx_reach.sweep import SpecError, parse_spec
+    from mjx_reach.tools.diagnose import summarise, trace_cell
 
     try:
         spec = parse_spec(_one_cell_raw(args, "diagnose"), source="mjx-reach diagnose")
@@ -139,7 +139,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     (cell,) = spec.cells()
     table = summarise(trace_cell(cell, args.steps), block=args.block)
     if args.csv:
-        from mjx_reach.atomic import atomic_write_bytes
+        from mjx_reach.core.atomic import atomic_write_bytes
 
         atomic_write_bytes(Path(args.csv), table.to_csv(index=False).encode())
     with pd_options():
@@ -160,7 +160,7 @@ def _rollout(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from mjx_reach.world import CONDITIONS, World, WorldConfig, WorldParams
+    from mjx_reach.world.env import CONDITIONS, World, WorldConfig, WorldParams
 
     world = World(WorldConfig(contact_mode=args.contact_mode))
     params = WorldParams()
@@ -219,7 +219,7 @@ def _demo(args: argparse.Namespace) -> int:
     """The smoke sweep into ``results/smoke`` (resumed if already there, so a second demo
     only rewrites the report), its success table, and one line saying where the report is."""
     from mjx_reach.analysis.report import build_report
-    from mjx_reach.provenance import code_version, same_code
+    from mjx_reach.core.provenance import code_version, same_code
     from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
     from mjx_reach.sweep.store import read_manifest
 
@@ -271,8 +271,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from mjx_reach import bench
     from mjx_reach.sweep import SpecError, load_spec
+    from mjx_reach.tools import bench
 
     if args.sweep:
         try:
@@ -284,7 +284,7 @@ def _bench(args: argparse.Namespace) -> int:
     table = bench.format_table(result)
     print(table)
     if args.out:
-        from mjx_reach.atomic import atomic_write_bytes, atomic_write_json
+        from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_json
 
         out = Path(args.out)
         atomic_write_json(out / "bench.json", result)
@@ -308,10 +308,10 @@ def _split(values: list[str] | None) -> list[str] | None:
 
 
 def _test(args: argparse.Namespace) -> int:
-    from mjx_reach.agents import AgentError
-    from mjx_reach.atomic import atomic_write_parquet
-    from mjx_reach.retest import retest
+    from mjx_reach.core.atomic import atomic_write_parquet
     from mjx_reach.sweep import ResultsError
+    from mjx_reach.trained.agents import AgentError
+    from mjx_reach.trained.retest import retest
 
     out = Path(args.out)
     if out.suffix != ".parquet":
@@ -340,9 +340,9 @@ def _test(args: argparse.Namespace) -> int:
 
 
 def _watch(args: argparse.Namespace) -> int:
-    from mjx_reach.agents import AgentError, load_agents
     from mjx_reach.sweep import ResultsError
-    from mjx_reach.watch import watch
+    from mjx_reach.trained.agents import AgentError, load_agents
+    from mjx_reach.trained.watch import watch
 
     t0 = time.perf_counter()
     try:
@@ -629,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from mjx_reach.devices import configure_cpu_devices
+    from mjx_reach.training.devices import configure_cpu_devices
 
     configure_cpu_devices(args.devices)
     return int(args.func(args) or 0)

@@ -10,7 +10,7 @@ jax.config.update("jax_num_cpu_devices", 2)
 
 import pytest  # noqa: E402
 
-from mjx_reach.world import World, WorldConfig  # noqa: E402
+from mjx_reach.world.env import World, WorldConfig  # noqa: E402
 
 
 @pytest.fixture(scope="session")

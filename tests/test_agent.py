@@ -7,7 +7,7 @@ import pytest
 
 from mjx_reach import agent as agent_lib
 from mjx_reach.agent import gating, learning, noise
-from mjx_reach.perception import Observation
+from mjx_reach.world.perception import Observation
 
 EXPECTED_RANK_GATES = np.array([0.834, 0.139, 0.023, 0.004])
 

@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 
 import mjx_reach
-from mjx_reach import agents as agents_lib
 from mjx_reach.cli import main as cli_main
 from mjx_reach.sweep import SweepRun, parse_spec
+from mjx_reach.sweep import agent_files as agents_lib
 
 BASE = """
 name = "{name}"
@@ -247,7 +247,7 @@ def test_watch_writes_a_video_of_the_trials(saved, tmp_path, capsys):
 def test_watch_clip_matches_the_test(saved):
     """The clip's trials are the grid test's: their outcomes are those of the re-test
     of the same starts (a touch ends each trial on the handle)."""
-    from mjx_reach.watch import rollout_clip
+    from mjx_reach.trained.watch import rollout_clip
 
     agent = mjx_reach.load_agents(saved, experiment="one", n_experts=2, seed=0)[0]
     clip = rollout_clip(agent, "right", starts=64)
@@ -301,7 +301,7 @@ def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path
 
     from mjx_reach.sweep.init import initial_carry
     from mjx_reach.sweep.plan import batch_inputs, plan_batches
-    from mjx_reach.train import Trainer
+    from mjx_reach.training.train import Trainer
 
     text = BASE.format(
         name="r",

@@ -217,7 +217,7 @@ def test_initial_allocation_is_the_untrained_agents(world):
     import jax
 
     from mjx_reach.analysis.allocation import initial_allocation
-    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+    from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
 
     trainer = Trainer(TrainConfig(train_seconds=1.0), world)
     cells = pd.DataFrame([_cell(f"c{s}", "three", "left+centre+right", s) for s in range(6)])

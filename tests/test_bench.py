@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from mjx_reach import bench
 from mjx_reach.cli import main as cli_main
+from mjx_reach.tools import bench
 
 
 @pytest.mark.slow  # about 2.5 min cold: a dozen programs compiled; `pytest -m slow`
@@ -45,7 +45,7 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     }
     assert set(result["compile"]) == {"cold", "warm"}
     assert result["world"]["mjx"][0]["batch"] == 2 and "world alone" in printed
-    # the world with MJX's LAPACK calls, the "before" of mjx_reach.linalg, beside it
+    # the world with MJX's LAPACK calls, the "before" of mjx_reach.world.linalg, beside it
     assert result["world"]["mjx"][0]["lapack_control_steps_per_s"] > 0 and "LAPACK" in printed
     (before_after,) = result["linalg_before_after"]  # the closed-form Cholesky's effect
     assert before_after["batch"] == 2 and before_after["speedup"] > 0

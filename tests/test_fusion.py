@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reach.fusion import materialised
+from mjx_reach.core.fusion import materialised
 
 
 def test_materialised_is_bitwise_the_identity():
@@ -45,8 +45,8 @@ def test_the_training_loop_updates_the_large_buffers_in_place():
     import re
 
     from mjx_reach import agent as agent_lib
-    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
-    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+    from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
+    from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS
 
     trainer = Trainer(
         TrainConfig(agent=agent_lib.AgentConfig(n_experts=3), train_seconds=1.0, window_steps=2)

@@ -11,10 +11,10 @@ import pandas as pd
 import pytest
 
 from mjx_reach.cli import main as cli_main
-from mjx_reach.geometry import Arm, GeometryParams, angle_grid, cos_sin_degrees
 from mjx_reach.sweep import SweepRun, load_spec, parse_spec, plan_batches
 from mjx_reach.sweep.plan import stack_params
-from mjx_reach.world import World, gaze_angles
+from mjx_reach.world.env import World, gaze_angles
+from mjx_reach.world.geometry import Arm, GeometryParams, angle_grid, cos_sin_degrees
 
 REFERENCE = Path(__file__).parent / "data" / "default_geometry_reference.csv"
 REFERENCE_SPEC = """
@@ -146,7 +146,7 @@ def test_touch_uses_the_layout_cup(world):
 
 
 def world_params():
-    from mjx_reach.world import WorldParams
+    from mjx_reach.world.env import WorldParams
 
     return WorldParams()
 

@@ -1,4 +1,4 @@
-"""Closed-form small Cholesky (mjx_reach.linalg): the same numbers as jax.scipy's LAPACK
+"""Closed-form small Cholesky (mjx_reach.world.linalg): the same numbers as jax.scipy's LAPACK
 path, swapped in only while MJX is traced, and the same arm physics."""
 
 import re
@@ -10,9 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_reach import linalg
 from mjx_reach.baselines.twin import NativeWorld
-from mjx_reach.world import World, WorldConfig, WorldParams
+from mjx_reach.world.env import World, WorldConfig, WorldParams, linalg
 
 
 def _spd(rng, shape, n):

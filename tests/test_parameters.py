@@ -6,11 +6,11 @@ from typing import NamedTuple
 import pytest
 
 from mjx_reach.agent import AgentParams
-from mjx_reach.geometry import GeometryParams
-from mjx_reach.parameters import Choice, Range, declarations
-from mjx_reach.perception import PerceptionParams
+from mjx_reach.core.parameters import Choice, Range, declarations
 from mjx_reach.sweep.spec import DECLARATIONS, SETTABLE
-from mjx_reach.world import WorldParams
+from mjx_reach.world.env import WorldParams
+from mjx_reach.world.geometry import GeometryParams
+from mjx_reach.world.perception import PerceptionParams
 
 PARAMETER_TYPES = (AgentParams, WorldParams, PerceptionParams, GeometryParams)
 

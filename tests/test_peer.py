@@ -15,7 +15,7 @@ from mjx_reach.baselines.peer import (
     train_batch,
 )
 from mjx_reach.baselines.twin import NativeWorld, NumpyAgent, arm_code, gaussian_map
-from mjx_reach.perception import PerceptionConfig, PerceptionParams
+from mjx_reach.world.perception import PerceptionConfig, PerceptionParams
 
 
 @CASES

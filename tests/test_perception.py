@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reach.perception import (
+from mjx_reach.world.env import WorldParams
+from mjx_reach.world.perception import (
     ARM_UNITS,
     GAZE_UNITS,
     MAP_SIDE,
@@ -14,7 +15,6 @@ from mjx_reach.perception import (
     gaussian_map,
     observe,
 )
-from mjx_reach.world import WorldParams
 
 RANGES = ((-1.0, 1.0), (0.0, 4.0))  # 0.1 and 0.2 per grid spacing
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from mjx_reach import provenance
 from mjx_reach.cli import main as cli_main
-from mjx_reach.parameters import Range
+from mjx_reach.core import provenance
+from mjx_reach.core.parameters import Range
 from mjx_reach.sweep import SweepRun, load_spec, parse_spec, runner
 from mjx_reach.sweep import spec as spec_module
 from mjx_reach.sweep.store import ResultsError
@@ -107,7 +107,7 @@ def test_resume_under_the_same_code_records_no_mix(tmp_path, monkeypatch):
 def test_cell_identity_survives_a_new_parameter_with_its_default(monkeypatch):
     """Adding a parameter (with a default) to a parameter pytree leaves every cell id as it
     was; setting it away from its default gives a new id."""
-    from mjx_reach.world import WorldParams
+    from mjx_reach.world.env import WorldParams
 
     raw = {"name": "ids", "seeds": 2, "experiments": ["one", "two"], "n_experts": [1, 4]}
     before = [c.cell_id for c in parse_spec(raw).cells()]

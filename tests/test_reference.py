@@ -13,8 +13,8 @@ from mjx_reach.baselines.twin import (
     gaussian_map,
     train_reference,
 )
-from mjx_reach.perception import Observation, PerceptionConfig, PerceptionParams
-from mjx_reach.world import WorldParams
+from mjx_reach.world.env import WorldParams
+from mjx_reach.world.perception import Observation, PerceptionConfig, PerceptionParams
 
 
 @CASES

@@ -1,4 +1,5 @@
-"""The drawing and encoding layer (mjx_reach.render): hand-checkable pixels, not only shapes."""
+"""The drawing and encoding layer (mjx_reach.trained.render): hand-checkable pixels, not only
+shapes."""
 
 import subprocess
 import sys
@@ -7,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_reach import render
+from mjx_reach.trained import render
 
 SHOULDER_RANGE, ELBOW_RANGE = (-0.3, 1.6), (0.0, 2.4)
 
@@ -375,7 +376,9 @@ def test_policy_field_arrows_and_colours():
 
 
 def test_render_imports_neither_jax_nor_mujoco():
-    code = "import sys, mjx_reach.render; print('jax' in sys.modules, 'mujoco' in sys.modules)"
+    code = (
+        "import sys, mjx_reach.trained.render; print('jax' in sys.modules, 'mujoco' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
@@ -385,7 +388,7 @@ import sys
 import numpy as np
 if sys.argv[1] == "mujoco-first":
     import mujoco  # picks mujoco.Renderer's backend now, GLFW with MUJOCO_GL unset
-from mjx_reach import render
+from mjx_reach.trained import render
 clip = render.Clip(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.ones((2, 1)),
                    np.ones((2, 1)), np.arange(2) * 0.05, np.zeros(2, int), ["cup"])
 try:
@@ -409,7 +412,7 @@ def run_gl_script(*args, **env_changes):
 
 
 def test_mujoco_renders_when_mujoco_was_imported_first():
-    # The CLI's case: mjx_reach.world imports mujoco (which then picks GLFW for
+    # The CLI's case: mjx_reach.world.env imports mujoco (which then picks GLFW for
     # mujoco.Renderer) before anything imports render; render makes its own EGL context.
     out = run_gl_script("mujoco-first")
     if out.startswith("NoGL"):

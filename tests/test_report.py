@@ -15,7 +15,7 @@ from nbclient import NotebookClient
 from mjx_reach.analysis import allocation, stats
 from mjx_reach.analysis.report import build_report
 from mjx_reach.cli import main as cli_main
-from mjx_reach.names import MODEL_OPTIONS
+from mjx_reach.core.names import MODEL_OPTIONS
 from mjx_reach.sweep import SweepRun, load_spec
 
 REPO = Path(__file__).resolve().parents[1]

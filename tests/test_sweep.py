@@ -553,7 +553,7 @@ def test_status_command(tiny_results, capsys, tmp_path):
 def test_diagnose_replays_the_sweep_replicate_exactly(tiny_results):
     """The tracer replays a cell's training step by step: its actor gates, averaged per
     condition over the first window, equal the sweep's logged window means."""
-    from mjx_reach.diagnose import summarise, trace_cell
+    from mjx_reach.tools.diagnose import summarise, trace_cell
 
     spec_path, out = tiny_results
     cell = next(
@@ -721,7 +721,7 @@ def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
     """A truncated latest checkpoint falls back to the previous one (one line on stderr);
     one written for another carry is refused by name, never loaded."""
     from mjx_reach.sweep import checkpoint
-    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+    from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
 
     trainer = Trainer(TrainConfig(train_seconds=1.0, window_steps=5))
     carry = jax.jit(trainer.init)(jax.random.key(0), Params(), experiment_mask(["right"]))
@@ -755,7 +755,7 @@ def test_diagnose_traces_a_sequence_cell_through_its_phases(sequence_results):
     trials are all left and the second's all right, and every window's mean gates equal
     the sweep's logged ones (the copy of the loop it replaced drew the first phase's
     conditions throughout)."""
-    from mjx_reach.diagnose import trace_cell
+    from mjx_reach.tools.diagnose import trace_cell
 
     spec_path, out = sequence_results
     cell = next(

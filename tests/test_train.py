@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
 
 
 @pytest.fixture(scope="module")
@@ -253,7 +253,7 @@ def test_step_draws_are_fresh_clear_starts_in_the_experiment(trainer):
 def test_phases_index_and_progress_by_hand():
     """Phases of 100 and 60 steps: steps 0-99 are phase 0, 100-159 phase 1, and past the
     run the last phase stays in force; progress within phase 1 at step 130 is 30 / 59."""
-    from mjx_reach.train import MAX_PHASES, phases_of
+    from mjx_reach.training.train import MAX_PHASES, phases_of
 
     phases = phases_of([(["left"], 100), (["right", "centre"], 60)], ability_per_phase=True)
     assert phases.masks.shape == (MAX_PHASES, 3) and phases.ends.shape == (MAX_PHASES,)
@@ -274,7 +274,7 @@ def test_phases_index_and_progress_by_hand():
 def test_one_phase_equals_ordinary_training_bitwise(trainer, compiled):
     """A schedule of one phase (the run's conditions, for the whole run) is ordinary
     training: the carry after three windows is bitwise the same."""
-    from mjx_reach.train import phases_of
+    from mjx_reach.training.train import phases_of
 
     init, window, _ = compiled
     keys = jax.random.split(jax.random.key(5), 2)
@@ -297,7 +297,7 @@ def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(world):
     all left, the second's all right; with the ability per phase, A at the start of the
     second phase is back at ability_start."""
     from mjx_reach.agent import noise
-    from mjx_reach.train import phases_of
+    from mjx_reach.training.train import phases_of
 
     config = TrainConfig(agent=agent_lib.AgentConfig(n_experts=2), train_seconds=10.0)
     trainer = Trainer(dataclasses.replace(config, window_steps=100), world)
@@ -319,7 +319,7 @@ def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(trainer, righ
     """Softmax gates with one expert's gate weights far below the others' give that expert
     a gate of exactly 0: knocking it out leaves every test outcome as it was; knocking out
     the expert that leads changes the gates and hands the lead to another."""
-    from mjx_reach.train import Knockout
+    from mjx_reach.training.train import Knockout
 
     carry, _ = right_handle_run
     agent = jax.tree.map(lambda x: x[0], carry.agent)
@@ -356,7 +356,7 @@ def test_rank_gates_renormalise_over_the_survivors_by_hand():
 
 
 def test_removing_every_expert_is_refused():
-    from mjx_reach.train import Knockout
+    from mjx_reach.training.train import Knockout
 
     with pytest.raises(ValueError, match="removes every actor expert of condition 'centre'"):
         Knockout.removing(2, actor=[None, [0, 1], 0])

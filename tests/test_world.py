@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_reach.world import CONDITIONS, World, WorldConfig, WorldParams
+from mjx_reach.world.env import CONDITIONS, World, WorldConfig, WorldParams
 
 PARAMS = WorldParams()
 

@@ -12,10 +12,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_reach import names
+from mjx_reach.core import names
 
 GATING_KINDS = {name: code for code, name in enumerate(names.GATING_KINDS)}
-"""Gating kinds by name and traced code, in the order of :data:`mjx_reach.names.GATING_KINDS`."""
+"""Gating kinds by name and traced code, in the order of
+:data:`mjx_reach.core.names.GATING_KINDS`."""
 RANK = GATING_KINDS[names.RANK]
 """Gating kind: rank-based competition, eq. 1 (the paper's)."""
 SOFTMAX = GATING_KINDS[names.SOFTMAX]
@@ -68,7 +69,7 @@ def knocked_out(log_gate: jax.Array, keep: jax.Array) -> jax.Array:
     removed: their gates set to 0 and the rest renormalised, ``g_e keep_e / sum_e' g_e'
     keep_e'`` (ranks are not recomputed: the survivors keep their shares). In log space,
     because saturated softmax gates of the survivors may all be 0.0 in float32 while their
-    ratios are not. At least one expert must be kept (``mjx_reach.train.Knockout`` checks
+    ratios are not. At least one expert must be kept (``mjx_reach.training.train.Knockout`` checks
     that on the host)."""
     kept = jnp.where(keep, log_gate, -jnp.inf)
     return jnp.exp(kept - jax.nn.logsumexp(kept))

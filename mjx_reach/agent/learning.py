@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent.gating import posterior
-from mjx_reach.fusion import materialised
+from mjx_reach.core.fusion import materialised
 
 
 def td_error(

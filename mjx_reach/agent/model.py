@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent import experts, gating, learning, noise
-from mjx_reach.fusion import materialised
-from mjx_reach.parameters import Choice, Range
-from mjx_reach.perception import ARM_UNITS, GAZE_UNITS, Observation
+from mjx_reach.core.fusion import materialised
+from mjx_reach.core.parameters import Choice, Range
+from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS, Observation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +40,7 @@ class AgentConfig:
 
 class AgentParams(NamedTuple):
     """Numeric hyperparameters (a pytree, vmappable). Defaults are the paper's; each
-    field declares what it admits (:mod:`mjx_reach.parameters`)."""
+    field declares what it admits (:mod:`mjx_reach.core.parameters`)."""
 
     eta_actor_expert: Annotated[jax.Array | float, Range(0.0)] = 0.9
     eta_critic_expert: Annotated[jax.Array | float, Range(0.0)] = 0.06

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_reach import names
+from mjx_reach.core import names
 
 UNITS_PER_RANGE = 20.0
 """A joint range spans 20 grid spacings of the 21-unit posture map."""
@@ -29,7 +29,7 @@ def filter_noise(
 
 NOISE_READINGS = {name: code for code, name in enumerate(names.NOISE_READINGS)}
 """The readings of eq. 14's normalisation, by name (a traced integer in ``AgentParams``), in
-the order of :data:`mjx_reach.names.NOISE_READINGS`."""
+the order of :data:`mjx_reach.core.names.NOISE_READINGS`."""
 LITERAL = NOISE_READINGS["literal"]
 """Noise reading: ``N^o`` = ``N^b`` clipped to the unit disc (the first reading; the clip
 never fires, since ``|N^b|`` stays near its rms length 0.131)."""

@@ -62,7 +62,7 @@ from mjx_reach.analysis.continual import forward_transfer, parse_phases, phase_a
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results, ResultsError, load_results  # noqa: E402
-from mjx_reach.geometry import CANONICAL_ANGLES  # noqa: E402
+from mjx_reach.world.geometry import CANONICAL_ANGLES  # noqa: E402
 
 OLD = "right"
 """The first skill's handle."""
@@ -741,7 +741,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(table.to_string(index=False))
     if args.csv:
-        from mjx_reach.atomic import atomic_write_bytes
+        from mjx_reach.core.atomic import atomic_write_bytes
 
         atomic_write_bytes(Path(args.csv), table.to_csv(index=False).encode())
     differing = int(

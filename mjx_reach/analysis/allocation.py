@@ -27,7 +27,7 @@ import pandas as pd
 from scipy import stats as sp_stats
 
 from mjx_reach.analysis.results import Results
-from mjx_reach.names import CONDITIONS, NETWORKS
+from mjx_reach.core.names import CONDITIONS, NETWORKS
 
 PAPER_THREE_HANDLE_PATTERN = "left=centre!=right"
 """The paper's three-handle allocation (Fig. 6): left and centre share one expert, right
@@ -218,8 +218,8 @@ def initial_allocation(cells: pd.DataFrame, world=None, net: str = "actor") -> p
     import jax
 
     from mjx_reach import agent as agent_lib
-    from mjx_reach.perception import PerceptionConfig, PerceptionParams, observe
-    from mjx_reach.world import World, WorldConfig, WorldParams
+    from mjx_reach.world.env import World, WorldConfig, WorldParams
+    from mjx_reach.world.perception import PerceptionConfig, PerceptionParams, observe
 
     world = world or World(WorldConfig())
     perception = PerceptionConfig.for_world(world)
@@ -258,7 +258,7 @@ def separation_table(results: Results) -> pd.DataFrame:
         conditions = group["conditions"].iloc[0].split("+")
         cells = results.done[results.done["cell_id"].isin(set(group["cell_id"]))]
         if world is None:
-            from mjx_reach.world import World, WorldConfig
+            from mjx_reach.world.env import World, WorldConfig
 
             world = World(WorldConfig(**results.manifest["spec"]["world"]))
         start = initial_allocation(cells, world)[conditions]

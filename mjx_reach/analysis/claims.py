@@ -38,7 +38,7 @@ from mjx_reach.analysis.paper import (
     paper_success,
 )
 from mjx_reach.analysis.results import Results
-from mjx_reach.names import CONDITIONS, EXPERIMENTS, NETWORKS, RANK
+from mjx_reach.core.names import CONDITIONS, EXPERIMENTS, NETWORKS, RANK
 
 HOLDS, FAILS, NOT_JUDGED = "holds", "does NOT hold", "n/a"
 

@@ -13,7 +13,7 @@ from mjx_reach.analysis import claims, stats
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.format import percent as pct
 from mjx_reach.analysis.results import load_results
-from mjx_reach.atomic import atomic_write_bytes
+from mjx_reach.core.atomic import atomic_write_bytes
 
 
 def claims_side_by_side(a, b, label_a: str, label_b: str) -> pd.DataFrame:

@@ -27,7 +27,7 @@ import pandas as pd
 from mjx_reach.analysis import stats
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.paper import TABLE1, paper_success
-from mjx_reach.names import EXPERIMENTS, GATING_KINDS, NETWORKS, RANK
+from mjx_reach.core.names import EXPERIMENTS, GATING_KINDS, NETWORKS, RANK
 
 README = "README.md"
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end -->)", re.S)

@@ -28,7 +28,7 @@ from scipy import stats as sp_stats  # noqa: E402
 from mjx_reach.analysis import allocation  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
-from mjx_reach.names import CONDITIONS, NETWORKS, RANK  # noqa: E402
+from mjx_reach.core.names import CONDITIONS, NETWORKS, RANK  # noqa: E402
 
 COLOURS = {1: "tab:orange", 2: "tab:green", 3: "tab:purple", 4: "tab:blue"}
 
@@ -120,7 +120,7 @@ def success_bars(results: Results):
 
 def trajectories(results: Results, world=None):
     """Fig. 5 analogue: one replicate per model and condition."""
-    from mjx_reach.world import World, WorldConfig
+    from mjx_reach.world.env import World, WorldConfig
 
     traj = results.trajectories
     if traj.empty:
@@ -262,7 +262,7 @@ def save(fig, directory, name: str) -> list[str]:
     creation date, so a report rebuilt from the same results is byte for byte the same."""
     import io
 
-    from mjx_reach.atomic import atomic_write_bytes
+    from mjx_reach.core.atomic import atomic_write_bytes
 
     names = []
     for ext in ("png", "pdf"):

@@ -20,8 +20,8 @@ from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
-from mjx_reach.names import NETWORKS as GATED  # noqa: E402
-from mjx_reach.names import RANK, SOFTMAX  # noqa: E402
+from mjx_reach.core.names import NETWORKS as GATED  # noqa: E402
+from mjx_reach.core.names import RANK, SOFTMAX  # noqa: E402
 
 NETWORKS = (*GATED, "both")
 """What a knock-out removes: the top actor expert, the top critic expert, or both."""

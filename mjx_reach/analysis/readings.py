@@ -27,7 +27,7 @@ from scipy import stats as sp_stats  # noqa: E402
 from mjx_reach.analysis.claims import PROBABILITY, ClaimRow, claim_rows  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
-from mjx_reach.names import GATING_KINDS, RANK  # noqa: E402
+from mjx_reach.core.names import GATING_KINDS, RANK  # noqa: E402
 
 PAPER_BOUND = 10.0
 """``N^max`` as the paper gives it; preferred at equal evidence (issue 12)."""

@@ -37,8 +37,8 @@ from mjx_reach.analysis.paper import (
     TOLERANCE_COVERAGE,
 )
 from mjx_reach.analysis.results import Results, load_results
-from mjx_reach.atomic import atomic_write_bytes
-from mjx_reach.names import (
+from mjx_reach.core.atomic import atomic_write_bytes
+from mjx_reach.core.names import (
     ABILITY_SCHEDULES,
     CONDITIONS,
     EXPERIMENTS,

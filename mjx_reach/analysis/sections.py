@@ -15,7 +15,7 @@ import pandas as pd
 
 from mjx_reach.analysis import worlds
 from mjx_reach.analysis.format import markdown_table
-from mjx_reach.atomic import atomic_write_bytes
+from mjx_reach.core.atomic import atomic_write_bytes
 
 CONTACT_FRAMES = 6
 
@@ -109,8 +109,8 @@ def saved_agents(report) -> None:
     if not files:
         return
     import mjx_reach
-    from mjx_reach import render
-    from mjx_reach.watch import policy_field, rollout_clip
+    from mjx_reach.trained import render
+    from mjx_reach.trained.watch import policy_field, rollout_clip
 
     cells = report.results.done.set_index("cell_id")
     sizes = pd.DataFrame(

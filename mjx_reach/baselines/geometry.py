@@ -14,9 +14,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from mjx_reach.names import CONDITIONS
-from mjx_reach.perception import PerceptionConfig
-from mjx_reach.world import WorldConfig, default_model_path, gaze_angles
+from mjx_reach.core.names import CONDITIONS
+from mjx_reach.world.env import WorldConfig, default_model_path, gaze_angles
+from mjx_reach.world.perception import PerceptionConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +53,7 @@ class BaselineGeometry:
 
     @classmethod
     def from_world(cls, world: Any) -> BaselineGeometry:
-        """The geometry of a :class:`mjx_reach.world.World` (values copied)."""
+        """The geometry of a :class:`mjx_reach.world.env.World` (values copied)."""
         perception = PerceptionConfig.for_world(world)
         return cls(
             model_path=world.config.model_path or default_model_path(),

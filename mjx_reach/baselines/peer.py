@@ -88,16 +88,16 @@ from mujoco import rollout as mj_rollout
 from mjx_reach.agent import gating, noise
 from mjx_reach.agent.model import AgentParams
 from mjx_reach.baselines.geometry import BaselineGeometry, as_geometry
-from mjx_reach.perception import (
+from mjx_reach.world.env import (
+    CUP_REWARD,
+    HANDLE_REWARD,
+)
+from mjx_reach.world.perception import (
     ARM_UNITS,
     GAZE_UNITS,
     MAP_SIDE,
     N_DISPLACEMENT,
     PerceptionParams,
-)
-from mjx_reach.world import (
-    CUP_REWARD,
-    HANDLE_REWARD,
 )
 
 F32 = np.float32

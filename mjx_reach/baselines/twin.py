@@ -19,8 +19,8 @@ import numpy as np
 from mjx_reach.agent import gating, noise
 from mjx_reach.agent.model import AgentParams
 from mjx_reach.baselines.geometry import BaselineGeometry, as_geometry
-from mjx_reach.perception import PerceptionConfig, PerceptionParams
-from mjx_reach.world import CUP_REWARD, HANDLE_REWARD, WorldConfig
+from mjx_reach.world.env import CUP_REWARD, HANDLE_REWARD, WorldConfig
+from mjx_reach.world.perception import PerceptionConfig, PerceptionParams
 
 
 # --------------------------------------------------------------------------- perception

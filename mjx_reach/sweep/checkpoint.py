@@ -21,9 +21,9 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from mjx_reach.atomic import atomic_write_bytes
+from mjx_reach.core.atomic import atomic_write_bytes
 from mjx_reach.sweep.store import ResultsError
-from mjx_reach.train import Carry
+from mjx_reach.training.train import Carry
 
 CARRY_PREFIX = "carry"
 HISTORY_PREFIX = "history."
@@ -59,7 +59,7 @@ def carry_arrays(carry: Carry) -> dict[str, np.ndarray]:
 def save(
     path: Path, carry: Carry, next_window: int, history: dict[str, list], code: dict | None = None
 ) -> None:
-    """Write the checkpoint (with ``code``, the :func:`mjx_reach.provenance.code_version`
+    """Write the checkpoint (with ``code``, the :func:`mjx_reach.core.provenance.code_version`
     of the writer); the one it replaces becomes ``previous_path(path)``."""
     arrays = carry_arrays(carry)
     arrays["format"] = np.asarray(FORMAT)

@@ -19,8 +19,8 @@ from pathlib import Path
 import jax
 from tqdm.auto import tqdm
 
-from mjx_reach.atomic import atomic_write_json
-from mjx_reach.provenance import code_version, describe, same_code
+from mjx_reach.core.atomic import atomic_write_json
+from mjx_reach.core.provenance import code_version, describe, same_code
 from mjx_reach.sweep import plan, runner, store, tables
 from mjx_reach.sweep.spec import SweepSpec, default_settings
 
@@ -253,7 +253,7 @@ def _dask_task(batch: plan.Batch, spec: SweepSpec, directory: str) -> str:
     """A Dask task: one batch, written to its shard by the worker (on its local devices;
     on a CPU worker, ``$MJX_REACH_CPU_DEVICES`` of them)."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-    from mjx_reach.devices import configure_cpu_devices
+    from mjx_reach.training.devices import configure_cpu_devices
 
     configure_cpu_devices()
     runner.run_batch(batch, spec, Path(directory))

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_reach.agents import AgentError, agent_path, carry_from_arrays, read_agent_file
+from mjx_reach.sweep.agent_files import AgentError, agent_path, carry_from_arrays, read_agent_file
 from mjx_reach.sweep.spec import Cell, SweepSpec
 from mjx_reach.sweep.store import read_manifest, read_table
 

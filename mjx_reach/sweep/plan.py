@@ -16,11 +16,10 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.geometry import GeometryParams
-from mjx_reach.parallel import padded_size
-from mjx_reach.parameters import Choice
+from mjx_reach.core.parameters import Choice
 from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
-from mjx_reach.train import (
+from mjx_reach.training.parallel import padded_size
+from mjx_reach.training.train import (
     Params,
     Phases,
     TrainConfig,
@@ -28,7 +27,8 @@ from mjx_reach.train import (
     phases_of,
     single_phase,
 )
-from mjx_reach.world import WorldConfig
+from mjx_reach.world.env import WorldConfig
+from mjx_reach.world.geometry import GeometryParams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +88,7 @@ def max_trial_seconds(spec: SweepSpec) -> float:
 def stack_params(cells: tuple[Cell, ...], world=None) -> Params:
     """A :class:`Params` whose every leaf is a [B] array, one entry per cell (options as
     their traced integer codes), with each cell's geometry resolved by ``world``
-    (:meth:`mjx_reach.world.World.layout`) into ``layout`` [B, ...]. Without a world the
+    (:meth:`mjx_reach.world.env.World.layout`) into ``layout`` [B, ...]. Without a world the
     layout stays ``None`` (the MJCF's geometry), which only cells at the default geometry
     may use."""
     resolved = [c.resolved()["params"] for c in cells]

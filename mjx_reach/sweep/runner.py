@@ -3,7 +3,7 @@ compiled program, sharded over the local devices, with tests, checkpoints and re
 
 The parts live beside it: :mod:`~mjx_reach.sweep.plan` (cells -> batches and their
 inputs), :mod:`~mjx_reach.sweep.checkpoint` (save / restore, checked against the carry),
-:mod:`~mjx_reach.sweep.tables` (history -> results rows), :mod:`mjx_reach.parallel` (the
+:mod:`~mjx_reach.sweep.tables` (history -> results rows), :mod:`mjx_reach.training.parallel` (the
 device mesh).
 """
 
@@ -20,15 +20,14 @@ import jax
 import numpy as np
 import pandas as pd
 
-from mjx_reach import agents
-from mjx_reach.evaluate import generalisation_tests
-from mjx_reach.parallel import replicate_map, shard_replicates
-from mjx_reach.provenance import code_version, describe, same_code
-from mjx_reach.sweep import checkpoint, store
+from mjx_reach.core.provenance import code_version, describe, same_code
+from mjx_reach.sweep import agent_files, checkpoint, store
 from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds, phase_end_windows
 from mjx_reach.sweep.spec import SweepSpec
 from mjx_reach.sweep.tables import batch_tables
-from mjx_reach.train import Evaluation, Knockout, TrainConfig, Trainer, WindowMetrics
+from mjx_reach.training.evaluate import generalisation_tests
+from mjx_reach.training.parallel import replicate_map, shard_replicates
+from mjx_reach.training.train import Evaluation, Knockout, TrainConfig, Trainer, WindowMetrics
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of replicate-steps just completed."""
@@ -104,8 +103,8 @@ def run_batch(
     history: dict[str, list] = {name: [] for name in HISTORY_NAMES}
     start_window = 0
     if spec.init_from is not None:  # training that starts from saved agents
-        from mjx_reach.parallel import padded_size
         from mjx_reach.sweep.init import initial_carry
+        from mjx_reach.training.parallel import padded_size
 
         n = padded_size(batch.size, len(devices))
         cells = list(batch.cells) + [batch.cells[-1]] * (n - batch.size)
@@ -156,7 +155,7 @@ def run_batch(
             record_tests(done, final=False)
         if spec.save_every and done % spec.save_every == 0:
             t0 = time.perf_counter()
-            saved_bytes += agents.save_batch(directory, batch.cells, carry, done, code, True)
+            saved_bytes += agent_files.save_batch(directory, batch.cells, carry, done, code, True)
             saving_seconds += time.perf_counter() - t0
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
         if done % spec.checkpoint_every == 0 or stopping:
@@ -166,7 +165,7 @@ def run_batch(
     record_tests(config.n_windows, final=True)
     if spec.save_agents:
         t0 = time.perf_counter()
-        saved_bytes += agents.save_batch(
+        saved_bytes += agent_files.save_batch(
             directory, batch.cells, carry, config.n_windows, code, False
         )
         saving_seconds += time.perf_counter() - t0
@@ -254,7 +253,7 @@ def _knockout_tests(fns, agent, params, phases, history) -> dict[str, dict]:
 def _generalisation_tests(fns, batch: Batch, spec: SweepSpec, agent, params):
     """The noise-free grid tests of the final agents at the sweep's generalisation
     angles, each replicate in its own geometry: ``(angles, reachable [B][K], tests)``."""
-    from mjx_reach.geometry import Arm, handle_positions
+    from mjx_reach.world.geometry import Arm, handle_positions
 
     world = fns.trainer.world
     angles = spec.generalisation.angle_list()

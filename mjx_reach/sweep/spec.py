@@ -44,7 +44,11 @@ from pydantic import (
 )
 
 from mjx_reach.agent import GATING_KINDS, AgentParams
-from mjx_reach.geometry import (
+from mjx_reach.core.names import CONDITIONS, EXPERIMENTS
+from mjx_reach.core.parameters import Choice, Declaration, declarations
+from mjx_reach.training.train import MAX_PHASES
+from mjx_reach.world.env import WorldConfig, WorldParams, check_world_setting
+from mjx_reach.world.geometry import (
     CANONICAL_ANGLES,
     Arm,
     GeometryError,
@@ -53,11 +57,7 @@ from mjx_reach.geometry import (
     check_angles,
     check_geometry,
 )
-from mjx_reach.names import CONDITIONS, EXPERIMENTS
-from mjx_reach.parameters import Choice, Declaration, declarations
-from mjx_reach.perception import PerceptionParams
-from mjx_reach.train import MAX_PHASES
-from mjx_reach.world import WorldConfig, WorldParams, check_world_setting
+from mjx_reach.world.perception import PerceptionParams
 
 NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = EXPERIMENTS
 """The paper's experiments (Table 1: one condition is the right handle)."""
@@ -69,7 +69,7 @@ PARAMETER_TYPES = {
     "geometry": GeometryParams,
 }
 """The parameter groups: the pytrees of ``Params`` by their names, and the geometry,
-resolved on the host into ``Params.layout`` (:mod:`mjx_reach.geometry`)."""
+resolved on the host into ``Params.layout`` (:mod:`mjx_reach.world.geometry`)."""
 GEOMETRY_FIELDS = GeometryParams._fields
 PARAMETER_GROUPS: dict[str, str] = {
     field: group for group, cls in PARAMETER_TYPES.items() for field in cls._fields
@@ -79,7 +79,7 @@ DECLARATIONS: dict[str, Declaration] = {
     for cls in PARAMETER_TYPES.values()
     for field, declaration in declarations(cls).items()
 }
-"""What each parameter admits, as declared beside it (:mod:`mjx_reach.parameters`)."""
+"""What each parameter admits, as declared beside it (:mod:`mjx_reach.core.parameters`)."""
 GATE_ONLY = (
     "rank_base",
     "softmax_temperature",
@@ -267,7 +267,8 @@ class SweepSpec(BaseModel):
     max_batch: Annotated[int, Field(ge=1, le=65536)] = 256
     """Largest number of cells in one compiled batch (bounds memory)."""
     save_agents: bool = True
-    """Keep every finished replicate's agent in ``DIR/agents/`` (:mod:`mjx_reach.agents`)."""
+    """Keep every finished replicate's agent in ``DIR/agents/``
+    (:mod:`mjx_reach.sweep.agent_files`)."""
     save_every: Annotated[int, Field(ge=0)] = 0
     """Windows between two snapshots of every agent (0: none), ``DIR/agents/snapshots/``."""
     init_from: str | None = None
@@ -823,7 +824,7 @@ def _check_condition_names(spec: SweepSpec, source: str) -> None:
 
 def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
     """Every distinct geometry of the sweep checked against the arm
-    (:func:`mjx_reach.geometry.check_geometry`); a bad one is a :class:`SpecError` naming
+    (:func:`mjx_reach.world.geometry.check_geometry`); a bad one is a :class:`SpecError` naming
     the field that set it."""
     arm = None
     seen = set()

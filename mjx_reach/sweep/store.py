@@ -17,7 +17,7 @@ Layout::
     DIR/.lock                  held (flock) by the sweep writing here
 
 Every file is written to a temporary name in the same directory and moved into place with
-``os.replace`` (:mod:`mjx_reach.atomic`), so a reader (or a killed writer) never sees half a
+``os.replace`` (:mod:`mjx_reach.core.atomic`), so a reader (or a killed writer) never sees half a
 file.
 """
 
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from mjx_reach.atomic import atomic_write_bytes, atomic_write_parquet
+from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_parquet
 
 MANIFEST = "manifest.json"
 TABLES = ("cells", "curves", "eval", "trajectories", "knockouts", "generalisation")

@@ -15,7 +15,7 @@ import pandas as pd
 from mjx_reach.sweep import store
 from mjx_reach.sweep.plan import Batch
 from mjx_reach.sweep.spec import Cell, SweepSpec
-from mjx_reach.train import TrainConfig
+from mjx_reach.training.train import TrainConfig
 
 SCALAR_METRICS = (
     "reward_sum",
@@ -272,7 +272,7 @@ def angular_distance(a: float, b: float) -> float:
 def generalisation_rows(cells, angles, reachable, tests) -> pd.DataFrame:
     """One row per (cell, generalisation handle): its angle, whether the arm can reach it,
     the angle to the nearest trained handle, success and the experts on top."""
-    from mjx_reach.geometry import angle_name
+    from mjx_reach.world.geometry import angle_name
 
     rows = []
     for i, cell in enumerate(cells):

@@ -15,16 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.names import CONDITIONS
-from mjx_reach.phases import Phases, as_phases
-from mjx_reach.world import HANDLE_REWARD, Layout, WorldState
+from mjx_reach.core.names import CONDITIONS
+from mjx_reach.world.env import HANDLE_REWARD, Layout, WorldState
+from mjx_reach.world.phases import Phases, as_phases
 
 Params = Any
-"""A :class:`mjx_reach.train.Params` (not imported: ``train`` builds on this module)."""
+"""A :class:`mjx_reach.training.train.Params` (not imported: ``train`` builds on this module)."""
 
 
 class Trainer(Protocol):
-    """What the tests need of a :class:`mjx_reach.train.Trainer` (structural, so that this
+    """What the tests need of a :class:`mjx_reach.training.train.Trainer` (structural, so that this
     module does not import ``train``, which imports it)."""
 
     world: Any

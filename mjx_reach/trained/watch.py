@@ -1,5 +1,5 @@
 """Watching a saved agent (issue 20): noise-free trials of one replicate rolled out step by
-step (postures and gates), rendered by :mod:`mjx_reach.render` into a video, a contact
+step (postures and gates), rendered by :mod:`mjx_reach.trained.render` into a video, a contact
 sheet or a policy field.
 
 The trials are the grid test's (docs/model.md section 7): learning off, noise off, from
@@ -15,14 +15,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reach.agents import AgentError, SavedAgent
-from mjx_reach.evaluate import _test_policy
-from mjx_reach.world import HANDLE_REWARD
+from mjx_reach.trained.agents import AgentError, SavedAgent
+from mjx_reach.training.evaluate import _test_policy
+from mjx_reach.world.env import HANDLE_REWARD
 
 
 def trainer_for(cell):
-    from mjx_reach.retest import _tester
     from mjx_reach.sweep.plan import Batch
+    from mjx_reach.trained.retest import _tester
 
     config = Batch("watch", (cell,)).train_config(cell.resolved()["params"]["trial_timeout"])
     return _tester(config, tuple(jax.local_devices()[:1]))[0]
@@ -55,12 +55,12 @@ def _rollout_fn(trainer, n_steps: int):
 
 
 def rollout_clip(agent: SavedAgent, condition: str, starts: int = 4, title: str = ""):
-    """A :class:`mjx_reach.render.Clip` of ``starts`` noise-free trials of ``agent`` on
+    """A :class:`mjx_reach.trained.render.Clip` of ``starts`` noise-free trials of ``agent`` on
     ``condition`` (a name of its world or an angle such as ``a150``), from test-grid
     starts spread over the grid, back to back."""
-    from mjx_reach.render import Clip
-    from mjx_reach.retest import parse_condition
     from mjx_reach.sweep.plan import stack_params
+    from mjx_reach.trained.render import Clip
+    from mjx_reach.trained.retest import parse_condition
 
     cell = agent.cell
     label, angle = parse_condition(condition, cell)
@@ -106,7 +106,7 @@ def rollout_clip(agent: SavedAgent, condition: str, starts: int = 4, title: str 
 def render_clip(clip, width: int = 480, height: int = 480, say=print):
     """Frames [T, H, W, 3] of a clip with its gate panel: MuJoCo's renderer headless, else
     (one line through ``say``) the same scene in 2-D with matplotlib."""
-    from mjx_reach import render
+    from mjx_reach.trained import render
 
     frames, _ = render.arm_frames(clip, width, height, on_fallback=say)
     return render.compose_frames(frames, clip)
@@ -114,7 +114,7 @@ def render_clip(clip, width: int = 480, height: int = 480, say=print):
 
 def watch(agent: SavedAgent, condition: str, out: str | Path, starts: int = 4, fps: int = 20):
     """Render ``starts`` trials of ``agent`` on ``condition`` into ``out`` (.mp4 or .gif)."""
-    from mjx_reach import render
+    from mjx_reach.trained import render
 
     out = Path(out)
     if out.suffix not in (".mp4", ".gif"):

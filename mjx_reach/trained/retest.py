@@ -21,11 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjx_reach.agents import AgentError, SavedAgent, load_agents
-from mjx_reach.evaluate import Knockout, generalisation_tests
-from mjx_reach.geometry import angle_name
-from mjx_reach.parallel import padded_size, replicate_map, shard_replicates
 from mjx_reach.sweep.plan import Batch, stack_params
+from mjx_reach.trained.agents import AgentError, SavedAgent, load_agents
+from mjx_reach.training.evaluate import Knockout, generalisation_tests
+from mjx_reach.training.parallel import padded_size, replicate_map, shard_replicates
+from mjx_reach.world.geometry import angle_name
 
 NETWORKS = ("actor", "critic", "both")
 
@@ -73,7 +73,7 @@ def parse_knockout(text: str, n_experts: int) -> tuple[str, str | list[int]]:
 
 @functools.cache
 def _tester(config, devices: tuple):
-    from mjx_reach.train import Trainer
+    from mjx_reach.training.train import Trainer
 
     trainer = Trainer(config)
     return trainer, replicate_map(functools.partial(generalisation_tests, trainer), devices)

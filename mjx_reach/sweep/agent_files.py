@@ -1,5 +1,6 @@
-"""Saved agents: what a finished (or snapshotted) replicate learned, kept in its results
-directory so it can be re-tested, watched and trained further (issue 20).
+"""Saved agents' files: one replicate's whole training carry written to, and read back from,
+its results directory, checked against the tree this code builds (issue 20). The runner
+writes them; :mod:`mjx_reach.trained.agents` selects and loads them by a sweep's tables.
 
 One ``.npz`` per replicate, keyed by tree paths, readable with NumPy alone::
 
@@ -21,14 +22,13 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from mjx_reach.atomic import atomic_write_bytes
-from mjx_reach.sweep.store import ResultsError, read_manifest, read_table
+from mjx_reach.core.atomic import atomic_write_bytes
+from mjx_reach.sweep.store import ResultsError
 
 AGENTS = "agents"
 SNAPSHOTS = "snapshots"
@@ -40,7 +40,7 @@ class AgentError(ResultsError):
 
 
 class SavedAgent(NamedTuple):
-    """One saved replicate. ``carry`` is a :class:`mjx_reach.train.Carry` of JAX arrays
+    """One saved replicate. ``carry`` is a :class:`mjx_reach.training.train.Carry` of JAX arrays
     (one replicate, no leading axis); ``cell`` the sweep's
     :class:`mjx_reach.sweep.spec.Cell`; ``params`` its resolved parameter values."""
 
@@ -120,7 +120,7 @@ def template_carry(cell):
     import jax
 
     from mjx_reach.sweep.plan import Batch, cell_phases
-    from mjx_reach.train import Params
+    from mjx_reach.training.train import Params
 
     config = Batch("template", (cell,)).train_config(cell.resolved()["params"]["trial_timeout"])
     trainer = _trainer(config)
@@ -131,7 +131,7 @@ _TRAINERS: dict = {}
 
 
 def _trainer(config):
-    from mjx_reach.train import Trainer
+    from mjx_reach.training.train import Trainer
 
     if config not in _TRAINERS:
         _TRAINERS[config] = Trainer(config)
@@ -139,7 +139,7 @@ def _trainer(config):
 
 
 def carry_from_arrays(arrays: dict[str, np.ndarray], cell, path: Path):
-    """The :class:`~mjx_reach.train.Carry` of an agent file, checked against the tree this
+    """The :class:`~mjx_reach.training.train.Carry` of an agent file, checked against the tree this
     code builds for its cell (names, shapes, dtypes): a mismatch is one line naming the
     first differing leaf."""
     from mjx_reach.sweep.checkpoint import CheckpointMismatchError, unflatten_checked
@@ -149,37 +149,6 @@ def carry_from_arrays(arrays: dict[str, np.ndarray], cell, path: Path):
         return unflatten_checked(arrays, template, path)
     except CheckpointMismatchError as err:
         raise AgentError(str(err)) from None
-
-
-def load_agents(
-    results_dir: str | Path, window: int | None = None, **selection
-) -> list[SavedAgent]:
-    """The saved agents of a results directory, final (``window=None``) or the snapshots
-    after ``window``, of the cells matching ``selection`` (columns of ``cells.parquet``:
-    ``cell_id``, ``experiment``, ``n_experts``, ``gating``, ``seed``, ``variant``, any
-    parameter; a value or a list of values). Each agent is checked against the tree this
-    code expects for its cell. ``AgentError`` (one line) when the directory has no agents,
-    a selection column is unknown, nothing matches, or a file is damaged or foreign.
-
-    Example::
-
-        agents = mjx_reach.load_agents("results/paper", experiment="two", n_experts=4)
-        agents[0].carry.agent.actor_weights.shape      # (4, 2, 2205)
-    """
-    directory = Path(results_dir)
-    read_manifest(directory)
-    if not (directory / AGENTS).is_dir():
-        raise AgentError(f"{directory}: no saved agents (the sweep ran with save_agents = false?)")
-    cells = read_table(directory, "cells")
-    chosen = select_cells(cells, directory, **selection)
-    out = []
-    for cell_id in chosen["cell_id"]:
-        path = agent_path(directory, cell_id, window)
-        if not path.exists():
-            what = "final agent" if window is None else f"snapshot after window {window}"
-            raise AgentError(f"{path}: cell {cell_id} has no {what}")
-        out.append(load_agent_file(path))
-    return out
 
 
 def load_agent_file(path: Path) -> SavedAgent:
@@ -195,25 +164,3 @@ def load_agent_file(path: Path) -> SavedAgent:
         meta=meta,
         path=path,
     )
-
-
-def select_cells(cells, directory: Path, **selection):
-    """The rows of ``cells`` matching ``selection`` (see :func:`load_agents`)."""
-    chosen = cells
-    for column, wanted in selection.items():
-        if column == "cell_ids":
-            column = "cell_id"
-        if column not in cells.columns:
-            raise AgentError(f"{directory}: no column {column!r} to select agents by")
-        values = (
-            list(wanted)
-            if isinstance(wanted, Sequence) and not isinstance(wanted, str)
-            else [wanted]
-        )
-        missing = [v for v in values if column == "cell_id" and v not in set(cells["cell_id"])]
-        if missing:
-            raise AgentError(f"{directory}: no cell {missing[0]!r}")
-        chosen = chosen[chosen[column].isin(values)]
-    if chosen.empty:
-        raise AgentError(f"{directory}: no cell matches {selection}")
-    return chosen

@@ -107,7 +107,7 @@ NoGLContext = NoGLContextError
 
 
 def default_model_path() -> str:
-    """Path of the package's MJCF (the same as ``mjx_reach.world.default_model_path``,
+    """Path of the package's MJCF (the same as ``mjx_reach.world.env.default_model_path``,
     without importing JAX)."""
     return str(importlib.resources.files("mjx_reach") / "assets" / "arm.xml")
 

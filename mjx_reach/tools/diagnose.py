@@ -25,9 +25,9 @@ import numpy as np
 import pandas as pd
 
 from mjx_reach.agent import experts, gating
-from mjx_reach.names import CONDITIONS
-from mjx_reach.train import Carry, Trainer
-from mjx_reach.world import HANDLE_REWARD
+from mjx_reach.core.names import CONDITIONS
+from mjx_reach.training.train import Carry, Trainer
+from mjx_reach.world.env import HANDLE_REWARD
 
 
 class StepTrace(NamedTuple):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 
-from mjx_reach._cache import enable_compilation_cache
+from mjx_reach.core._cache import enable_compilation_cache
 
 _NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 

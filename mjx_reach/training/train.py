@@ -26,9 +26,10 @@ import jax.numpy as jnp
 
 from mjx_reach import agent as agent_lib
 from mjx_reach.agent import noise
-from mjx_reach.evaluate import Evaluation, Knockout, grid_tests
-from mjx_reach.perception import PerceptionConfig, PerceptionParams, observe
-from mjx_reach.phases import (
+from mjx_reach.training.evaluate import Evaluation, Knockout, grid_tests
+from mjx_reach.world.env import HANDLE_REWARD, Layout, World, WorldConfig, WorldParams, WorldState
+from mjx_reach.world.perception import PerceptionConfig, PerceptionParams, observe
+from mjx_reach.world.phases import (
     MAX_PHASES,
     N_CONDITIONS,
     NEVER,
@@ -38,7 +39,6 @@ from mjx_reach.phases import (
     phases_of,
     single_phase,
 )
-from mjx_reach.world import HANDLE_REWARD, Layout, World, WorldConfig, WorldParams, WorldState
 
 __all__ = [  # the training API, and what it re-exports from its parts
     "MAX_PHASES",
@@ -93,7 +93,7 @@ class Params(NamedTuple):
     """All numeric parameters of a replicate (a pytree: sweeps vmap over it).
 
     ``layout`` is the world's geometry as the program sees it (handle and cup positions,
-    the eye map's window, the test grid: :class:`mjx_reach.geometry.Layout`), built on
+    the eye map's window, the test grid: :class:`mjx_reach.world.geometry.Layout`), built on
     the host by ``World.layout(GeometryParams(...))``; ``None`` is the MJCF's geometry."""
 
     world: WorldParams = WorldParams()
@@ -391,7 +391,7 @@ class Trainer:
 
         ``emit(carry, draws, new_carry, transition)``, if given, is called at every step
         and its outputs come back stacked as a third result [window_steps, ...]: the
-        diagnosis traces the training loop itself this way (``mjx_reach.diagnose``)."""
+        diagnosis traces the training loop itself this way (``mjx_reach.tools.diagnose``)."""
 
         def body(state, draws):
             carry, metrics = state
@@ -427,7 +427,7 @@ class Trainer:
         knockout: Knockout | None = None,
     ) -> Evaluation:
         """The noise-free grid tests of every condition, optionally with experts knocked
-        out (:func:`mjx_reach.evaluate.grid_tests`)."""
+        out (:func:`mjx_reach.training.evaluate.grid_tests`)."""
         return grid_tests(self, agent_state, params, experiment, knockout)
 
 

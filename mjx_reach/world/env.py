@@ -41,17 +41,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_reach._mjx import mjx
-from mjx_reach.geometry import (
+from mjx_reach.core.names import CONDITIONS
+from mjx_reach.core.parameters import Range
+from mjx_reach.world._mjx import mjx
+from mjx_reach.world.geometry import (
     CANONICAL_ANGLES,
     GeometryError,
     GeometryParams,
     Layout,
     handle_positions,
 )
-from mjx_reach.linalg import closed_form_cholesky
-from mjx_reach.names import CONDITIONS
-from mjx_reach.parameters import Range
+from mjx_reach.world.linalg import closed_form_cholesky
 
 __all__ = ["CONDITIONS", "GeometryError", "GeometryParams", "Layout", "World", "WorldConfig"]
 
@@ -63,7 +63,7 @@ GRID_SIZE = 8
 
 def default_model_path() -> str:
     """Path of the MJCF shipped with the package (``python -m mujoco.viewer`` opens it)."""
-    return str(resources.files("mjx_reach") / "assets" / "arm.xml")
+    return str(resources.files("mjx_reach.world") / "assets" / "arm.xml")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +79,7 @@ class WorldConfig:
       grid_clearance: minimum distance (m) between the hand and any touch zone for a test
         grid start; vertices closer than that are moved along the elbow axis (docs/world.md).
       closed_form_linalg: MJX's small Cholesky factorisations and solves written out in
-        closed form (:mod:`mjx_reach.linalg`; the same physics to float32 rounding, about
+        closed form (:mod:`mjx_reach.world.linalg`; the same physics to float32 rounding, about
         half the world's time on CPU); ``False`` keeps MJX's LAPACK calls (the bench times
         both).
       extra_conditions: handle conditions beyond left / centre / right, ``((name, angle
@@ -254,7 +254,7 @@ class World:
         handles, cup, the eye map's window (around the three canonical handles of this
         geometry, as ``PerceptionConfig.for_world``) and the test grid's starts, cleared
         of every touch zone of this geometry (docs/world.md). Cached per geometry."""
-        from mjx_reach.perception import gaze_window
+        from mjx_reach.world.perception import gaze_window
 
         geometry = GeometryParams(*(float(v) for v in (geometry or GeometryParams())))
         angles = tuple(float(a) for a in (self.condition_angles if angles is None else angles))

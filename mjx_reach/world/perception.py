@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reach.fusion import materialised
-from mjx_reach.parameters import Range
+from mjx_reach.core.fusion import materialised
+from mjx_reach.core.parameters import Range
 
 MAP_SIDE = 21
 MAP_UNITS = MAP_SIDE * MAP_SIDE
@@ -42,7 +42,7 @@ class PerceptionConfig:
 
     @classmethod
     def for_world(cls, world, gaze_margin: float = 0.25) -> PerceptionConfig:
-        """Map ranges for a :class:`mjx_reach.world.World`: the joint ranges, and a square
+        """Map ranges for a :class:`mjx_reach.world.env.World`: the joint ranges, and a square
         gaze window around the three handle directions, padded by ``gaze_margin`` of its
         span on each side so that the handles are well inside the map and several grid
         units apart."""

@@ -42,7 +42,7 @@ def _train_setup(n_experts: int, window_steps: int, world=None):
     """(trainer, default params, the two-handle experiment); ``world`` reuses a built
     ``World`` (building one reads the MJCF and lays out the test grid)."""
     from mjx_reach import agent as agent_lib
-    from mjx_reach.train import Params, TrainConfig, Trainer, experiment_mask
+    from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
 
     config = TrainConfig(
         agent=agent_lib.AgentConfig(n_experts=n_experts),
@@ -60,7 +60,7 @@ def measure_training(
     import jax
     import jax.numpy as jnp
 
-    from mjx_reach.parallel import padded_size, replicate_map, shard_replicates
+    from mjx_reach.training.parallel import padded_size, replicate_map, shard_replicates
 
     trainer, params, experiment = _train_setup(n_experts, window_steps, world)
     padded = padded_size(batch, len(devices))
@@ -95,7 +95,7 @@ def measure_floor(batch: int, n_experts: int, steps: int) -> float:
     import jax
     import jax.numpy as jnp
 
-    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
+    from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS
 
     e, n, g = n_experts, ARM_UNITS, GAZE_UNITS
     key = jax.random.key(0)
@@ -148,7 +148,7 @@ def measure_world_mjx(batch: int, steps: int, world=None) -> float:
     import jax
     import jax.numpy as jnp
 
-    from mjx_reach.world import World, WorldParams
+    from mjx_reach.world.env import World, WorldParams
 
     world, params = world or World(), WorldParams()
     low = jnp.asarray(world.joint_low, jnp.float32)
@@ -309,7 +309,7 @@ def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int 
 
 
 def _floor_bytes(batch: int, n_experts: int) -> float:
-    from mjx_reach.perception import ARM_UNITS, GAZE_UNITS
+    from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS
 
     per_replicate = n_experts * (2 * ARM_UNITS * 2 + ARM_UNITS * 2) + 2 * n_experts * GAZE_UNITS
     return 2.0 * 4.0 * per_replicate * batch  # read and write, float32
@@ -317,7 +317,7 @@ def _floor_bytes(batch: int, n_experts: int) -> float:
 
 def _probe(args: list[str], env: dict | None = None) -> dict:
     """Run this module's hidden probe in a fresh process and return its JSON."""
-    cmd = [sys.executable, "-m", "mjx_reach.bench", *args]
+    cmd = [sys.executable, "-m", "mjx_reach.tools.bench", *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
     if proc.returncode != 0:
         raise RuntimeError(f"bench probe {args} failed: {proc.stderr[-2000:]}")
@@ -506,10 +506,10 @@ def measure_linalg_before_after(
 ) -> dict:
     """Training replicate-steps/s at ``batch`` on all ``devices`` with MJX's LAPACK
     Cholesky calls ("before", ``lapack_world``: :func:`_lapack_world`) and with
-    mjx_reach.linalg's closed forms ("after", the default world), measured alternately
+    mjx_reach.world.linalg's closed forms ("after", the default world), measured alternately
     ``rounds`` times each so that the machine's drift hits both alike; the best of each,
     and the ratio."""
-    from mjx_reach.world import World
+    from mjx_reach.world.env import World
 
     worlds = {"before_lapack": lapack_world, "after_closed_form": World()}
     rates: dict[str, list[float]] = {name: [] for name in worlds}
@@ -529,14 +529,14 @@ def measure_linalg_before_after(
 
 
 def _lapack_world():
-    """The world with MJX's own LAPACK Cholesky calls: the "before" of mjx_reach.linalg."""
-    from mjx_reach.world import World, WorldConfig
+    """The world with MJX's own LAPACK Cholesky calls: the "before" of mjx_reach.world.linalg."""
+    from mjx_reach.world.env import World, WorldConfig
 
     return World(WorldConfig(closed_form_linalg=False))
 
 
 def _substeps() -> int:
-    from mjx_reach.world import WorldConfig
+    from mjx_reach.world.env import WorldConfig
 
     return WorldConfig().substeps
 
@@ -579,7 +579,7 @@ def format_table(result: dict) -> str:
             for w in result["world"]["mjx"]
         )
         + f"; native MuJoCo: {result['world']['native_control_steps_per_s']:,.0f}",
-        "training, all devices, MJX's LAPACK Cholesky -> closed form (mjx_reach.linalg), "
+        "training, all devices, MJX's LAPACK Cholesky -> closed form (mjx_reach.world.linalg), "
         "alternating: "
         + ", ".join(
             f"B={t['batch']}: {t['before_lapack']:,.0f} -> {t['after_closed_form']:,.0f} "
@@ -648,7 +648,7 @@ def main_probe(argv: list[str]) -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--probe":
-        from mjx_reach.devices import configure_cpu_devices
+        from mjx_reach.training.devices import configure_cpu_devices
 
         configure_cpu_devices(1)
         main_probe(sys.argv[2:])

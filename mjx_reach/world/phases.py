@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_reach.names import CONDITIONS
+from mjx_reach.core.names import CONDITIONS
 
 N_CONDITIONS = len(CONDITIONS)
 """The paper's three conditions; a world with named extra conditions has more

@@ -24,8 +24,8 @@ from typing import Annotated, NamedTuple
 
 import numpy as np
 
-from mjx_reach.names import CONDITIONS
-from mjx_reach.parameters import Range
+from mjx_reach.core.names import CONDITIONS
+from mjx_reach.core.parameters import Range
 
 CANONICAL_ANGLES: dict[str, float] = {"left": 180.0, "centre": 270.0, "right": 0.0}
 """The paper's three handle conditions, by angle around the cup (degrees)."""

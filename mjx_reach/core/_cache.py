@@ -1,5 +1,5 @@
 """JAX's persistent compilation cache, on by default where the simulation is imported
-(:mod:`mjx_reach._mjx` calls :func:`enable_compilation_cache`).
+(:mod:`mjx_reach.world._mjx` calls :func:`enable_compilation_cache`).
 
 Compiling a training chunk (MJX substeps, perception, agent) takes seconds; the cache makes
 every later process start warm. The directory is ``$MJX_REACH_CACHE_DIR`` if set, else

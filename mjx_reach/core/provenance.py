@@ -14,7 +14,7 @@ import hashlib
 import subprocess
 from pathlib import Path
 
-PACKAGE_ROOT = Path(__file__).resolve().parent
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # mjx_reach/, the room above core/
 
 
 @functools.cache
