@@ -40,8 +40,9 @@ def test_softmax_gates_sum_to_one_and_follow_the_temperature():
 
 def test_gating_kind_is_a_traced_switch():
     p = jnp.array([0.2, -0.4, 1.3, 0.0])
-    both = jax.jit(jax.vmap(gating.log_gates, in_axes=(None, 0, None, None)))(
-        p, jnp.array([gating.RANK, gating.SOFTMAX]), 6.0, 1.0
+    settings = gating.GateSettings(rank_base=6.0, temperature=1.0)
+    both = jax.jit(jax.vmap(gating.log_gates, in_axes=(None, 0, None)))(
+        p, jnp.array([gating.RANK, gating.SOFTMAX]), settings
     )
     assert np.allclose(both[0], gating.rank_log_gates(p, 6.0))
     assert np.allclose(both[1], gating.softmax_log_gates(p, 1.0))

@@ -61,3 +61,18 @@ def test_an_upward_import_is_caught(copy_of_package, module, upward_import, brok
     assert out.returncode == 1, out.stdout + out.stderr
     assert "1 kept, 1 broken" in out.stdout
     assert f"{broken}, top to bottom BROKEN" in out.stdout
+
+
+def test_the_rooms_import_neither_jax_nor_mujoco():
+    """The rooms' packages are light: reading results, names or geometry needs no JAX."""
+    script = (
+        "import sys\n"
+        "import mjx_reach, mjx_reach.core, mjx_reach.world, mjx_reach.training\n"
+        "import mjx_reach.trained, mjx_reach.tools, mjx_reach.sweep\n"
+        "import mjx_reach.core.names, mjx_reach.core.atomic, mjx_reach.core.provenance\n"
+        "print([m for m in ('jax', 'mujoco') if m in sys.modules])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=REPO
+    )
+    assert out.stdout.strip() == "[]"

@@ -1,6 +1,9 @@
 """The drawing and encoding layer (mjx_reach.trained.render): hand-checkable pixels, not only
 shapes."""
 
+import os
+import re
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -115,6 +118,27 @@ def test_2d_same_posture_same_frame():
     assert not np.array_equal(frames[0], frames[1])
 
 
+def test_2d_wrist_joins_the_forearm_to_the_hand_as_in_the_mjcf():
+    # The arm stretched along +x: elbow at x = 0.15, the forearm's capsule to 0.29 (its cap to
+    # 0.308), the wrist on to the hand at 0.35 (the hand's disc from 0.335).
+    W = H = 480
+    frame = render.arm_frames_2d(make_clip([(0.0, 0.0)], handle_pos=[[-5.0, -5.0]]), width=W)[0]
+    view = render.view_2d(W, H)
+    metres_per_pixel = (view[1] - view[0]) / W
+
+    def arm_thickness(x: float) -> float:
+        """Height (m) of the arm-coloured run in the column at plane x."""
+        col = int(render.world_to_pixel_2d([x, 0.0], view, W, H)[0])
+        is_arm = np.abs(frame[:, col].astype(int) - rgb255(render.ARM_RGB)).max(-1) <= 1
+        return is_arm.sum() * metres_per_pixel
+
+    # Within two pixels: the anti-aliased rim is not the exact colour.
+    tolerance = 2 * metres_per_pixel
+    assert arm_thickness(0.22) == pytest.approx(2 * render.FOREARM_RADIUS, abs=tolerance)
+    assert arm_thickness(0.32) == pytest.approx(2 * render.WRIST_RADIUS, abs=tolerance)
+    assert render.WRIST_RADIUS < render.HAND_RADIUS  # the hand's disc covers the wrist's end
+
+
 # --- MuJoCo frames ----------------------------------------------------------------------
 
 
@@ -136,6 +160,21 @@ def test_mujoco_frames_follow_the_posture_and_the_handle():
     assert np.array_equal(frames[0], frames[2])  # same posture, same handle
     assert np.abs(frames[0].astype(int) - frames[1]).max() > 50  # the arm moved
     assert np.abs(frames[0].astype(int) - frames[3]).max() > 50  # the handle moved
+
+
+def test_mujoco_draws_the_wrist(tmp_path):
+    # The same posture without the MJCF's wrist geom: only a small region differs.
+    text = Path(render.default_model_path()).read_text()
+    bare = tmp_path / "arm_without_wrist.xml"
+    bare.write_text(re.sub(r'\n\s*<geom name="wrist"[^>]*/>', "", text))
+    assert 'name="wrist"' in text and 'name="wrist"' not in bare.read_text()
+    clip = make_clip([(0.0, 0.0)])
+    with_wrist = mujoco_or_skip(clip, width=240, height=240)[0].astype(int)
+    without = mujoco_or_skip(clip, model_path=bare, width=240, height=240)[0].astype(int)
+    differs = np.abs(with_wrist - without).max(-1) > 30
+    assert 20 < differs.sum() < 0.02 * differs.size, differs.sum()
+    rows, cols = np.nonzero(differs)
+    assert np.ptp(rows) < 30 and np.ptp(cols) < 30  # one small patch: the wrist
 
 
 def test_mujoco_places_a_fixed_cup_and_a_mocap_cup(tmp_path):
@@ -204,6 +243,8 @@ def test_outcome_appears_once_its_trial_has_ended():
     clip = make_clip([(0.3, 0.9)] * 6, trial=trial, outcome=["handle", "cup"])
     out = render.compose_frames(np.zeros((6, 240, 200, 3), np.uint8), clip, fps=20)
     panel = out[:, :, 200:].astype(int)
+    # The outcomes are listed in the right half; the key's red handle disc is in the left.
+    outcomes = panel[:, :, panel.shape[2] // 2 :]
 
     def greenish(frame):  # the dark-green "trial 1: handle"
         return int(
@@ -214,10 +255,35 @@ def test_outcome_appears_once_its_trial_has_ended():
         r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
         return int(((r - g > 60) & (r - b > 60) & (g < 90)).sum())
 
-    assert [greenish(f) > 0 for f in panel] == [False, False, True, True, True, True]
-    assert [reddish(f) > 0 for f in panel] == [False] * 5 + [True]
+    assert [greenish(f) > 0 for f in outcomes] == [False, False, True, True, True, True]
+    assert [reddish(f) > 0 for f in outcomes] == [False] * 5 + [True]
     # Time and trial texts change from step to step; the same state draws the same panel.
     assert not np.array_equal(panel[0], panel[1])
+
+
+def test_key_names_the_hand_the_handle_and_the_cup():
+    clip = make_clip([(0.3, 0.9)] * 3, gates=[[0.0, 0.0]] * 3)
+    out = render.compose_frames(np.zeros((3, 480, 480, 3), np.uint8), clip, fps=20)
+    panel = out[:, :, 480:]
+    assert [name for name, _, _ in render.LEGEND] == ["hand", "handle", "cup"]
+    centres, counts, texts = [], [], []
+    for _, rgb, _ in render.LEGEND:
+        # Disc of the shape's exact colour (the gates are 0, so no bar is drawn).
+        (col, row), n = centroid_of(panel[0], rgb, tolerance=2)
+        centres.append((col, row))
+        counts.append(n)
+        # Its label: black text pixels on the disc's row, just to the right of it.
+        band = panel[0, int(row) - 3 : int(row) + 4, int(col) + 12 : int(col) + 90]
+        dark = np.nonzero((band.max(-1) < 100).any(0))[0]
+        texts.append(dark.max() - dark.min() + 1 if dark.size else 0)
+    cols, rows = np.array(centres).T
+    assert np.ptp(cols) <= 2  # one column of discs...
+    assert cols.max() < panel.shape[2] / 3  # ...at the left of the panel...
+    assert rows[0] < rows[1] < rows[2] < 0.56 * 480  # ...top to bottom, above the gates
+    # Sized as the shapes are: cup (0.025 m) > hand (0.015 m) > handle (0.01 m).
+    assert counts[2] > counts[0] > counts[1] > 10
+    # A label beside each: "handle" is the widest word, "cup" the narrowest.
+    assert texts[1] > texts[0] > texts[2] > 10
 
 
 def test_compose_is_fast_enough():
@@ -301,34 +367,74 @@ def test_write_video_refuses_before_any_work(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_failing_encoder_leaves_no_file(tmp_path, monkeypatch):
-    import imageio.v2 as imageio2
+def test_a_failing_encoder_leaves_no_file(tmp_path, tmp_path_factory, monkeypatch):
+    import imageio_ffmpeg
 
-    class Breaks:
-        def __init__(self, path, **kwargs):
-            self.path, self.n = path, 0
-
-        def append_data(self, frame):
-            self.n += 1
-            with open(self.path, "ab") as f:
-                f.write(frame.tobytes())  # a half-written video on disk
-            if self.n == 3:
-                raise OSError("disk full")
-
-        def close(self):
-            pass
-
-    monkeypatch.setattr(imageio2, "get_writer", Breaks)
+    # An "ffmpeg" that reads a little, writes half a video to its output and fails.
+    fake = tmp_path_factory.mktemp("bin") / "ffmpeg"
+    fake.write_text('#!/bin/sh\nfor out; do :; done\nhead -c 100 > "$out"\nexit 1\n')
+    fake.chmod(0o755)
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", lambda: str(fake))
     frames = np.zeros((6, 8, 8, 3), np.uint8)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(RuntimeError, match="ffmpeg exited with status 1"):
         render.write_video(frames, tmp_path / "new.mp4")
     assert list(tmp_path.iterdir()) == []
     # An earlier video at the path stays as it was.
     old = tmp_path / "old.mp4"
     old.write_bytes(b"earlier video")
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(RuntimeError, match="ffmpeg exited"):
         render.write_video(frames, old)
     assert old.read_bytes() == b"earlier video" and list(tmp_path.iterdir()) == [old]
+
+
+def test_videos_get_the_mode_of_every_other_results_file(tmp_path):
+    from mjx_reach.core.atomic import atomic_write_text
+
+    umask = os.umask(0)
+    os.umask(umask)
+    atomic_write_text(tmp_path / "table.txt", "a results file\n")
+    other = stat.S_IMODE((tmp_path / "table.txt").stat().st_mode)
+    assert other == 0o666 & ~umask  # 0o644 under the usual umask 022
+    frames = np.zeros((2, 8, 8, 3), np.uint8)
+    for name in ("clip.mp4", "clip.gif"):
+        video = render.write_video(frames, tmp_path / name, fps=10)
+        assert stat.S_IMODE(video.stat().st_mode) == other, name  # not mkstemp's 0o600
+
+
+FORK_SCRIPT = """
+import subprocess, sys, threading
+import jax.numpy as jnp
+import numpy as np
+from mjx_reach.trained import render
+
+jnp.ones(3).block_until_ready()  # JAX's backend is up: its at-fork warning is armed
+stop = threading.Event()
+worker = threading.Thread(target=stop.wait)  # and another thread runs besides JAX's
+worker.start()
+render.write_video(np.zeros((4, 16, 16, 3), np.uint8), sys.argv[1], fps=10)
+print("--- control ---", file=sys.stderr, flush=True)
+subprocess.run(["true"], preexec_fn=lambda: None, check=True)  # a real fork of this process
+stop.set()
+worker.join()
+"""
+
+
+def test_mp4_encoder_does_not_fork_the_jax_process(tmp_path):
+    # The watch command's case: JAX is loaded and multithreaded when the video is encoded.
+    # Forking such a process can deadlock the child; JAX warns on every fork.
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    out = subprocess.run(
+        [sys.executable, "-c", FORK_SCRIPT, str(tmp_path / "clip.mp4")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    encoding, control = out.stderr.split("--- control ---")
+    assert "os.fork() was called" in control  # the check can see a fork
+    assert "os.fork()" not in encoding, encoding
+    assert (tmp_path / "clip.mp4").stat().st_size > 0
 
 
 # --- figures ----------------------------------------------------------------------------

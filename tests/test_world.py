@@ -1,11 +1,16 @@
 """The MJX world: muscles, determinism, resets, rewards, contact modes, conditions."""
 
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
-from mjx_reach.world.env import CONDITIONS, World, WorldConfig, WorldParams
+from mjx_reach.world.env import CONDITIONS, World, WorldConfig, WorldParams, default_model_path
 
 PARAMS = WorldParams()
 
@@ -254,3 +259,98 @@ def test_untrained_hand_position_is_worked_out_by_hand_and_sits_at_the_cup(world
     assert np.allclose(hand, mjx_hand, atol=1e-6)
     gap_cup = np.linalg.norm(hand - world.cup_pos[:2]) - world.hand_radius - world.cup_radius
     assert gap_cup == pytest.approx(0.0010, abs=1e-4)
+
+
+# --- the wrist: a geom drawn only ---------------------------------------------------------
+
+
+def _mjcf_without_wrist(tmp_path) -> Path:
+    text = Path(default_model_path()).read_text()
+    stripped, n = re.subn(r'\n\s*<geom name="wrist"[^>]*/>', "", text)
+    assert n == 1
+    path = tmp_path / "arm_without_wrist.xml"
+    path.write_text(stripped)
+    return path
+
+
+def _rollout_native(model: mujoco.MjModel, steps: int = 600):
+    """qpos, qvel, qacc and actuator forces [steps, 8] and contact counts [steps] of native
+    MuJoCo, contacts on (the MJCF's pairs), under random equilibrium points."""
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    trace, ncon = [], []
+    for t in range(steps):
+        if t % 50 == 0:
+            low, high = model.actuator_ctrlrange.T
+            data.ctrl[:] = rng.uniform(low, high)
+        mujoco.mj_step(model, data)
+        trace.append(np.concatenate([data.qpos, data.qvel, data.qacc, data.actuator_force]))
+        ncon.append(data.ncon)
+    return np.array(trace), np.array(ncon)
+
+
+def test_the_wrist_is_drawn_only_and_changes_no_dynamics(tmp_path):
+    """The wrist bridges the forearm's capsule (0.14 m) and the hand (0.20 m) in pictures:
+    no mass, no contact, so the compiled model and its rollouts are bit for bit those of
+    the MJCF without it."""
+    wrist_xml = ET.parse(default_model_path()).find(".//geom[@name='wrist']")
+    assert wrist_xml.get("mass") == "0" and wrist_xml.get("density") is None
+    model = mujoco.MjModel.from_xml_path(default_model_path())
+    bare = mujoco.MjModel.from_xml_path(str(_mjcf_without_wrist(tmp_path)))
+    geom = mujoco.mjtObj.mjOBJ_GEOM
+    wrist = mujoco.mj_name2id(model, geom, "wrist")
+    forearm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "forearm")
+    assert model.ngeom == bare.ngeom + 1 and model.geom_bodyid[wrist] == forearm
+    assert model.geom_contype[wrist] == 0 and model.geom_conaffinity[wrist] == 0
+    assert wrist not in {*model.pair_geom1, *model.pair_geom2}
+    assert model.geom_group[wrist] == 2  # visual
+    # It reaches from the forearm's capsule into the hand, and is thinner than the hand.
+    hand = mujoco.mj_name2id(model, geom, "hand")
+    fromto = model.geom_pos[wrist][0] + np.array([-1, 1]) * model.geom_size[wrist][1]
+    assert fromto == pytest.approx([0.14, 0.20])
+    assert model.geom_size[wrist][0] < model.geom_size[hand][0]
+    # Everything the dynamics read is bitwise as without the wrist...
+    prefixes = ("body_", "jnt_", "dof_", "actuator_", "pair_margin", "pair_gap")
+    # (body_geomadr and body_geomnum count geoms: the forearm has one more, those after shift)
+    counts = {"body_geomadr", "body_geomnum"}
+    fields = [f for f in dir(bare) if f.startswith(prefixes) and f not in counts]
+    assert {"body_mass", "body_inertia", "body_ipos", "body_iquat"} <= set(fields)
+    for field in fields:
+        a, b = np.asarray(getattr(model, field)), np.asarray(getattr(bare, field))
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
+    # ...and so are the other geoms (found by name) and the contact pairs.
+    for i in range(bare.ngeom):
+        name = mujoco.mj_id2name(bare, geom, i)
+        j = mujoco.mj_name2id(model, geom, name)
+        assert np.array_equal(model.geom_size[j], bare.geom_size[i]), name
+        assert np.array_equal(model.geom_pos[j], bare.geom_pos[i]), name
+    pairs = [
+        {mujoco.mj_id2name(m, geom, int(g)) for g in (m.pair_geom1[k], m.pair_geom2[k])}
+        for m in (model, bare)
+        for k in range(m.npair)
+    ]
+    assert pairs[: model.npair] == pairs[model.npair :]
+    # A native rollout with contacts on: the same bits, the same contacts (some).
+    (trace, ncon), (trace_bare, ncon_bare) = _rollout_native(model), _rollout_native(bare)
+    assert trace.tobytes() == trace_bare.tobytes()
+    assert np.array_equal(ncon, ncon_bare) and ncon.max() > 0
+    # MJX's contact buffer has the same two pair slots.
+    from mujoco import mjx
+
+    slots = [mjx.make_data(mjx.put_model(m))._impl.contact.dist.shape for m in (model, bare)]
+    assert slots[0] == slots[1] == (2,)
+
+
+@pytest.mark.slow  # builds and compiles two MJX-contact worlds
+def test_the_wrist_changes_no_mjx_rollout(tmp_path):
+    bare = str(_mjcf_without_wrist(tmp_path))
+    for mode in ("mjx", "geometric"):
+        runs = []
+        for path in (None, bare):
+            w = World(WorldConfig(model_path=path, contact_mode=mode))
+            state = w.reset_to(PARAMS, jnp.asarray([0.3, 0.9], jnp.float32), 1)
+            aim = w.posture_for_hand(w.handle_poses[1][:2])  # into the centre handle
+            _, qs, out = _rollout(w, state, [*np.linspace([0.3, 0.9], aim, 10), *[aim] * 10])
+            runs.append((qs, out))
+        assert runs[0][0].tobytes() == runs[1][0].tobytes() and runs[0][1] == runs[1][1], mode
+        assert any(term for _, term, _ in runs[0][1]), mode  # the hand did touch

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach.agent import experts, gating, learning, noise
+from mjx_reach.core import names
 from mjx_reach.core.fusion import materialised
 from mjx_reach.core.parameters import Choice, Range
 from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS, Observation
@@ -32,6 +33,9 @@ class AgentConfig:
     n_experts: int = 4
     arm_units: int = ARM_UNITS
     gaze_units: int = GAZE_UNITS
+    gating_kinds: tuple[str, ...] = names.RANK_AND_SOFTMAX
+    """The gating kinds the program can run (``gating.log_gates``' ``kinds``): rank and
+    softmax, and whatever else the batch's cells use (the sweep's plan sets it)."""
 
     def __post_init__(self) -> None:
         if self.n_experts < 1:
@@ -54,6 +58,16 @@ class AgentParams(NamedTuple):
     """Set by a sweep file's ``gating`` axis, not by ``overrides``."""
     rank_base: Annotated[jax.Array | float, Range(1.0, low_open=True)] = 6.0
     softmax_temperature: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 1.0
+    """``tau`` of the softmax-like kinds: softmax, top-k, noisy top-k, Gumbel-softmax."""
+    top_k: Annotated[jax.Array | float, Range(1.0)] = 2.0
+    """k of the top-k kinds (``top_k``, ``noisy_top_k``): the experts a step mixes; 1 routes
+    each step to one expert (switch-style). A whole number at most E (the sweep checks)."""
+    gate_noise_scale: Annotated[jax.Array | float, Range(0.0)] = 1.0
+    """Standard deviation of the Gaussian noise ``noisy_top_k`` adds to the potentials."""
+    anneal_temperature_start: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 1.0
+    anneal_temperature_end: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 0.1
+    """``annealed_softmax``: ``tau`` falls geometrically from start to end over the run (the
+    training progress of the ability's schedule); the tests after training use the end."""
     actor_distance_scale: Annotated[jax.Array | float, Range(0.0, low_open=True)] = 1.0
     """``k`` in ``c^A_e = exp(-0.5 (k D_e)^2)`` (eq. 6): 1 measures ``D_e`` in actor output
     units, 20 in neural units (docs/model.md section 4)."""
@@ -159,12 +173,38 @@ def init(config: AgentConfig, params: AgentParams, key: jax.Array) -> AgentState
     )
 
 
-def _log_gates(params: AgentParams, weights: jax.Array, gaze: jax.Array) -> jax.Array:
+def gate_settings(
+    params: AgentParams, progress: jax.Array | float = 1.0, noise: jax.Array | None = None
+) -> gating.GateSettings:
+    """The numbers the gates read: ``progress`` [] of the run (the annealed temperature's
+    clock; 1 after training), ``noise`` [E] this step's standard-uniform draw for the
+    stochastic kinds (``None``: noise-free, as in the tests)."""
+    return gating.GateSettings(
+        rank_base=params.rank_base,
+        temperature=params.softmax_temperature,
+        top_k=params.top_k,
+        noise_scale=params.gate_noise_scale,
+        anneal_start=params.anneal_temperature_start,
+        anneal_end=params.anneal_temperature_end,
+        progress=progress,
+        noise=noise,
+    )
+
+
+def _log_gates(
+    params: AgentParams,
+    weights: jax.Array,
+    gaze: jax.Array,
+    settings: gating.GateSettings | None = None,
+    keep: jax.Array | None = None,
+    kinds: tuple[str, ...] | None = None,
+) -> jax.Array:
     return gating.log_gates(
         gating.potentials(weights, gaze),
         params.gating_kind,
-        params.rank_base,
-        params.softmax_temperature,
+        gate_settings(params) if settings is None else settings,
+        keep,
+        kinds,
     )
 
 
@@ -174,18 +214,30 @@ def policy(
     observation: Observation,
     actor_keep: jax.Array | None = None,
     critic_keep: jax.Array | None = None,
+    gate_kinds: tuple[str, ...] | None = None,
 ) -> Policy:
     """Noise-free action, gates and value (eqs. 1-3), for tests after training.
 
     ``actor_keep`` / ``critic_keep`` [E] bool knock experts out: a removed expert's gate is
-    forced to 0 and the others are renormalised to sum to 1 (``None``: every expert)."""
-    log_actor_gates = _log_gates(params, state.actor_gate_weights, observation.gaze)
-    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
+    forced to 0 and the others are renormalised to sum to 1 (``None``: every expert).
+    ``gate_kinds``: the gating kinds the program can run (``AgentConfig.gating_kinds``;
+    ``None``: every registered kind)."""
+    # noise-free gates at the end of the schedule (docs/model.md section 3a); a sparse
+    # kind's knock-out selects among the survivors
+    log_actor_gates = _log_gates(
+        params, state.actor_gate_weights, observation.gaze, keep=actor_keep, kinds=gate_kinds
+    )
+    log_critic_gates = _log_gates(
+        params, state.critic_gate_weights, observation.gaze, keep=critic_keep, kinds=gate_kinds
+    )
     actor_gates, critic_gates = jnp.exp(log_actor_gates), jnp.exp(log_critic_gates)
+    # only programs with other kinds than rank and softmax need the all-zero fallback (and
+    # the default program stays the one it was)
+    sparse = gate_kinds is None or bool(set(gate_kinds) - set(names.RANK_AND_SOFTMAX))
     if actor_keep is not None:
-        actor_gates = gating.knocked_out(log_actor_gates, actor_keep)
+        actor_gates = gating.knocked_out(log_actor_gates, actor_keep, sparse)
     if critic_keep is not None:
-        critic_gates = gating.knocked_out(log_critic_gates, critic_keep)
+        critic_gates = gating.knocked_out(log_critic_gates, critic_keep, sparse)
     action = experts.global_action(
         actor_gates, experts.actor_outputs(state.actor_weights, observation.arm)
     )
@@ -204,6 +256,9 @@ def step(
     posture: jax.Array,
     uniform_draw: jax.Array,
     ability: jax.Array,
+    progress: jax.Array | float = 1.0,
+    gate_noise: jax.Array | None = None,
+    gate_kinds: tuple[str, ...] | None = None,
 ) -> tuple[AgentState, jax.Array, StepInfo]:
     """One control step (docs/model.md section 5). Returns the new state, the executed action
     ``a^n`` [2] in [0, 1] and a :class:`StepInfo`.
@@ -217,13 +272,26 @@ def step(
       posture: [2] current joint angles normalised to [0, 1] over the joint ranges.
       uniform_draw: [2] ``N^rand_t`` in [-1, 1]^2 (eq. 14).
       ability: [] ``A`` at this step.
+      progress: [] training progress in [0, 1] (the annealed temperature's clock).
+      gate_noise: [2, E] standard-uniform draws of the stochastic gates (actor, critic);
+        ``None``: noise-free gates.
+      gate_kinds: (static) the gating kinds the program can run
+        (``AgentConfig.gating_kinds``); ``None``: every registered kind.
     """
+    actor_gate_settings = gate_settings(
+        params, progress, None if gate_noise is None else gate_noise[0]
+    )
+    critic_gate_settings = gate_settings(
+        params, progress, None if gate_noise is None else gate_noise[1]
+    )
     decay = params.gamma * params.lam
     learn = state.has_previous
     start = trial_ended | ~state.has_previous
 
     # 2. Critic forward on x_t with the weights as they stood; TD errors (eqs. 3-5).
-    log_critic_gates = _log_gates(params, state.critic_gate_weights, observation.gaze)
+    log_critic_gates = _log_gates(
+        params, state.critic_gate_weights, observation.gaze, critic_gate_settings, kinds=gate_kinds
+    )
     expert_values = experts.critic_values(state.critic_weights, observation.arm)
     value = experts.global_value(jnp.exp(log_critic_gates), expert_values)
     td = learning.td_error(reward, value, state.previous_value, params.gamma, trial_ended)
@@ -265,7 +333,9 @@ def step(
 
     # A new trial: its first step has no TD error, so h^C is the prior g^C, and its value
     # is computed with the weights updated by the ended trial's last step.
-    new_log_critic_gates = _log_gates(params, critic_gate_weights, observation.gaze)
+    new_log_critic_gates = _log_gates(
+        params, critic_gate_weights, observation.gaze, critic_gate_settings, kinds=gate_kinds
+    )
     new_expert_values = experts.critic_values(critic_weights, observation.arm)
     new_value = experts.global_value(jnp.exp(new_log_critic_gates), new_expert_values)
     log_critic_gates = jnp.where(start, new_log_critic_gates, log_critic_gates)
@@ -278,7 +348,9 @@ def step(
     noise_buffer = jnp.where(start, 0.0, state.noise_buffer)
 
     # 5. Actor forward on x_t, exploration noise (eq. 14), h^A(t) (eqs. 6-7).
-    log_actor_gates = _log_gates(params, actor_gate_weights, observation.gaze)
+    log_actor_gates = _log_gates(
+        params, actor_gate_weights, observation.gaze, actor_gate_settings, kinds=gate_kinds
+    )
     actor_gates = jnp.exp(log_actor_gates)
     expert_actions = experts.actor_outputs(actor_weights, observation.arm)
     action = experts.global_action(actor_gates, expert_actions)

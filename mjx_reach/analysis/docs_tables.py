@@ -27,7 +27,7 @@ import pandas as pd
 from mjx_reach.analysis import stats
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.paper import TABLE1, paper_success
-from mjx_reach.core.names import EXPERIMENTS, GATING_KINDS, NETWORKS, RANK
+from mjx_reach.core.names import EXPERIMENTS, NETWORKS, RANK, RANK_AND_SOFTMAX
 
 README = "README.md"
 BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end -->)", re.S)
@@ -234,7 +234,7 @@ def knockouts(docs: Path) -> pd.DataFrame:
     rows = []
     for (experiment, condition), g in k.groupby(["experiment", "condition"], sort=False):
         row = {"experiment": experiment, "condition": condition}
-        for gating in GATING_KINDS:
+        for gating in RANK_AND_SOFTMAX:
             r = g[g["model"] == f"4E {gating}"].iloc[0]
             row[f"{gating}: intact -> knocked out (kept)"] = (
                 f"{r['intact %'].split(' ')[0]} -> {r['knocked out %'].split(' ')[0]} "

@@ -46,6 +46,7 @@ from mjx_reach.core.names import (
     MODEL_OPTIONS,
     NETWORKS,
     RANK,
+    RANK_AND_SOFTMAX,
     SOFTMAX,
 )
 
@@ -268,15 +269,16 @@ def ablation_table(results: Results) -> pd.DataFrame:
     probability of improvement, specialisation, runner-up gate, learning speed."""
     ev = results.final_eval()
     ev = ev[ev["n_experts"] > 1]
-    if not set(GATING_KINDS) <= set(ev["gating"]):
+    if not set(RANK_AND_SOFTMAX) <= set(ev["gating"]):
         return pd.DataFrame()
+    ev = ev[ev["gating"].isin(RANK_AND_SOFTMAX)]
     speed = figures.learning_speed(results)
     metrics = allocation.allocation_metrics(ev)
     rows = []
     pairs = results.pairs()
     ev = ev.assign(pair=ev["cell_id"].map(pairs))
     for (experiment, label), group in ev.groupby(["experiment", "pair"], sort=False):
-        if set(group["gating"]) != set(GATING_KINDS):
+        if set(group["gating"]) != set(RANK_AND_SOFTMAX):
             continue
         for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
             g = group[group["condition"] == condition]
@@ -292,7 +294,7 @@ def ablation_table(results: Results) -> pd.DataFrame:
                     "P(rank > softmax)": f"{stats.probability_of_improvement(rank, soft):.2f}",
                 }
             )
-        for gating in GATING_KINDS:
+        for gating in RANK_AND_SOFTMAX:
             ids = set(group.loc[group["gating"] == gating, "cell_id"])
             row = {"experiment": experiment, "model": label, "condition": f"({gating})"}
             s = stats.aggregate(speed.reindex(list(ids)).dropna())
@@ -574,6 +576,7 @@ SECTIONS: tuple[Callable[[_Report], None], ...] = (
     _capacity,
     sections.geometries,
     sections.accommodation,
+    sections.gating_zoo,
     _paper_figures,
 )
 AGENT_SECTIONS: tuple[Callable[[_Report], None], ...] = (sections.saved_agents,)

@@ -256,3 +256,67 @@ def accommodation(report) -> None:
     if not verdicts.empty:
         report.add("### The framing's claims, per model", "")
         report.table(verdicts, "accommodation_verdicts.csv")
+
+
+def gating_zoo(report) -> None:
+    """Issue 28: which gate keeps skills apart (:mod:`mjx_reach.analysis.gating_zoo`), where
+    the sweep's multi-expert cells hold at least three gating kinds."""
+    from mjx_reach.analysis import gating_zoo as zoo
+
+    results = report.results
+    if not zoo.is_zoo(results):
+        return
+    seeds = zoo.seed_rows(results)
+    if seeds.empty:
+        return
+    report.add(
+        "## Which gate keeps skills apart",
+        "",
+        "Every gating kind under the paper's eq. 10 (docs/model.md section 3a), seed by seed. "
+        "*Apart*: the handles' top actor experts differ at the last test; *apart at step 0*: "
+        "they differ under the initial gate weights, which a gate that never learns keeps; "
+        "*kept*: success with the handle's top actor expert knocked out over the intact "
+        "success, the mean over the handles. Counts are k/n seeds with 95% Wilson intervals; "
+        "success and kept are IQM [95% CI] over seeds.",
+        "",
+    )
+    atomic_write_bytes(report.out / "gating_zoo_seeds.csv", seeds.to_csv(index=False).encode())
+    report.table(zoo.headline_table(seeds), "gating_zoo_headline.csv")
+    against = zoo.against_reference(seeds)
+    if not against.empty:
+        report.add(
+            f"### Against {zoo.REFERENCE}",
+            "",
+            "P(improvement) over seeds (Mann-Whitney; 95% percentile bootstrap CI resampling "
+            "both groups); Fisher's exact test of the apart counts.",
+            "",
+        )
+        report.table(against, "gating_zoo_against_rank.csv")
+    sequential = zoo.sequential_rows(results)
+    if not sequential.empty:
+        atomic_write_bytes(
+            report.out / "gating_zoo_sequential_seeds.csv",
+            sequential.to_csv(index=False).encode(),
+        )
+        report.add(
+            "### Sequential training",
+            "",
+            "The first skill's forgetting (success at the switch minus at the end, points) and "
+            "the second skill's forward transfer against the same model trained on it alone "
+            "(Continual World), IQM [95% CI] over seeds.",
+            "",
+        )
+        report.table(zoo.sequential_table(sequential), "gating_zoo_sequential.csv")
+    report.add("### Verdict", "")
+    for experiment in dict.fromkeys(seeds["experiment"]):
+        for line in zoo.verdict(seeds, experiment):
+            report.add(f"- {line}")
+    report.add("")
+    report.figure(
+        "gating_zoo_separation", "Actor experts apart, by gate", zoo.separation_figure(seeds)
+    )
+    report.figure(
+        "gating_zoo_profiles",
+        "Performance profiles of the worst handle",
+        zoo.profile_figure(seeds),
+    )

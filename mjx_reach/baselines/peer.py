@@ -277,6 +277,8 @@ class BatchedAgent:
         self._decay = float(p.gamma) * float(p.lam)
         self._eta_ae, self._eta_ce = float(p.eta_actor_expert), float(p.eta_critic_expert)
         self._eta_ag, self._eta_cg = float(p.eta_actor_gate), float(p.eta_critic_gate)
+        if int(p.gating_kind) not in (gating.RANK, gating.SOFTMAX):
+            raise ValueError("the NumPy peer implements rank and softmax gating only")
         self._softmax = int(p.gating_kind) == gating.SOFTMAX
         self._temperature = float(p.softmax_temperature)
         self._log_base = math.log(float(p.rank_base))

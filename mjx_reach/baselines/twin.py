@@ -101,6 +101,8 @@ class NumpyAgent:
         potentials = weights @ gaze
         if int(p.gating_kind) == gating.SOFTMAX:
             return softmax(potentials / p.softmax_temperature)
+        if int(p.gating_kind) != gating.RANK:
+            raise ValueError("the float64 twin implements rank and softmax gating only")
         return rank_gates(potentials, p.rank_base)
 
     def critic(self, x, gaze):

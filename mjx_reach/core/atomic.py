@@ -21,12 +21,12 @@ _FILE_MODE = 0o666 & ~_UMASK  # mkstemp makes 0600 files; results are meant to b
 
 
 @contextlib.contextmanager
-def _temporary_beside(path: Path) -> Iterator[Path]:
+def _temporary_beside(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
     """A temporary path in ``path``'s directory, moved onto ``path`` if the block ends
     normally and removed if it raises."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -36,6 +36,16 @@ def _temporary_beside(path: Path) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def atomic_path(path: str | Path, suffix: str = ".tmp") -> contextlib.AbstractContextManager[Path]:
+    """For a writer that wants a file name rather than bytes (a video encoder): a temporary
+    path beside ``path``, ending in ``suffix`` (some writers choose their format by it), that
+    gets the mode of every other file here and is moved onto ``path`` if the block ends
+    normally, removed if it raises.
+
+    Usage: ``with atomic_path(out, ".tmp.mp4") as tmp: encode(frames, tmp)``."""
+    return _temporary_beside(Path(path), suffix)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

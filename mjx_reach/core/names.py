@@ -18,8 +18,22 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
 """The paper's experiments and the conditions each trains on."""
 
 RANK, SOFTMAX = "rank", "softmax"
-GATING_KINDS: tuple[str, ...] = (RANK, SOFTMAX)
-"""Gating kinds by name, in the order of their traced codes: rank (eq. 1), softmax."""
+TOP_K, NOISY_TOP_K, WINNER_TAKE_ALL = "top_k", "noisy_top_k", "winner_take_all"
+ANNEALED_SOFTMAX, GUMBEL_SOFTMAX = "annealed_softmax", "gumbel_softmax"
+GATING_KINDS: tuple[str, ...] = (
+    RANK,
+    SOFTMAX,
+    TOP_K,
+    NOISY_TOP_K,
+    WINNER_TAKE_ALL,
+    ANNEALED_SOFTMAX,
+    GUMBEL_SOFTMAX,
+)
+"""The built-in gating kinds by name, in the order of their traced codes: rank (eq. 1, the
+paper's), softmax, and the mixture-of-experts field's gates of docs/model.md section 3a.
+Gates registered by a plugin take the codes after these (``mjx_reach.agent.gating``)."""
+RANK_AND_SOFTMAX: tuple[str, ...] = (RANK, SOFTMAX)
+"""The two kinds the rank-against-softmax ablation (``sweeps/gating_ablation.toml``) compares."""
 
 NOISE_READINGS: tuple[str, ...] = ("literal", "calibrated", "unit")
 """Readings of eq. 14's normalisation by name, in the order of their traced codes."""

@@ -21,19 +21,29 @@ from pathlib import Path
 import numpy as np
 
 from mjx_reach.sweep.agent_files import AgentError, agent_path, carry_from_arrays, read_agent_file
-from mjx_reach.sweep.spec import Cell, SweepSpec
-from mjx_reach.sweep.store import read_manifest, read_table
+from mjx_reach.sweep.spec import Cell, SpecError, SweepSpec
+from mjx_reach.sweep.store import ResultsError, read_manifest, read_table
 
 WEIGHTS = ("actor_weights", "critic_weights", "actor_gate_weights", "critic_gate_weights")
 """What ``restart`` takes of a saved agent."""
+
+
+def source_directory(spec: SweepSpec) -> Path:
+    """The results directory named by ``init_from``; :class:`SpecError` naming the sweep
+    file and the field when it is missing or not a results directory."""
+    directory = Path(spec.init_from)
+    try:
+        read_manifest(directory)
+    except ResultsError as err:
+        raise SpecError(f"{spec.source}: field 'init_from': {err}") from None
+    return directory
 
 
 def source_paths(spec: SweepSpec, cells: list[Cell] | None = None) -> dict[str, Path]:
     """``{cell_id: agent file}`` of every cell of a sweep with ``init_from``; AgentError in
     one line naming the cell when no saved agent matches, several do, or the file is
     missing."""
-    directory = Path(spec.init_from)
-    read_manifest(directory)
+    directory = source_directory(spec)
     if not (directory / "agents").is_dir():
         raise AgentError(f"init_from: {directory}: no saved agents")
     saved = read_table(directory, "cells")

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach import agent as agent_lib
+from mjx_reach.core.names import RANK_AND_SOFTMAX
 from mjx_reach.core.parameters import Choice
 from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
 from mjx_reach.training.parallel import padded_size
@@ -46,7 +47,9 @@ class Batch:
         first = self.cells[0]
         return TrainConfig(
             world=world_config(first),
-            agent=agent_lib.AgentConfig(n_experts=first.n_experts),
+            agent=agent_lib.AgentConfig(
+                n_experts=first.n_experts, gating_kinds=gating_kinds(self.cells)
+            ),
             train_seconds=first.train_seconds,
             window_steps=first.window_steps,
             max_trial_seconds=max_trial_seconds,
@@ -56,6 +59,14 @@ class Batch:
     def replicate_steps(self) -> int:
         c = self.cells[0]
         return self.size * int(round(c.train_seconds / c.world["control_period"]))
+
+
+def gating_kinds(cells) -> tuple[str, ...]:
+    """The gating kinds a batch's program must run: rank and softmax (the default program,
+    bitwise the one before the other kinds existed) and every other kind of its cells, in
+    the order of their codes."""
+    used = {c.gating for c in cells} | set(RANK_AND_SOFTMAX)
+    return tuple(name for name in agent_lib.GATING_KINDS if name in used)
 
 
 def world_config(cell: Cell) -> WorldConfig:

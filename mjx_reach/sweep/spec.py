@@ -9,7 +9,7 @@ all of them. Example (``sweeps/smoke.toml``)::
     seeds = 2                        # a count (0..n-1) or a list of seeds
     experiments = ["one", "two"]     # one/two/three handles, or lists of conditions
     n_experts = [1, 4]
-    gating = ["rank"]                # rank and/or softmax
+    gating = ["rank"]                # rank, softmax, top_k, ... (docs/model.md 3a)
 
     [overrides]                      # any numeric parameter; a list is an axis
     eta_actor_gate = [3.0, 1.0]
@@ -32,9 +32,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
+    PrivateAttr,
     StrictFloat,
     StrictInt,
     StrictStr,
@@ -55,8 +57,8 @@ from mjx_reach.world.geometry import (
     GeometryParams,
     angle_grid,
     check_angles,
-    check_geometry,
 )
+from mjx_reach.world.geometry import check_geometry as check_arm_geometry
 from mjx_reach.world.perception import PerceptionParams
 
 NAMED_EXPERIMENTS: dict[str, tuple[str, ...]] = EXPERIMENTS
@@ -87,6 +89,10 @@ GATE_ONLY = (
     "eta_critic_gate",
     "actor_gate_critic_mix",
     "init_gate_scale",
+    "top_k",
+    "gate_noise_scale",
+    "anneal_temperature_start",
+    "anneal_temperature_end",
 )
 """Parameters that act only through the gates (no effect with one expert, whose gate is 1;
 the gate weights still learn, but nothing reads them)."""
@@ -179,7 +185,13 @@ class ModelSpec(BaseModel):
 
     model_config = ConfigDict(extra="allow")
     n_experts: Annotated[int, Field(ge=1, le=64)]
-    gating: Literal["rank", "softmax"] = "rank"
+    gating: str = "rank"
+
+    @field_validator("gating")
+    @classmethod
+    def _known_gating(cls, value):
+        check_gating_name(value)
+        return value
 
     @model_validator(mode="after")
     def _known_settings(self):
@@ -232,7 +244,13 @@ class SweepSpec(BaseModel):
     """After the final test, test again with each condition's top actor expert, top critic
     expert, or both knocked out of the mixtures (no retraining): ``knockouts.parquet``."""
     n_experts: Annotated[list[Annotated[int, Field(ge=1, le=64)]], Field(min_length=1)] = [4]
-    gating: Annotated[list[Literal["rank", "softmax"]], Field(min_length=1)] = ["rank"]
+    gating: Annotated[
+        list[Annotated[str, AfterValidator(lambda v: check_gating_name(v))]], Field(min_length=1)
+    ] = ["rank"]
+    """Gating kinds (docs/model.md sections 3, 3a): the built-in ones or a plugin's."""
+    plugins: list[str] = []
+    """Python files that register gates of their own (docs/model.md section 3a), relative to
+    the sweep file; ``--plugin`` adds more."""
     overrides: dict[str, Setting | list[Setting]] = {}
     variants: dict[
         Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
@@ -286,68 +304,29 @@ class SweepSpec(BaseModel):
     this cell's ``train_seconds``; ``restart`` keeps the learned weights and starts the
     schedules, the trial, the traces and the noise anew from this cell's seed."""
 
-    @field_validator("seeds")
+    _source: str = PrivateAttr("<spec>")
+
+    @property
+    def source(self) -> str:
+        """The sweep file it was read from (``parse_spec``'s ``source``), for messages."""
+        return self._source
+
+    # ---------------------------------------------------------------- checks
+    # A field's own checks run inside pydantic, so that their errors carry its path, and
+    # so do two across fields (their errors name the top level); the other checks across
+    # fields run after it, in check_spec. All are module-level functions, by theme, below
+    # parse_spec.
+    @field_validator("seeds", "experiments", "n_experts", "gating", "overrides", "variants")
     @classmethod
-    def _unique_seeds(cls, value):
-        if isinstance(value, list):
-            if not value:
-                raise ValueError("the list of seeds is empty")
-            if len(set(value)) != len(value):
-                raise ValueError("seeds are repeated")
+    def _field_checks(cls, value, info):
+        _FIELD_CHECKS[info.field_name](value)
         return value
 
-    @field_validator("experiments")
-    @classmethod
-    def _known_experiments(cls, value):
-        for entry in value or []:
-            if isinstance(entry, str):
-                if entry not in NAMED_EXPERIMENTS:
-                    raise ValueError(
-                        f"unknown experiment {entry!r}; use one of {sorted(NAMED_EXPERIMENTS)}"
-                        " or a list of conditions"
-                    )
-            else:
-                if not entry:
-                    raise ValueError("an experiment's list of conditions is empty")
-                if len(set(entry)) != len(entry):
-                    raise ValueError(f"condition repeated in {entry}")
-        return value
-
-    @field_validator("n_experts", "gating")
-    @classmethod
-    def _no_repeats(cls, value):
-        if len(set(value)) != len(value):
-            raise ValueError("values are repeated")
-        return value
-
-    @field_validator("overrides")
-    @classmethod
-    def _known_parameters(cls, value):
-        for name, setting in value.items():
-            values = setting if isinstance(setting, list) else [setting]
-            if not values:
-                raise ValueError(f"{name}: empty list")
-            if len(set(values)) != len(values):
-                raise ValueError(f"{name}: values are repeated")
-            for v in values:
-                _check_setting(name, v)
-        return value
-
-    @field_validator("variants")
-    @classmethod
-    def _known_variant_parameters(cls, value):
-        seen: dict[tuple, str] = {}
-        for variant, settings in value.items():
-            for name, v in settings.items():
-                try:
-                    _check_setting(name, v)
-                except ValueError as err:
-                    raise ValueError(f"variant {variant!r}: {err}") from None
-            key = tuple(sorted(settings.items()))
-            if key in seen:
-                raise ValueError(f"variants {seen[key]!r} and {variant!r} set the same values")
-            seen[key] = variant
-        return value
+    @model_validator(mode="after")
+    def _checks_across_fields(self):
+        check_init_options(self)
+        check_variants_apart(self)
+        return self
 
     @property
     def condition_names(self) -> list[str]:
@@ -357,22 +336,6 @@ class SweepSpec(BaseModel):
     @property
     def extra_conditions(self) -> list[list]:
         return [[name, float(c.angle)] for name, c in self.conditions.items()]
-
-    @model_validator(mode="after")
-    def _init_options_need_init_from(self):
-        if self.init_from is None:
-            for name in ("init_window", "init_experiment"):
-                if getattr(self, name) is not None:
-                    raise ValueError(f"{name}: set only with init_from")
-        return self
-
-    @model_validator(mode="after")
-    def _variants_apart_from_overrides(self):
-        for variant, settings in self.variants.items():
-            both = sorted(set(settings) & set(self.overrides))
-            if both:
-                raise ValueError(f"variant {variant!r} sets {both[0]!r}, which overrides also sets")
-        return self
 
     # ---------------------------------------------------------------- resolution
     @property
@@ -594,6 +557,12 @@ class Cell(BaseModel):
 
     @property
     def gating_kind(self) -> int:
+        if self.gating not in GATING_KINDS:
+            raise SpecError(
+                f"gating kind {self.gating!r} is not registered in this process: load the "
+                "plugin that defines it (a sweep file's plugins, --plugin, or "
+                "mjx_reach.agent.plugins.load_plugin)"
+            )
         return GATING_KINDS[self.gating]
 
 
@@ -623,17 +592,6 @@ def default_settings() -> dict[str, Any]:
             else:
                 out[name] = float(default)
     return out
-
-
-def _check_setting(name: str, value) -> None:
-    """ValueError naming ``name`` unless ``value`` is admissible for that parameter."""
-    if name not in SETTABLE:
-        hint = " (set it with the `gating` axis)" if name in DECLARATIONS else ""
-        raise ValueError(f"unknown parameter {name!r}{hint}")
-    declared = DECLARATIONS[name]
-    if not declared.admits(value):
-        where = "not" if isinstance(declared, Choice) else "outside"
-        raise ValueError(f"{name} = {value!r} is {where} {declared.describe()}")
 
 
 def _canonical(value: Setting) -> Setting:
@@ -683,17 +641,24 @@ def read_spec_text(path: str | Path) -> str:
         ) from None
 
 
-def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep file; raises :class:`SpecError` with one clear line."""
+def load_spec(path: str | Path, plugins: Sequence[str | Path] = ()) -> SweepSpec:
+    """Read and validate a sweep file; raises :class:`SpecError` with one clear line.
+    ``plugins``: gate plugin files to add to the file's own (``--plugin``; absolute, or
+    relative to the working directory)."""
     text = read_spec_text(path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SpecError(f"{path}: not valid TOML: {err}") from None
+    if plugins:
+        own = raw.get("plugins", [])
+        extra = [str(Path(p).resolve()) for p in plugins]
+        raw = {**raw, "plugins": [*own, *extra] if isinstance(own, list) else own}
     return parse_spec(raw, source=str(path))
 
 
 def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
+    load_plugins(raw.get("plugins", []), source)
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as err:
@@ -707,6 +672,146 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
             message = "required field is missing"
         extra = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
         raise SpecError(f"{source}: field '{field}': {message}{extra}") from None
+    spec._source = source
+    check_spec(spec, source)
+    return spec
+
+
+# ==================================================================== checks, by theme
+# Every check raises SpecError naming the file and the field, or (a field's own check,
+# run by pydantic) ValueError, which parse_spec words the same way.
+
+
+def check_spec(spec: SweepSpec, source: str) -> None:
+    """The checks across fields, in this order (the first error found is the one told)."""
+    check_sequences(spec, source)
+    check_conditions(spec, source)
+    check_experiments(spec, source)
+    check_models(spec, source)
+    try:
+        cells = spec.cells()
+    except SpecError as err:
+        raise SpecError(f"{source}: {err}") from None
+    check_geometry(spec, cells, source)
+    check_trial_timeouts(spec, cells, source)
+    check_gates(spec, cells, source)
+
+
+# ------------------------------------------------------------------ gates
+TOP_K_KINDS = ("top_k", "noisy_top_k")
+
+
+def check_gating_name(value: str) -> str:
+    """A gating kind is built in or registered by a plugin loaded before."""
+    if value not in GATING_KINDS:
+        raise ValueError(
+            f"unknown gating kind {value!r}; use one of {', '.join(GATING_KINDS)} or a "
+            "gate registered by a file listed under plugins"
+        )
+    return value
+
+
+def plugin_path(entry: str, source: str) -> Path:
+    """A ``plugins`` entry: absolute, or relative to the sweep file's directory."""
+    path = Path(entry)
+    if path.is_absolute() or source.startswith("<"):
+        return path
+    return Path(source).parent / path
+
+
+def load_plugins(entries, source: str) -> None:
+    """Run the sweep's plugin files (before its gating names are checked); a file that is
+    missing, fails, registers nothing or registers a gate that is not a distribution is
+    a :class:`SpecError` naming the sweep file, the field and the plugin."""
+    from mjx_reach.agent.plugins import PluginError, load_plugin
+
+    if not isinstance(entries, list):
+        return  # pydantic words the type error
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, str):
+            continue
+        try:
+            load_plugin(plugin_path(entry, source))
+        except PluginError as err:
+            raise SpecError(f"{source}: field 'plugins.{i}': {err}") from None
+
+
+def check_gates(spec: SweepSpec, cells: list[Cell], source: str) -> None:
+    """The top-k kinds' k is a whole number no larger than the cell's number of experts."""
+    for cell in cells:
+        if cell.gating not in TOP_K_KINDS:
+            continue
+        k = cell.resolved()["params"]["top_k"]
+        if k != int(k) or k > cell.n_experts:
+            field = _setting_field(spec, cell, "top_k")
+            problem = "not a whole number" if k != int(k) else f"more than {cell.n_experts} experts"
+            raise SpecError(
+                f"{source}: field '{field}': top_k = {k:g} for {cell.gating} gating with "
+                f"{cell.n_experts} experts: {problem}"
+            )
+
+
+# ------------------------------------------------------------------ seeds
+def check_seeds(value: int | list[int]) -> None:
+    """A list of seeds is not empty and has no repeats."""
+    if isinstance(value, list):
+        if not value:
+            raise ValueError("the list of seeds is empty")
+        if len(set(value)) != len(value):
+            raise ValueError("seeds are repeated")
+
+
+# ------------------------------------------------------------------ conditions
+def check_experiment_entries(value: list[ExperimentEntry] | None) -> None:
+    """Each experiment is a named one or a non-empty list of conditions without repeats."""
+    for entry in value or []:
+        if isinstance(entry, str):
+            if entry not in NAMED_EXPERIMENTS:
+                raise ValueError(
+                    f"unknown experiment {entry!r}; use one of {sorted(NAMED_EXPERIMENTS)}"
+                    " or a list of conditions"
+                )
+        else:
+            if not entry:
+                raise ValueError("an experiment's list of conditions is empty")
+            if len(set(entry)) != len(entry):
+                raise ValueError(f"condition repeated in {entry}")
+
+
+def check_conditions(spec: SweepSpec, source: str) -> None:
+    """The sweep's own conditions (not the paper's names, at distinct angles) and every
+    condition an experiment or a phase names."""
+    names = spec.condition_names
+    for name in spec.conditions:
+        if name in CONDITIONS:
+            raise SpecError(
+                f"{source}: field 'conditions.{name}': {name!r} is one of the paper's "
+                f"conditions {list(CONDITIONS)}; name yours otherwise"
+            )
+    try:
+        check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in spec.conditions.items()}})
+    except GeometryError as err:
+        raise SpecError(f"{source}: field '{err.field}': {err}") from None
+    for i, entry in enumerate(spec.experiments or []):
+        bad = [c for c in entry if c not in names] if isinstance(entry, list) else []
+        if bad:
+            raise SpecError(
+                f"{source}: field 'experiments.{i}': Value error, unknown condition(s) {bad}; "
+                f"use {names}"
+            )
+    for sequence_name, sequence in spec.sequences.items():
+        for i, phase in enumerate(sequence.phases):
+            bad = [c for c in phase.conditions if c not in names]
+            if bad:
+                raise SpecError(
+                    f"{source}: field 'sequences.{sequence_name}.phases.{i}.conditions': "
+                    f"Value error, unknown condition(s) {bad}; use {names}"
+                )
+
+
+# ------------------------------------------------------------------ sequences
+def check_sequences(spec: SweepSpec, source: str) -> None:
+    """Every phase lasts a whole number of windows."""
     window_seconds = spec.window_steps * spec.world.control_period
     for name, sequence in spec.sequences.items():
         for i, phase in enumerate(sequence.phases):
@@ -718,7 +823,12 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
                     f"{spec.world.control_period:g} s = {window_seconds:g} s): the tests at a "
                     "phase's end run between windows"
                 )
-    _check_condition_names(spec, source)
+
+
+# ------------------------------------------------------------------ the experiment axis
+def check_experiments(spec: SweepSpec, source: str) -> None:
+    """The axis' entries have distinct names (no sequence named like an experiment), and
+    experiments last at least one control period."""
     labels = [e.label for e in spec.experiment_list()]
     repeated = sorted({label for label in labels if labels.count(label) > 1})
     if repeated:
@@ -731,37 +841,18 @@ def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
             f"{source}: field 'train_seconds': {spec.train_seconds:g} s is shorter than one "
             f"control period ({spec.world.control_period:g} s)"
         )
-    _check_models(spec, source)
-    try:
-        cells = spec.cells()
-    except SpecError as err:
-        raise SpecError(f"{source}: {err}") from None
-    _check_geometries(spec, cells, source)
-    for cell in cells:
-        timeout = cell.resolved()["params"]["trial_timeout"]
-        if timeout > MAX_TRIAL_SECONDS:
-            field = "overrides.trial_timeout"
-            if "trial_timeout" in spec.variants.get(cell.variant, {}):
-                field = f"variants.{cell.variant}.trial_timeout"
-            elif (
-                cell.variant in spec.models
-                and "trial_timeout" in spec.models[cell.variant].settings
-            ):
-                field = f"models.{cell.variant}.trial_timeout"
-            raise SpecError(
-                f"{source}: field '{field}': {timeout} s exceeds the supported maximum of "
-                f"{MAX_TRIAL_SECONDS} s"
-            )
-    return spec
 
 
-MAX_TRIAL_SECONDS = 10.0
-"""Longest trial time-out a sweep may set (it sizes the noise-free test's scan)."""
+# ------------------------------------------------------------------ models
+def check_axis_values(value: list) -> None:
+    """An ``n_experts`` or ``gating`` axis has no repeats."""
+    if len(set(value)) != len(value):
+        raise ValueError("values are repeated")
 
 
-def _check_models(spec: SweepSpec, source: str) -> None:
+def check_models(spec: SweepSpec, source: str) -> None:
     """A ``[models]`` axis replaces ``n_experts``, ``gating`` and ``variants``; its models
-    differ, and none sets what ``overrides`` sweeps. :class:`SpecError` naming the field."""
+    differ, and none sets what ``overrides`` sweeps."""
     if not spec.models:
         return
     for name in ("n_experts", "gating", "variants"):
@@ -791,41 +882,94 @@ def _check_models(spec: SweepSpec, source: str) -> None:
         seen[key] = model
 
 
-def _check_condition_names(spec: SweepSpec, source: str) -> None:
-    """The sweep's own conditions (not the paper's names, at distinct angles) and every
-    condition an experiment or a phase names; :class:`SpecError` naming the field."""
-    names = spec.condition_names
-    for name in spec.conditions:
-        if name in CONDITIONS:
-            raise SpecError(
-                f"{source}: field 'conditions.{name}': {name!r} is one of the paper's "
-                f"conditions {list(CONDITIONS)}; name yours otherwise"
-            )
-    try:
-        check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in spec.conditions.items()}})
-    except GeometryError as err:
-        raise SpecError(f"{source}: field '{err.field}': {err}") from None
-    for i, entry in enumerate(spec.experiments or []):
-        bad = [c for c in entry if c not in names] if isinstance(entry, list) else []
-        if bad:
-            raise SpecError(
-                f"{source}: field 'experiments.{i}': Value error, unknown condition(s) {bad}; "
-                f"use {names}"
-            )
-    for sequence_name, sequence in spec.sequences.items():
-        for i, phase in enumerate(sequence.phases):
-            bad = [c for c in phase.conditions if c not in names]
-            if bad:
-                raise SpecError(
-                    f"{source}: field 'sequences.{sequence_name}.phases.{i}.conditions': "
-                    f"Value error, unknown condition(s) {bad}; use {names}"
-                )
+# ------------------------------------------------------------------ parameters
+MAX_TRIAL_SECONDS = 10.0
+"""Longest trial time-out a sweep may set (it sizes the noise-free test's scan)."""
 
 
-def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
+def _check_setting(name: str, value) -> None:
+    """ValueError naming ``name`` unless ``value`` is admissible for that parameter."""
+    if name not in SETTABLE:
+        hint = " (set it with the `gating` axis)" if name in DECLARATIONS else ""
+        raise ValueError(f"unknown parameter {name!r}{hint}")
+    declared = DECLARATIONS[name]
+    if not declared.admits(value):
+        where = "not" if isinstance(declared, Choice) else "outside"
+        raise ValueError(f"{name} = {value!r} is {where} {declared.describe()}")
+
+
+def check_overrides(value: dict[str, Setting | list[Setting]]) -> None:
+    """Each override is an admissible value, or a non-empty list of them without repeats."""
+    for name, setting in value.items():
+        values = setting if isinstance(setting, list) else [setting]
+        if not values:
+            raise ValueError(f"{name}: empty list")
+        if len(set(values)) != len(values):
+            raise ValueError(f"{name}: values are repeated")
+        for v in values:
+            _check_setting(name, v)
+
+
+def check_variants(value: dict[str, dict[str, Setting]]) -> None:
+    """Each variant sets admissible values, and no two set the same ones."""
+    seen: dict[tuple, str] = {}
+    for variant, settings in value.items():
+        for name, v in settings.items():
+            try:
+                _check_setting(name, v)
+            except ValueError as err:
+                raise ValueError(f"variant {variant!r}: {err}") from None
+        key = tuple(sorted(settings.items()))
+        if key in seen:
+            raise ValueError(f"variants {seen[key]!r} and {variant!r} set the same values")
+        seen[key] = variant
+
+
+def check_variants_apart(spec: SweepSpec) -> None:
+    """No variant sets what ``overrides`` sets."""
+    for variant, settings in spec.variants.items():
+        both = sorted(set(settings) & set(spec.overrides))
+        if both:
+            raise ValueError(f"variant {variant!r} sets {both[0]!r}, which overrides also sets")
+
+
+def check_trial_timeouts(spec: SweepSpec, cells: list[Cell], source: str) -> None:
+    """No cell's trial time-out exceeds :data:`MAX_TRIAL_SECONDS`."""
+    for cell in cells:
+        timeout = cell.resolved()["params"]["trial_timeout"]
+        if timeout > MAX_TRIAL_SECONDS:
+            raise SpecError(
+                f"{source}: field '{_setting_field(spec, cell, 'trial_timeout')}': {timeout} s "
+                f"exceeds the supported maximum of {MAX_TRIAL_SECONDS} s"
+            )
+
+
+def _setting_field(spec: SweepSpec, cell: Cell, name: str) -> str:
+    """Where a cell's value of parameter ``name`` came from: its variant, its model or
+    overrides. ``"cup"`` is cup_x or cup_y, ``"geometry"`` any of the three geometry
+    parameters: the first of them the sweep file sets."""
+    names = {"cup": ("cup_x", "cup_y"), "geometry": GEOMETRY_FIELDS}.get(name, (name,))
+    # a cell has a variant or a model (never both), named by its ``variant``
+    if cell.variant in spec.variants:
+        own, table = spec.variants[cell.variant], "variants"
+    elif cell.variant in spec.models:
+        own, table = spec.models[cell.variant].settings, "models"
+    else:
+        own, table = {}, ""
+    for candidate in names:
+        if candidate in own:
+            return f"{table}.{cell.variant}.{candidate}"
+    for candidate in names:
+        if candidate in spec.overrides:
+            return f"overrides.{candidate}"
+    return f"overrides.{names[0]}"
+
+
+# ------------------------------------------------------------------ geometry
+def check_geometry(spec: SweepSpec, cells: list[Cell], source: str) -> None:
     """Every distinct geometry of the sweep checked against the arm
-    (:func:`mjx_reach.world.geometry.check_geometry`); a bad one is a :class:`SpecError` naming
-    the field that set it."""
+    (:func:`mjx_reach.world.geometry.check_geometry`), the error naming the field that set
+    it; contact_mode ``"mjx"`` keeps the MJCF's cup."""
     arm = None
     seen = set()
     for cell in cells:
@@ -844,22 +988,28 @@ def _check_geometries(spec: SweepSpec, cells: list[Cell], source: str) -> None:
                 "reads the MJCF's cup, so it keeps the cup where the MJCF puts it"
             )
         try:
-            check_geometry(arm, cell.geometry, angles)
+            check_arm_geometry(arm, cell.geometry, angles)
         except GeometryError as err:
             field = err.field if "." in err.field else _setting_field(spec, cell, err.field)
             raise SpecError(f"{source}: field '{field}': {err}") from None
 
 
-def _setting_field(spec: SweepSpec, cell: Cell, name: str) -> str:
-    """Where a cell's value of parameter ``name`` came from: its variant or overrides.
-    ``"cup"`` is cup_x or cup_y, ``"geometry"`` any of the three geometry parameters:
-    the first of them the sweep file sets."""
-    names = {"cup": ("cup_x", "cup_y"), "geometry": GEOMETRY_FIELDS}.get(name, (name,))
-    variant = spec.variants.get(cell.variant, {})
-    for candidate in names:
-        if candidate in variant:
-            return f"variants.{cell.variant}.{candidate}"
-    for candidate in names:
-        if candidate in spec.overrides:
-            return f"overrides.{candidate}"
-    return f"overrides.{names[0]}"
+# ------------------------------------------------------------------ init_from
+def check_init_options(spec: SweepSpec) -> None:
+    """``init_window`` and ``init_experiment`` only with ``init_from`` (whose directory
+    :mod:`mjx_reach.sweep.init` checks when the sweep runs)."""
+    if spec.init_from is None:
+        for name in ("init_window", "init_experiment"):
+            if getattr(spec, name) is not None:
+                raise ValueError(f"{name}: set only with init_from")
+
+
+_FIELD_CHECKS = {
+    "seeds": check_seeds,
+    "experiments": check_experiment_entries,
+    "n_experts": check_axis_values,
+    "gating": check_axis_values,
+    "overrides": check_overrides,
+    "variants": check_variants,
+}
+"""The checks of one field, which ``SweepSpec`` runs by the field's name."""

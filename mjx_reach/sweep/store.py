@@ -15,6 +15,8 @@ Layout::
     DIR/shards/<batch>/        what one batch wrote (a worker's output), DONE when complete
     DIR/checkpoints/<batch>.npz  the last checkpoint of an unfinished batch
     DIR/.lock                  held (flock) by the sweep writing here
+    DIR/.stop                  while a signal stops a Dask sweep: its workers' cue to
+                               checkpoint and stop (removed when they have)
 
 Every file is written to a temporary name in the same directory and moved into place with
 ``os.replace`` (:mod:`mjx_reach.core.atomic`), so a reader (or a killed writer) never sees half a
@@ -82,6 +84,27 @@ def is_locked(directory: Path) -> bool:
             return True
         fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
     return False
+
+
+STOP = ".stop"
+
+
+def request_stop(directory: Path, signum: int) -> None:
+    """Ask the sweep's workers (other processes, maybe other hosts, that share the
+    directory) to checkpoint and stop at their next safe point."""
+    atomic_write_bytes(Path(directory) / STOP, f"{int(signum)}\n".encode())
+
+
+def stop_requested(directory: Path) -> int | None:
+    """The signal a :func:`request_stop` passed on, or ``None``."""
+    try:
+        return int((Path(directory) / STOP).read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def clear_stop(directory: Path) -> None:
+    (Path(directory) / STOP).unlink(missing_ok=True)
 
 
 def shard_dir(directory: Path, batch_id: str) -> Path:

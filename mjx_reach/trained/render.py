@@ -1,7 +1,8 @@
 """Pictures and videos of the arm: a pure drawing and encoding layer over NumPy arrays.
 
-Nothing here imports JAX or the rest of the package: the caller (the CLI, a notebook) runs
-the agent, collects a :class:`Clip` of NumPy arrays and hands it over. Four layers:
+Nothing here imports JAX, nor of the package more than :mod:`mjx_reach.core.atomic` (to
+write a video as every results file is written): the caller (the CLI, a notebook) runs the
+agent, collects a :class:`Clip` of NumPy arrays and hands it over. Four layers:
 
 * arm frames: :func:`arm_frames_mujoco` renders the MJCF with MuJoCo's own OpenGL renderer
   off-screen (EGL, else OSMesa; :class:`NoGLContextError` where neither gives a context), and
@@ -9,8 +10,10 @@ the agent, collects a :class:`Clip` of NumPy arrays and hands it over. Four laye
   GL); :func:`arm_frames` tries the first and falls back to the second;
 * :func:`compose_frames` puts beside each arm frame the actor and critic gates (a bar per
   expert, in the expert's colour of :func:`expert_colors`), the simulated time, the trial
-  and, once a trial has ended, its outcome, and the clip's title;
-* :func:`write_video` encodes ``.mp4`` (H.264, yuv420p) or ``.gif``, all or nothing;
+  and, once a trial has ended, its outcome, a key to the hand, handle and cup, and the
+  clip's title;
+* :func:`write_video` encodes ``.mp4`` (H.264, yuv420p, by imageio-ffmpeg's ffmpeg) or
+  ``.gif`` (Pillow), all or nothing;
 * figures: :func:`contact_sheet` (frames of one replicate reaching each handle) and
   :func:`policy_field_figure` (equilibrium-point arrows over the posture space, coloured by
   the actor expert on top).
@@ -26,10 +29,11 @@ import contextlib
 import gc
 import importlib.resources
 import os
+import subprocess
 import sys
-import tempfile
 import textwrap
 from collections.abc import Callable, Mapping, Sequence
+from fractions import Fraction
 from pathlib import Path
 from typing import NamedTuple
 
@@ -69,7 +73,16 @@ CUP_RGB = (0.3, 0.5, 0.9)
 HANDLE_RGB = (0.9, 0.3, 0.2)
 TORSO_RGB = (0.6, 0.6, 0.65)
 HAND_RADIUS, CUP_RADIUS, HANDLE_RADIUS = 0.015, 0.025, 0.01
-UPPER_ARM_RADIUS, FOREARM_RADIUS = 0.022, 0.018
+UPPER_ARM_RADIUS, FOREARM_RADIUS, WRIST_RADIUS = 0.022, 0.018, 0.011
+FOREARM_CAPSULE_LENGTH = 0.14
+"""Elbow to the end of the forearm's capsule (m); the wrist (drawn only) goes on to the hand."""
+
+LEGEND: tuple[tuple[str, tuple[float, float, float], float], ...] = (
+    ("hand", HAND_RGB, HAND_RADIUS),
+    ("handle", HANDLE_RGB, HANDLE_RADIUS),
+    ("cup", CUP_RGB, CUP_RADIUS),
+)
+"""What :func:`compose_frames`' key names, top to bottom: label, colour, radius (m)."""
 
 _DPI = 100
 
@@ -109,7 +122,7 @@ NoGLContext = NoGLContextError
 def default_model_path() -> str:
     """Path of the package's MJCF (the same as ``mjx_reach.world.env.default_model_path``,
     without importing JAX)."""
-    return str(importlib.resources.files("mjx_reach") / "assets" / "arm.xml")
+    return str(importlib.resources.files("mjx_reach.world") / "assets" / "arm.xml")
 
 
 def expert_colors(n_experts: int) -> list[tuple[float, float, float]]:
@@ -246,8 +259,9 @@ def arm_frames_2d(
 ) -> np.ndarray:
     """The scene of each step drawn from above with matplotlib: [T, H, W, 3] uint8.
 
-    Links as thick round-capped lines (the MJCF's capsule radii), the hand a circle of
-    radius 0.015 m at the planar kinematics' hand centre, the cup (0.025 m) at
+    Links as thick round-capped lines (the MJCF's capsule radii: the forearm's capsule
+    0.14 m long, then the thinner wrist to the hand), the hand a circle of radius 0.015 m at
+    the planar kinematics' hand centre, the cup (0.025 m) at
     ``clip.cup_pos``, the handle (0.01 m) at ``clip.handle_pos[t]``, the torso box, and the
     hand's reachable set (joint ranges) as a dashed outline. The plane region shown is
     :func:`view_2d`; :func:`world_to_pixel_2d` maps plane points to pixels.
@@ -271,7 +285,8 @@ def arm_frames_2d(
     ax.add_patch(handle)
     (upper,) = ax.plot([], [], lw=2 * UPPER_ARM_RADIUS * points_per_metre, color=ARM_RGB)
     (fore,) = ax.plot([], [], lw=2 * FOREARM_RADIUS * points_per_metre, color=ARM_RGB)
-    for line in (upper, fore):
+    (wrist,) = ax.plot([], [], lw=2 * WRIST_RADIUS * points_per_metre, color=ARM_RGB)
+    for line in (upper, fore, wrist):
         line.set_solid_capstyle("round")
         line.set_zorder(4)
     ax.add_patch(Circle(tuple(shoulder), 0.006, color="0.3", zorder=5))
@@ -288,10 +303,14 @@ def arm_frames_2d(
         -1,
     )
     hands = hand_position(qpos, link_lengths, shoulder)
+    # The forearm's capsule stops short of the hand, as in the MJCF; the wrist bridges it.
+    reach = min(FOREARM_CAPSULE_LENGTH / link_lengths[1], 1.0)
+    wrists = elbow + reach * (hands - elbow)
     out = np.empty((T, height, width, 3), np.uint8)
     for t in range(T):
         upper.set_data([shoulder[0], elbow[t, 0]], [shoulder[1], elbow[t, 1]])
-        fore.set_data([elbow[t, 0], hands[t, 0]], [elbow[t, 1], hands[t, 1]])
+        fore.set_data([elbow[t, 0], wrists[t, 0]], [elbow[t, 1], wrists[t, 1]])
+        wrist.set_data([wrists[t, 0], hands[t, 0]], [wrists[t, 1], hands[t, 1]])
         hand.set_center(tuple(hands[t]))
         handle.set_center(tuple(handle_pos[t]))
         canvas.draw()
@@ -499,8 +518,9 @@ def compose_frames(
     width rounded up to even). The panel shows the clip's title, the simulated time
     ("t = 1.25 s", and the playback speed at ``fps``), the trial ("trial 2 of 5"), the
     outcomes of the last ``history`` trials that have ended (a trial's outcome appears at its
-    last step), and the actor and critic gates as two groups of E bars on [0, 1], each bar
-    in its expert's colour (:func:`expert_colors`)."""
+    last step), a key naming the shapes (:data:`LEGEND`: hand, handle and cup, each a disc
+    of its colour, sized as the shapes are), and the actor and critic gates as two groups of
+    E bars on [0, 1], each bar in its expert's colour (:func:`expert_colors`)."""
     arm_frames = _check_frames(arm_frames, "arm_frames")
     T = check_clip(clip)
     if arm_frames.shape[0] != T:
@@ -528,6 +548,24 @@ def compose_frames(
     history_texts = [
         fig.text(0.56, 0.80 - 0.045 * i, "", fontsize=fs * 0.95, va="top") for i in range(history)
     ]
+    # The key, in the free space left of the outcomes: the frames show three discs that only
+    # their colours tell apart.
+    from matplotlib.lines import Line2D
+
+    key = [
+        Line2D([], [], ls="none", marker="o", color=rgb, ms=fs * radius / HAND_RADIUS, label=name)
+        for name, rgb, radius in LEGEND
+    ]
+    fig.legend(
+        handles=key,
+        loc="upper left",
+        bbox_to_anchor=(0.02, 0.69),
+        frameon=False,
+        fontsize=fs,
+        handletextpad=0.3,
+        labelspacing=0.4,
+        borderaxespad=0.0,
+    )
     colors = expert_colors(E)
     bars = []
     for k, (name, left) in enumerate((("actor gates", 0.10), ("critic gates", 0.58))):
@@ -585,24 +623,43 @@ def _even(frames: np.ndarray) -> np.ndarray:
 
 
 def _write_mp4(frames: np.ndarray, path: str, fps: float) -> None:
-    import imageio.v2 as imageio
+    import imageio_ffmpeg
 
-    writer = imageio.get_writer(
+    frames = np.ascontiguousarray(_even(frames))
+    _, H, W, _ = frames.shape
+    command = [
+        imageio_ffmpeg.get_ffmpeg_exe(),
+        "-y",
+        "-v",
+        "error",
+        *("-f", "rawvideo", "-vcodec", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}"),
+        *("-r", str(Fraction(fps).limit_denominator()), "-i", "-", "-an"),
+        # crf 10: imageio's quality 8 of 10, which this encoder used before
+        *("-vcodec", "libx264", "-pix_fmt", "yuv420p", "-crf", "10"),
         path,
-        format="FFMPEG",
-        mode="I",
-        fps=fps,
-        codec="libx264",
-        pixelformat="yuv420p",
-        macro_block_size=1,
-        quality=8,
-        ffmpeg_log_level="error",
-    )
+    ]
+    # ffmpeg is started here, not through imageio-ffmpeg's writer: that passes
+    # preexec_fn=os.setpgrp (to keep a Ctrl-C from ffmpeg), and any preexec_fn makes
+    # subprocess fork() the whole, multithreaded (JAX, XLA) process and run its at-fork
+    # handlers, JAX's among them, which warns that the child may deadlock. process_group=0
+    # has the child call setpgid itself, so CPython uses vfork() + exec: nothing of the
+    # parent's threads or locks is copied and no at-fork handler runs.
+    process = subprocess.Popen(command, stdin=subprocess.PIPE, process_group=0)
     try:
-        for frame in _even(frames):
-            writer.append_data(frame)
-    finally:
-        writer.close()
+        # communicate: writes every frame, closes stdin, waits; a BrokenPipeError (ffmpeg
+        # gave up early) is left for the exit status to report.
+        process.communicate(frames.reshape(-1).data)
+    except BaseException:
+        process.kill()
+        process.wait()
+        with contextlib.suppress(OSError):
+            process.stdin.close()
+        raise
+    if process.returncode != 0:
+        raise RuntimeError(
+            f"ffmpeg exited with status {process.returncode} encoding {path!r} "
+            "(its message, if any, is above)"
+        )
 
 
 def _write_gif(frames: np.ndarray, path: str, fps: float) -> None:
@@ -621,7 +678,8 @@ def write_video(frames, path: str | os.PathLike, fps: float = 20) -> Path:
     """Encode ``frames`` [T, H, W, 3] uint8 at ``fps`` to ``path``: ``.mp4`` (H.264,
     yuv420p; an odd height or width is padded by one edge pixel) or ``.gif`` (looping).
     Encodes to a temporary file in the same directory and moves it into place, so ``path``
-    is never a half-written video (a failure leaves an earlier file there untouched).
+    is never a half-written video (a failure leaves an earlier file there untouched); the
+    video gets the mode of the other files :mod:`mjx_reach.core.atomic` writes.
 
     ValueError for another suffix; FileNotFoundError (one line) if the directory does not
     exist, both before any encoding. Returns the path."""
@@ -636,15 +694,12 @@ def write_video(frames, path: str | os.PathLike, fps: float = 20) -> Path:
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps}")
     frames = _check_frames(frames)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{suffix}")
-    os.close(fd)
-    try:
-        _ENCODERS[suffix](frames, tmp, fps)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    # Through the results' own atomic writer, so that the video gets the mode every other
+    # file there has (0666 less the umask), not mkstemp's 0600.
+    from mjx_reach.core.atomic import atomic_path
+
+    with atomic_path(path, f".tmp{suffix}") as tmp:
+        _ENCODERS[suffix](frames, str(tmp), fps)
     return path
 
 
@@ -806,6 +861,7 @@ __all__ = [
     "HAND_RGB",
     "HANDLE_RGB",
     "JOINT_RANGE",
+    "LEGEND",
     "LINK_LENGTHS",
     "OUTCOMES",
     "Clip",

@@ -148,7 +148,12 @@ def policy_field(agent: SavedAgent, conditions=None, grid: int = 11):
     @jax.jit
     def field(q, c):
         world = trainer.world.reset_to(params.world, q, c, params.layout)
-        out = agent_policy(params.agent, agent.carry.agent, trainer.observe(params, world))
+        out = agent_policy(
+            params.agent,
+            agent.carry.agent,
+            trainer.observe(params, world),
+            gate_kinds=trainer.config.agent.gating_kinds,
+        )
         return trainer.equilibrium_point(out.action), jnp.argmax(out.actor_gates)
 
     flat = jnp.asarray(postures.reshape(-1, 2), jnp.float32)

@@ -154,7 +154,13 @@ def _test_policy(trainer: Trainer, agent_state, params: Params, knockout: Knocko
         keep = (None, None)
         if knockout is not None:
             keep = (knockout.actor_keep[world.condition], knockout.critic_keep[world.condition])
-        out = agent_lib.policy(params.agent, agent_state, trainer.observe(params, world), *keep)
+        out = agent_lib.policy(
+            params.agent,
+            agent_state,
+            trainer.observe(params, world),
+            *keep,
+            gate_kinds=trainer.config.agent.gating_kinds,
+        )
         return out.action, out.actor_gates, out.critic_gates
 
     return act

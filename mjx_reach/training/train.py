@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.agent import noise
+from mjx_reach.agent import gating, noise
 from mjx_reach.training.evaluate import Evaluation, Knockout, grid_tests
 from mjx_reach.world.env import HANDLE_REWARD, Layout, World, WorldConfig, WorldParams, WorldState
 from mjx_reach.world.perception import PerceptionConfig, PerceptionParams, observe
@@ -114,14 +114,21 @@ class Carry(NamedTuple):
     total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
 
 
+GATE_NOISE_STREAM = 0x6A7E
+"""What the window's key is folded with for the gates' noise."""
+
+
 class StepDraws(NamedTuple):
     """The random draws of one control step (``Trainer.draw_steps`` makes a window's).
 
     ``fresh``: the start of a new trial (condition and posture), used only if the last
-    trial ended; ``noise`` [2]: ``N^rand`` in [-1, 1]^2 of eq. 14."""
+    trial ended; ``noise`` [2]: ``N^rand`` in [-1, 1]^2 of eq. 14; ``gate_noise`` [2, E]:
+    standard-uniform draws of the stochastic gates (actor, critic; docs/model.md section 3a),
+    which the other kinds ignore."""
 
     fresh: WorldState
     noise: jax.Array
+    gate_noise: jax.Array | None
 
 
 class Transition(NamedTuple):
@@ -302,7 +309,18 @@ class Trainer:
             params.world, postures, conditions, params.layout
         )
         noise_draws = jax.random.uniform(k_noise, (steps, 2), jnp.float32, -1.0, 1.0)
-        return StepDraws(fresh=fresh, noise=noise_draws)
+        gate_noise = None
+        if set(gating.STOCHASTIC) & set(self.config.agent.gating_kinds):
+            # folded from the window's key rather than split with the others, so that
+            # every other draw stays the one it was
+            gate_noise = jax.random.uniform(
+                jax.random.fold_in(key, GATE_NOISE_STREAM),
+                (steps, 2, self.config.agent.n_experts),
+                jnp.float32,
+                minval=jnp.finfo(jnp.float32).tiny,
+                maxval=1.0,
+            )
+        return StepDraws(fresh=fresh, noise=noise_draws, gate_noise=gate_noise)
 
     def world_seen(self, carry: Carry, draws: StepDraws) -> WorldState:
         """The world the agent acts in at this step: the step's fresh trial (new condition
@@ -350,6 +368,9 @@ class Trainer:
             self.normalised_posture(world.qpos),
             draws.noise,
             ability,
+            progress,
+            draws.gate_noise,
+            self.config.agent.gating_kinds,
         )
         condition = world.condition
         world, reward, terminated, truncated = self.world.step(

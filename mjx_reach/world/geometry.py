@@ -117,7 +117,7 @@ class Arm:
     def from_mjcf(cls, path: str | None = None) -> Arm:
         import mujoco
 
-        path = path or str(resources.files("mjx_reach") / "assets" / "arm.xml")
+        path = path or str(resources.files("mjx_reach.world") / "assets" / "arm.xml")
         m = mujoco.MjModel.from_xml_path(path)
 
         def ident(kind, name: str) -> int:

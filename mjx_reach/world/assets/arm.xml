@@ -34,6 +34,12 @@
         <joint name="elbow" type="hinge" axis="0 0 1" range="0 2.4"/>
         <geom name="forearm" type="capsule" fromto="0 0 0 0.14 0 0" size="0.018" mass="0.6"/>
         <geom name="hand" type="sphere" pos="0.2 0 0" size="0.015" mass="0.2" rgba="0.95 0.75 0.6 1"/>
+        <!-- The wrist, drawn only: the forearm's capsule ends at 0.14 m and the hand sits at 0.20 m,
+             so pictures showed the hand floating. No mass (the forearm's mass, centre of mass and
+             inertia compile bit for bit as without it), no contact bits and in no pair below (so it
+             never collides), visual group 2; thinner than the hand, whose sphere covers its end.
+             Declared after the hand, so the hand keeps its geom id; code finds geoms by name. -->
+        <geom name="wrist" type="capsule" fromto="0.14 0 0 0.2 0 0" size="0.011" mass="0" contype="0" conaffinity="0" group="2"/>
       </body>
     </body>
 
