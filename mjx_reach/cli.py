@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the command line imports what it needs when a command runs
+    from mjx_reach.core.interrupt import Interrupted
+    from mjx_reach.sweep.executors import SweepRun
 
 USER_ERROR = 2
 
@@ -16,12 +22,39 @@ def _fail(message: str) -> int:
     return USER_ERROR
 
 
+def _run_interruptibly(run: SweepRun, **options) -> dict:
+    """``run.run(**options)`` (a SweepRun) stopping at its next safe point on SIGINT or
+    SIGTERM, with :class:`~mjx_reach.core.interrupt.Interrupted` (see :func:`_interrupted`)."""
+    from mjx_reach.core.interrupt import stop_on_signals
+
+    with stop_on_signals():
+        return run.run(**options)
+
+
+def _interrupted(run: SweepRun, stop: Interrupted, resume_argv: list[str]) -> int:
+    """The one line (on stderr) of a sweep a signal stopped: how far it got and the
+    command that continues it; the exit status is the shell's for that signal (130, 143)."""
+    command = shlex.join(["mjx-reach", *resume_argv])
+    print(
+        f"{run.spec.name}: interrupted by {stop.signal_name} after "
+        f"{run.cells_done()}/{len(run.cells)} cells; resume with: {command}",
+        file=sys.stderr,
+    )
+    return stop.exit_code
+
+
+def _with_resume(argv: list[str], *extra: str) -> list[str]:
+    """The command line ``argv`` with ``--resume`` (unless there) and ``extra``."""
+    return [*argv, *extra, *([] if "--resume" in argv else ["--resume"])]
+
+
 # ------------------------------------------------------------------ sweeps
 def _sweep(args: argparse.Namespace) -> int:
+    from mjx_reach.core.interrupt import Interrupted
     from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
 
     try:
-        spec = load_spec(args.spec)
+        spec = load_spec(args.spec, plugins=args.plugin or ())
         run = SweepRun(
             spec,
             read_spec_text(args.spec),
@@ -30,9 +63,13 @@ def _sweep(args: argparse.Namespace) -> int:
             allow_mixed_code=args.allow_mixed_code,
         )
         t0 = time.perf_counter()
-        counts = run.run(executor=args.executor, scheduler=args.scheduler, progress=not args.quiet)
+        counts = _run_interruptibly(
+            run, executor=args.executor, scheduler=args.scheduler, progress=not args.quiet
+        )
     except (SpecError, ResultsError) as err:
         return _fail(str(err))
+    except Interrupted as stop:
+        return _interrupted(run, stop, _with_resume(args.argv))
     print(
         f"sweep {spec.name!r}: {counts['cells']} cells in {len(run.batches)} batches, "
         f"{time.perf_counter() - t0:.1f} s -> {args.out}"
@@ -101,6 +138,7 @@ def _one_cell_raw(args: argparse.Namespace, name: str) -> dict:
         "experiments": [experiment],
         "n_experts": [args.experts],
         "gating": [args.gating],
+        "plugins": [str(Path(p).resolve()) for p in getattr(args, "plugin", None) or []],
         "overrides": overrides,
         "trajectories": {"seeds": [args.seed]},
     }
@@ -110,8 +148,11 @@ def _train(args: argparse.Namespace) -> int:
     """One replicate, as a one-cell sweep (into --out, or a temporary directory)."""
     import tempfile
 
+    from mjx_reach.core.interrupt import Interrupted
     from mjx_reach.sweep import ResultsError, SpecError, SweepRun, parse_spec
 
+    if args.resume and not args.out:
+        return _fail("--resume: give the --out of the run to continue")
     try:
         raw = _one_cell_raw(args, "train")
     except ValueError as err:
@@ -119,9 +160,13 @@ def _train(args: argparse.Namespace) -> int:
     try:
         spec = parse_spec(raw, source="mjx-reach train")
         out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="mjx-reach-train-"))
-        SweepRun(spec, json.dumps(raw), out).run(progress=not args.quiet)
+        run = SweepRun(spec, json.dumps(raw), out, resume=args.resume)
+        _run_interruptibly(run, progress=not args.quiet)
     except (SpecError, ResultsError) as err:
         return _fail(str(err))
+    except Interrupted as stop:  # the temporary --out, if none was given, is named
+        extra = [] if args.out else ["--out", str(out)]
+        return _interrupted(run, stop, _with_resume(args.argv, *extra))
     print(summary_table(out))
     print(f"results in {out}")
     return 0
@@ -219,6 +264,7 @@ def _demo(args: argparse.Namespace) -> int:
     """The smoke sweep into ``results/smoke`` (resumed if already there, so a second demo
     only rewrites the report), its success table, and one line saying where the report is."""
     from mjx_reach.analysis.report import build_report
+    from mjx_reach.core.interrupt import Interrupted
     from mjx_reach.core.provenance import code_version, same_code
     from mjx_reach.sweep import ResultsError, SpecError, SweepRun, load_spec, read_spec_text
     from mjx_reach.sweep.store import read_manifest
@@ -234,11 +280,14 @@ def _demo(args: argparse.Namespace) -> int:
                 out = out.with_name(f"{out.name}-{code['source_digest'][:10]}")
                 resume = (out / "manifest.json").exists()
                 print(f"{args.out} holds another version's demo; this one goes to {out}")
-        SweepRun(spec, read_spec_text(args.spec), out, resume=resume).run(progress=True)
+        run = SweepRun(spec, read_spec_text(args.spec), out, resume=resume)
+        _run_interruptibly(run, progress=True)
         table = summary_table(out)
         report = build_report(out)
     except (SpecError, ResultsError) as err:
         return _fail(str(err))
+    except Interrupted as stop:  # the same demo command resumes what it finds in --out
+        return _interrupted(run, stop, list(args.argv))
     print(f"\n{spec.description}\n\nnoise-free test success (mean over seeds):\n{table}\n")
     print(f"report with learning curves and the success table: {report}")
     return 0
@@ -396,7 +445,10 @@ def _add_sweep(sub) -> None:
         "run a sweep file into a results directory",
         "mjx-reach sweep sweeps/paper.toml --out results/paper",
         "Cells with the same static shape run as one batch sharded over every local\n"
-        "device. Progress is checkpointed; after a kill, --resume continues.",
+        "device. Progress is checkpointed; after a kill, --resume continues.\n\n"
+        "Ctrl-C (SIGINT) or SIGTERM stops the sweep after the current window, with a\n"
+        "checkpoint, prints the command that resumes it and exits with 130 or 143; a\n"
+        "second one stops it at once, keeping the last checkpoint (as a kill does).",
     )
     sweep.add_argument("spec", help="the sweep file (TOML), e.g. sweeps/paper.toml")
     sweep.add_argument("--out", required=True, help="results directory to create (or resume)")
@@ -419,6 +471,13 @@ def _add_sweep(sub) -> None:
         "--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786"
     )
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument(
+        "--plugin",
+        action="append",
+        metavar="FILE",
+        help="a Python file registering gates of its own (docs/model.md section 3a), added "
+        "to the sweep file's plugins; repeatable",
+    )
 
 
 def _add_status(sub) -> None:
@@ -475,7 +534,18 @@ def _one_cell_arguments(parser, experiment: str, seconds: float, seconds_help: s
         help="one, two, three, or conditions joined by commas (left,right)",
     )
     parser.add_argument("--experts", type=int, default=4, help="number of experts")
-    parser.add_argument("--gating", choices=("rank", "softmax"), default="rank", help="gates")
+    parser.add_argument(
+        "--gating",
+        default="rank",
+        help="gating kind: rank, softmax, top_k, noisy_top_k, winner_take_all, "
+        "annealed_softmax, gumbel_softmax, or a --plugin's gate",
+    )
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        metavar="FILE",
+        help="a Python file registering gates of its own (repeatable)",
+    )
     parser.add_argument("--seconds", type=float, default=seconds, help=seconds_help)
     parser.add_argument(
         "--window-steps", type=int, default=1000, help="control steps per log window"
@@ -500,6 +570,7 @@ def _add_train(sub) -> None:
     )
     _one_cell_arguments(train, "one", 500.0, "simulated seconds of training")
     train.add_argument("--out", default=None, help="results directory (default: a temporary one)")
+    train.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -627,12 +698,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv  # as typed: the command a stopped sweep prints to resume it
     from mjx_reach.training.devices import configure_cpu_devices
 
     configure_cpu_devices(args.devices)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt as err:  # Ctrl-C outside a sweep (a report, a benchmark)
+        from mjx_reach.core.interrupt import signal_name
+
+        signum = getattr(err, "signum", 2)  # an Interrupted carries its signal
+        print(f"mjx-reach {args.command}: interrupted by {signal_name(signum)}", file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

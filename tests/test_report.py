@@ -304,6 +304,7 @@ def test_notebooks_are_committed_without_outputs():
         "07_capacity.ipynb",
         "08_worlds.ipynb",
         "09_accommodation.ipynb",
+        "10_gating_zoo.ipynb",
     ]
     for path in NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)
@@ -360,8 +361,9 @@ def _expected_tables(results) -> dict:
     }
 
 
-STUDY_NOTEBOOKS = [p for p in NOTEBOOKS if p.stem != "09_accommodation"]
-"""09 needs two stages of results: tests/test_accommodation.py runs it on its own."""
+STUDY_NOTEBOOKS = [p for p in NOTEBOOKS if p.stem not in ("09_accommodation", "10_gating_zoo")]
+"""09 needs two stages of results (tests/test_accommodation.py runs it), 10 a gating study
+(tests/test_gating_zoo.py runs it)."""
 
 
 @pytest.mark.parametrize("path", STUDY_NOTEBOOKS, ids=lambda p: p.stem)

@@ -90,6 +90,17 @@ def register_gate(name: str) -> Callable[[GateFunction], GateFunction]:
     return register
 
 
+def unregister_gate(name: str) -> None:
+    """Forget a plugin's gate (a plugin that failed its checks), and the codes after it
+    move down one, as if it had never been registered."""
+    if name not in _PLUGIN_GATES:
+        raise ValueError(f"gate {name!r} is not a registered plugin gate")
+    del _PLUGIN_GATES[name]
+    del GATING_KINDS[name]
+    for code, other in enumerate([*names.GATING_KINDS, *_PLUGIN_GATES]):
+        GATING_KINDS[other] = code
+
+
 def plugin_gates() -> dict[str, GateFunction]:
     """The registered plugin gates by name, in the order of their codes."""
     return dict(_PLUGIN_GATES)

@@ -98,7 +98,12 @@ def load_plugin(path: str | Path) -> tuple[str, ...]:
             f"{path}: the plugin registers no gate (decorate a function with "
             "@mjx_reach.agent.gating.register_gate(NAME))"
         )
-    for name in registered:
-        check_gate(name, gating.plugin_gates()[name], str(path))
+    try:
+        for name in registered:
+            check_gate(name, gating.plugin_gates()[name], str(path))
+    except PluginError:
+        for name in registered:  # a refused plugin leaves no gate behind
+            gating.unregister_gate(name)
+        raise
     _LOADED[path] = registered
     return registered

@@ -4,13 +4,22 @@ process (``local``) or as Dask tasks (``dask``), one task per batch.
 Both executors share everything but the loop over batches: the directory is validated and
 locked, the manifest and the planned cells table are written, every finished batch's
 shard is merged into the top-level tables, and the manifest records the end.
+
+Inside :func:`mjx_reach.core.interrupt.stop_on_signals` (the command line's sweeps), a
+SIGINT or SIGTERM stops the sweep at the next safe point (after the current window, with a
+checkpoint; between batches; for Dask, every running batch after its current window, the
+queued ones not started): the manifest says ``interrupted`` and
+:class:`~mjx_reach.core.interrupt.Interrupted` propagates to the caller.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import platform
+import signal
 import time
 from collections.abc import Callable
 from importlib import metadata
@@ -19,6 +28,7 @@ from pathlib import Path
 import jax
 from tqdm.auto import tqdm
 
+from mjx_reach.core import interrupt
 from mjx_reach.core.atomic import atomic_write_json
 from mjx_reach.core.provenance import code_version, describe, same_code
 from mjx_reach.sweep import plan, runner, store, tables
@@ -146,6 +156,12 @@ class SweepRun:
             "replicate_steps_total": sum(b.replicate_steps for b in self.batches),
         }
 
+    def cells_done(self) -> int:
+        """Cells of the batches whose shards are complete."""
+        return sum(
+            len(b.cells) for b in self.batches if store.shard_done(self.directory, b.batch_id)
+        )
+
     # ---------------------------------------------------------------- running
     def run(
         self,
@@ -163,6 +179,7 @@ class SweepRun:
         old = self.check_directory()
         self.directory.mkdir(parents=True, exist_ok=True)
         with store.exclusive_lock(self.directory):
+            store.clear_stop(self.directory)  # left by a Dask sweep killed while stopping
             started = time.time()
             atomic_write_json(
                 self.directory / store.MANIFEST, self.manifest(started, None, "running", old)
@@ -185,12 +202,20 @@ class SweepRun:
             try:
                 if executor == "local":
                     for batch in todo:
+                        interrupt.check()  # a safe point: between batches
                         runner.run_batch(
                             batch, self.spec, self.directory, progress=tracker, devices=self.devices
                         )
                         store.assemble(self.directory, self.cells, batch_ids)
                 else:
                     _run_dask(self, todo, scheduler, tracker, batch_ids, worker_devices)
+            except interrupt.Interrupted:
+                atomic_write_json(
+                    self.directory / store.MANIFEST,
+                    self.manifest(started, None, "interrupted", old),
+                )
+                tracker.finish()
+                raise
             finally:
                 bar.close()
             counts = store.assemble(self.directory, self.cells, batch_ids)
@@ -249,14 +274,25 @@ class _ProgressFile:
 
 
 # ---------------------------------------------------------------- dask
-def _dask_task(batch: plan.Batch, spec: SweepSpec, directory: str) -> str:
+def _dask_task(batch: plan.Batch, spec: SweepSpec, directory: str) -> str | None:
     """A Dask task: one batch, written to its shard by the worker (on its local devices;
-    on a CPU worker, ``$MJX_REACH_CPU_DEVICES`` of them)."""
+    on a CPU worker, ``$MJX_REACH_CPU_DEVICES`` of them). ``None`` when the sweep was
+    stopped (:func:`mjx_reach.sweep.store.request_stop`) before the batch ended: then it
+    is checkpointed, or was never started."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     from mjx_reach.training.devices import configure_cpu_devices
 
     configure_cpu_devices()
-    runner.run_batch(batch, spec, Path(directory))
+    from mjx_reach.sweep.spec import load_plugins
+
+    load_plugins(spec.plugins, spec.source)  # a worker process has not run them yet
+    path = Path(directory)
+    if store.stop_requested(path) is not None:
+        return None
+    try:
+        runner.run_batch(batch, spec, path, stop=lambda: store.stop_requested(path))
+    except interrupt.Interrupted:
+        return None
     return batch.batch_id
 
 
@@ -269,40 +305,97 @@ def _run_dask(
     worker_devices: int = 1,
 ) -> None:
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster, wait
     except ImportError as err:  # pragma: no cover - dask is an optional extra
         raise store.ResultsError("the dask executor needs `pip install mjx-reach[dask]`") from err
     cluster = None
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(
-            n_workers=min(os.cpu_count() or 1, max(len(todo), 1)),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            env={
-                "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
-                "MJX_REACH_CPU_DEVICES": str(worker_devices),
-            },
-        )
+        # Ctrl-C reaches every process of the terminal's foreground group and a
+        # scheduler's SIGTERM every process of the job: the workers would die of them at
+        # once (tracebacks, half-done windows). Started while both are ignored, they
+        # inherit that (Python keeps an inherited SIG_IGN) and stop when this process
+        # tells them to (below), or exit with it (a Dask worker watches its parent).
+        with _signals_ignored():
+            cluster = LocalCluster(
+                n_workers=min(os.cpu_count() or 1, max(len(todo), 1)),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                env={
+                    "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
+                    "MJX_REACH_CPU_DEVICES": str(worker_devices),
+                },
+            )
         client = Client(cluster)
+    stopping = None
     try:
-        futures = {
+        pending = {
             client.submit(
                 _dask_task, b, run.spec, str(run.directory), pure=False, key=b.batch_id
             ): b
             for b in todo
         }
-        for future in as_completed(futures):
-            batch = futures[future]
-            future.result()  # re-raises a worker's error here
-            tracker(batch.replicate_steps)
-            store.assemble(run.directory, run.cells, batch_ids)
+        while pending:
+            # Waits of a second, so that a signal is passed on within one.
+            try:
+                finished = wait(list(pending), timeout=1.0, return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                finished = set()
+            for future in finished:
+                batch = pending.pop(future)
+                if future.result() is None:  # (re-raises a worker's error here)
+                    continue  # stopped: checkpointed, or never started
+                tracker(batch.replicate_steps)
+                store.assemble(run.directory, run.cells, batch_ids)
+            if stopping is None and interrupt.requested() is not None:
+                # Every running batch checkpoints at the end of its window and the queued
+                # ones return at once; this process waits for them (holding the lock) so
+                # that nothing writes to the directory once it has stopped.
+                stopping = interrupt.requested()
+                store.request_stop(run.directory, stopping)
+        if stopping is not None:
+            raise interrupt.Interrupted(stopping)
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        if stopping is not None:
+            store.clear_stop(run.directory)
+        # After a stop, a worker slow to close (a loaded host) is killed, and the nanny
+        # (in this process) says so: noise after the stop's one line.
+        with _log_level("distributed", logging.ERROR if stopping is not None else None):
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+@contextlib.contextmanager
+def _log_level(name: str, level: int | None):
+    """Logger ``name`` at ``level`` in the block (``None``: unchanged)."""
+    logger = logging.getLogger(name)
+    before = logger.level
+    if level is not None:
+        logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(before)
+
+
+@contextlib.contextmanager
+def _signals_ignored():
+    """SIGINT and SIGTERM ignored in the block (in the main thread; elsewhere nothing
+    changes), the previous handlers put back after. A signal in the block is lost."""
+    before = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            before[s] = signal.signal(s, signal.SIG_IGN)
+    except ValueError:  # not the main thread: the signals are not ours to change
+        pass
+    try:
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
 
 
 def status(directory: Path) -> dict:

@@ -20,6 +20,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from mjx_reach.core import interrupt
 from mjx_reach.core.provenance import code_version, describe, same_code
 from mjx_reach.sweep import agent_files, checkpoint, store
 from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds, phase_end_windows
@@ -82,11 +83,15 @@ def run_batch(
     progress: ProgressCallback | None = None,
     devices: list | None = None,
     stop_after_windows: int | None = None,
+    stop: Callable[[], int | None] = interrupt.requested,
 ) -> None:
     """Train, test and write one batch, resuming from its checkpoint if there is one.
 
     ``stop_after_windows``: checkpoint and return after that many windows (tests of
-    resume)."""
+    resume). ``stop``: asked after every window (but the last) for the signal that
+    stops the run, if one did (in this process, :func:`mjx_reach.core.interrupt.requested`;
+    on a Dask worker, the sweep's stop file); then the window is checkpointed and
+    :class:`~mjx_reach.core.interrupt.Interrupted` raised."""
     directory = Path(directory)
     if store.shard_done(directory, batch.batch_id):
         return
@@ -158,8 +163,14 @@ def run_batch(
             saved_bytes += agent_files.save_batch(directory, batch.cells, carry, done, code, True)
             saving_seconds += time.perf_counter() - t0
         stopping = stop_after_windows is not None and done - start_window >= stop_after_windows
-        if done % spec.checkpoint_every == 0 or stopping:
+        # A safe point: SIGINT / SIGTERM (core.interrupt) stop here, with a checkpoint of
+        # this window so that no finished window is lost. During the last window they
+        # let the batch finish instead (its tests and shard; the executor stops after).
+        signalled = stop()
+        if done % spec.checkpoint_every == 0 or stopping or signalled is not None:
             checkpoint.save(ckpt, carry, done, history, code)
+        if signalled is not None:
+            raise interrupt.Interrupted(signalled)
         if stopping:
             return
     record_tests(config.n_windows, final=True)
