@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from notebook_runs import run_notebook, shown_text, shows_figure, table_rows
 
 from mjx_reach.analysis import accommodation as acc
 from mjx_reach.analysis.results import load_results
@@ -291,29 +292,14 @@ def test_verdicts_hold_and_fail_by_their_criteria():
 def test_notebook_09_runs_on_both_stages(stages, monkeypatch):
     """The notebook finds stage 1 from stage 2's init_from and shows the package's tables
     (their rows) and both figures."""
-    import nbformat
-    from nbclient import NotebookClient
-
     _, moved, _ = stages
-    path = REPO / "notebooks" / "09_accommodation.ipynb"
-    monkeypatch.setenv("MJX_REACH_RESULTS", str(moved))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = nbformat.read(path, as_version=4)
-    NotebookClient(
-        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
-    ).execute()
-    code = [c for c in nb.cells if c.cell_type == "code"]
-    text = "".join(o.get("text", "") for o in code[0].outputs)
-    assert text.strip() == f"4 of 4 cells finished in {moved}"
+    cells = run_notebook(REPO / "notebooks" / "09_accommodation.ipynb", moved, monkeypatch)
+    assert shown_text(cells[None][0]).strip() == f"4 of 4 cells finished in {moved}"
     rows = acc.seed_rows(acc.load_study(moved))
-    by_source = {c.source.strip().splitlines()[-1]: c for c in code}
     for source, frame in (
         ("acc.recruitment_table(rows)", acc.recruitment_table(rows)),
         ("acc.verdicts(rows)", acc.verdicts(rows)),
     ):
-        html = "".join(o.get("data", {}).get("text/html", "") for o in by_source[source].outputs)
-        body = html[html.index("<tbody>") : html.index("</tbody>")]
-        assert body.count("<tr>") == len(frame) > 0, source
+        assert table_rows(cells[source]) == len(frame) > 0, source
     for source in ("acc.recruitment_figure(rows)", "acc.transfer_figure(rows)"):
-        shown = [o.get("data", {}) for o in by_source[source].outputs]
-        assert any("image/png" in d or "Figure" in d.get("text/plain", "") for d in shown), source
+        assert shows_figure(cells[source]), source

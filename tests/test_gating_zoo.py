@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+from notebook_runs import run_notebook, shown_text, shows_figure, table_rows
 
 from mjx_reach.agent import gating
 from mjx_reach.agent.plugins import PluginError, check_gate, load_plugin
@@ -311,26 +312,12 @@ def test_a_bad_plugin_writes_nothing_from_the_command_line(tmp_path):
 
 
 def test_notebook_10_runs_on_the_zoo(zoo_results, monkeypatch):
-    """The notebook shows the package's tables (their rows) and both figures."""
-    import nbformat
-    from nbclient import NotebookClient
-
-    path = REPO / "notebooks" / "10_gating_zoo.ipynb"
-    monkeypatch.setenv("MJX_REACH_RESULTS", str(zoo_results))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = nbformat.read(path, as_version=4)
-    NotebookClient(
-        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
-    ).execute()
-    code = [c for c in nb.cells if c.cell_type == "code"]
+    """The notebook shows the package's tables (their rows), both figures and the verdict."""
+    cells = run_notebook(REPO / "notebooks" / "10_gating_zoo.ipynb", zoo_results, monkeypatch)
     results = load_results(zoo_results)
-    text = "".join(o.get("text", "") for o in code[0].outputs)
-    assert (
-        text.strip()
-        == f"{len(results.done)} of {len(results.cells)} cells finished in {zoo_results}"
-    )
+    finished = f"{len(results.done)} of {len(results.cells)} cells finished in {zoo_results}"
+    assert shown_text(cells[None][0]).strip() == finished
     seeds = zoo.seed_rows(results)
-    by_source = {c.source.strip().splitlines()[-1]: c for c in code}
     for source, frame in (
         ("zoo.headline_table(seeds)", zoo.headline_table(seeds)),
         ("zoo.against_reference(seeds)", zoo.against_reference(seeds)),
@@ -339,11 +326,7 @@ def test_notebook_10_runs_on_the_zoo(zoo_results, monkeypatch):
             zoo.sequential_table(zoo.sequential_rows(results)),
         ),
     ):
-        html = "".join(o.get("data", {}).get("text/html", "") for o in by_source[source].outputs)
-        body = html[html.index("<tbody>") : html.index("</tbody>")]
-        assert body.count("<tr>") == len(frame) > 0, source
+        assert table_rows(cells[source]) == len(frame) > 0, source
     for source in ("zoo.separation_figure(seeds)", "zoo.profile_figure(seeds)"):
-        shown = [o.get("data", {}) for o in by_source[source].outputs]
-        assert any("image/png" in d or "Figure" in d.get("text/plain", "") for d in shown), source
-    verdict = "".join(o.get("text", "") for o in code[-1].outputs)
-    assert verdict.strip() == "\n".join(zoo.verdict(seeds, "two"))
+        assert shows_figure(cells[source]), source
+    assert shown_text(cells[None][-1]).strip() == "\n".join(zoo.verdict(seeds, "two"))

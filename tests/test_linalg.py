@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from mjx_reach.baselines.twin import NativeWorld
-from mjx_reach.world.env import World, WorldConfig, WorldParams, linalg
+from mjx_reach.world import linalg
+from mjx_reach.world.env import World, WorldConfig, WorldParams
 
 
 def _spd(rng, shape, n):

@@ -434,6 +434,26 @@ def accommodation_verdicts(docs: Path) -> pd.DataFrame:
     return _csv(docs, "accommodation/accommodation_verdicts.csv")
 
 
+def gating_zoo(docs: Path) -> pd.DataFrame:
+    """Issue 28's headline (``gating_zoo/gating_zoo_headline.csv``): per experiment and gate,
+    actor experts apart (and at step 0), every handle learned, the worst handle."""
+    h = _csv(docs, "gating_zoo/gating_zoo_headline.csv")
+    columns = [
+        "experiment",
+        "model",
+        "actor experts apart",
+        "apart at step 0",
+        "allocation = step 0's",
+        "every handle >= 85 %",
+        "worst handle %, IQM",
+        "kept after knock-out, IQM",
+    ]
+    out = h[columns].copy()
+    for column in columns[2:6]:
+        out[column] = out[column].map(lambda s: s.replace(" seeds", ""))
+    return out
+
+
 def extract_table(report: Path, heading: str) -> pd.DataFrame:
     """The first markdown table under ``heading`` in a committed report.md (for tables a
     report printed but did not save as CSV: ``gating_ablation/ablation.csv`` was made so,
@@ -469,6 +489,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "accommodation-recruitment": accommodation_recruitment,
     "accommodation-transfer": accommodation_transfer,
     "accommodation-verdicts": accommodation_verdicts,
+    "gating-zoo": gating_zoo,
 }
 """Every generated block of docs/results/README.md, by name."""
 
