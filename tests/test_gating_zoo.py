@@ -88,6 +88,7 @@ def test_every_kind_shares_one_compiled_batch(tmp_path):
     assert set(kinds) == {c.gating for c in spec.cells()} | {"rank", "softmax"}
 
 
+@pytest.mark.slow  # its own program (every kind); the default run checks the study below
 def test_the_zoo_trains_every_kind_and_reports_it(zoo_results):
     results = load_results(zoo_results)
     assert results.missing.empty
@@ -311,6 +312,7 @@ def test_a_bad_plugin_writes_nothing_from_the_command_line(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow  # on the zoo; the default run runs it on the shared study below
 def test_notebook_10_runs_on_the_zoo(zoo_results, monkeypatch):
     """The notebook shows the package's tables (their rows), both figures and the verdict."""
     cells = run_notebook(REPO / "notebooks" / "10_gating_zoo.ipynb", zoo_results, monkeypatch)
@@ -330,3 +332,61 @@ def test_notebook_10_runs_on_the_zoo(zoo_results, monkeypatch):
     for source in ("zoo.separation_figure(seeds)", "zoo.profile_figure(seeds)"):
         assert shows_figure(cells[source]), source
     assert shown_text(cells[None][-1]).strip() == "\n".join(zoo.verdict(seeds, "two"))
+
+
+# ------------------------------------------------------------------ on the shared study
+@pytest.fixture(scope="module")
+def study_results(tmp_path_factory):
+    """tests/test_report.py's tiny study (rank and softmax, knock-outs, sequences): the same
+    shapes, so its compiled programs come from JAX's persistent cache."""
+    from test_report import STUDY, _run
+
+    return _run(tmp_path_factory, "study", STUDY)
+
+
+def test_the_rows_on_a_rank_and_softmax_study(study_results):
+    """The per-seed rows against the raw tables, the initial allocation against the
+    package's separation table, and the sequential rows against continual's."""
+    from mjx_reach.analysis import allocation, continual
+
+    results = load_results(study_results)
+    assert not zoo.is_zoo(results)  # two kinds: no gating section in the report
+    seeds = zoo.seed_rows(results)
+    ev = results.final_eval()
+    four = ev[(ev["n_experts"] == 4) & (ev["experiment"] == "two") & (ev["phases"] == "")]
+    assert len(seeds) == four["cell_id"].nunique() > 0
+    for _, row in seeds.iterrows():
+        mine = four[four["cell_id"] == row["cell_id"]].set_index("condition")
+        assert row["worst"] == mine["success"].min()
+        assert row["actors_apart"] == (mine["actor_expert"].nunique() == 2)
+    separation = allocation.separation_table(results)
+    assert len(separation) == seeds.groupby(["experiment", "model"]).ngroups
+    for _, row in separation.iterrows():
+        mine = seeds[(seeds["model"] == row["model"]) & (seeds["experiment"] == row["experiment"])]
+        assert int(row["apart at step 0"]) == int(mine["apart_at_step_0"].sum())
+    k = results.knockouts
+    k = k[(k["network"] == "actor") & k["in_experiment"]]
+    cell = seeds.iloc[0]
+    mine = k[k["cell_id"] == cell["cell_id"]]
+    kept = (mine["success"] / mine["intact_success"]).where(mine["intact_success"] > 0)
+    assert np.isclose(cell["kept_mean"], kept.mean(), equal_nan=True)
+    sequential = zoo.sequential_rows(results)
+    transfer = continual.transfer_rows(results)
+    transfer = transfer[(transfer["n_experts"] > 1) & (transfer["phase"] == 1)]
+    assert len(sequential) == len(transfer) > 0
+    np.testing.assert_array_equal(
+        np.sort(sequential["forward_transfer"].to_numpy()),
+        np.sort(transfer["forward_transfer"].to_numpy()),
+    )
+    table = zoo.headline_table(seeds)
+    assert len(table) == seeds.groupby(["experiment", "model"]).ngroups
+    assert not zoo.sequential_table(sequential).empty
+    assert zoo.profile_figure(seeds) is not None and zoo.separation_figure(seeds) is not None
+
+
+def test_notebook_10_runs_on_the_study(study_results, monkeypatch):
+    cells = run_notebook(REPO / "notebooks" / "10_gating_zoo.ipynb", study_results, monkeypatch)
+    results = load_results(study_results)
+    seeds = zoo.seed_rows(results)
+    assert table_rows(cells["zoo.headline_table(seeds)"]) == len(zoo.headline_table(seeds))
+    assert shows_figure(cells["zoo.profile_figure(seeds)"])

@@ -37,9 +37,9 @@ PROFILE_THRESHOLDS = np.linspace(0.0, 1.0, 101)
 
 
 def model_name(cells: pd.DataFrame) -> pd.Series:
-    """A cell's model: its ``[models]`` name, else ``"4E rank"``."""
-    fallback = cells["n_experts"].astype(str) + "E " + cells["gating"]
-    return cells["variant"].where(cells["variant"] != "", fallback)
+    """A cell's model: the results' model label (a ``[models]`` name, or ``"4E rank
+    calibrated"`` of experts, gating and variant)."""
+    return cells["model"]
 
 
 def zoo_models(results: Results) -> list[str]:
