@@ -220,7 +220,11 @@ seeds = 1
 experiments = [["left", "far_left"]]
 n_experts = [2]
 [conditions]
-far_left = { angle = 150 }
+far_left = { angle = 100 }
+[variants.as_named]
+trial_timeout = 4.0
+[variants.turned]
+angles = { far_left = 60 }
 [sequences.left-then-far]
 phases = [{ conditions = ["left"], seconds = 1.25 }, { conditions = ["far_left"], seconds = 1.25 }]
 [overrides]
@@ -250,13 +254,21 @@ def test_named_conditions_and_geometries_share_one_batch(named_results):
     spec = parse_spec_text(NAMED)
     assert spec.condition_names == ["left", "centre", "right", "far_left"]
     batches = plan_batches(spec)
-    assert len(batches) == 1 and batches[0].size == 4  # two geometries x two experiments
+    # two geometries x two experiments x two worlds (far_left at 100 and at 60 degrees)
+    assert len(batches) == 1 and batches[0].size == 8
     world = World(batches[0].train_config(4.0).world)
     assert world.condition_names == ("left", "centre", "right", "far_left")
     params = stack_params(batches[0].cells, world)
-    assert params.layout.handle_pos.shape == (4, 4, 2)
-    distances = np.linalg.norm(params.layout.handle_pos[:, 3] - params.layout.cup_pos, axis=-1)
+    assert params.layout.handle_pos.shape == (8, 4, 2)
+    offset = np.asarray(params.layout.handle_pos[:, 3] - params.layout.cup_pos, np.float64)
+    distances = np.linalg.norm(offset, axis=-1)
     np.testing.assert_allclose(sorted(set(np.round(distances, 6))), [0.04, 0.05], atol=1e-6)
+    angles = np.degrees(np.arctan2(offset[:, 1], offset[:, 0]))
+    want = [60.0 if c.variant == "turned" else 100.0 for c in batches[0].cells]
+    np.testing.assert_allclose(angles, want, atol=1e-4)
+    # the canonical handles stay where they were in every world
+    left = np.asarray(params.layout.handle_pos[:, 0] - params.layout.cup_pos)
+    np.testing.assert_allclose(left[:, 1], 0.0, atol=1e-7)
     cells = pd.read_parquet(named_results / "cells.parquet")
     assert (cells["status"] == "done").all()
     ev = pd.read_parquet(named_results / "eval.parquet")
@@ -281,7 +293,34 @@ def test_generalisation_at_a_trained_angle_is_the_test_itself(named_results):
     at_left = gen[gen["angle"] == 180.0].set_index("cell_id")["success"]
     pd.testing.assert_series_equal(at_left.sort_index(), left.sort_index(), check_names=False)
     assert (gen[gen["angle"] == 180.0]["from_trained"] == 0).all()
-    np.testing.assert_allclose(gen[gen["angle"] == 0.0]["from_trained"], 150.0, atol=0)
+    cells = pd.read_parquet(named_results / "cells.parquet").set_index("cell_id")
+    turned = cells.loc[gen["cell_id"], "variant"].to_numpy() == "turned"
+    at_0 = gen["angle"].to_numpy() == 0.0
+    # from the nearest trained handle: far_left at 60 (turned) or 100 degrees
+    np.testing.assert_allclose(gen["from_trained"][at_0 & turned], 60.0, atol=0)
+    np.testing.assert_allclose(gen["from_trained"][at_0 & ~turned], 100.0, atol=0)
+
+
+def test_report_on_a_sweep_with_its_own_conditions(named_results, tmp_path):
+    """The report runs on conditions of the sweep's own (issue 29's found-on-the-way
+    crash in initial_allocation), and its step-0 allocation is each world's own."""
+    from mjx_reach.analysis.allocation import initial_allocation, separation_table
+    from mjx_reach.analysis.report import build_report
+    from mjx_reach.analysis.results import load_results
+
+    out = build_report(named_results, tmp_path / "report", agents=False)
+    text = out.read_text() if out.is_file() else (out / "report.md").read_text()
+    assert "left+far_left" in text
+    results = load_results(named_results)
+    table = separation_table(results)
+    assert set(table["experiment"]) == {"left+far_left"}
+    assert table["seeds"].sum() == 4  # 2 distances x 2 worlds, one seed
+    # step 0's top expert of far_left: computed in the cell's world, so it may differ
+    # between the worlds; each equals the one the cell's eye map gives (checked against
+    # training's own initialisation in test_analysis)
+    cells = results.done[results.done["experiment"] == "left+far_left"]
+    start = initial_allocation(cells)
+    assert list(start.columns) == ["left", "far_left"] and start.notna().all().all()
 
 
 def test_arm_reach_check(world):

@@ -45,7 +45,6 @@ above 0), the old skill kept (forgetting <= 10 points, IQM, at every delta).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,8 +60,12 @@ from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.continual import forward_transfer, parse_phases, phase_auc  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
-from mjx_reach.analysis.results import Results, ResultsError, load_results  # noqa: E402
-from mjx_reach.world.geometry import CANONICAL_ANGLES  # noqa: E402
+from mjx_reach.analysis.results import (  # noqa: E402
+    Results,
+    ResultsError,
+    condition_angles,
+    load_results,
+)
 
 OLD = "right"
 """The first skill's handle."""
@@ -127,13 +130,6 @@ def load_study(directory: str | Path, first: str | Path | None = None) -> Study:
 def _has_fresh(results: Results) -> bool:
     d = results.done
     return bool(((d["phases"] != "") & ~d["phases"].str.contains("|", regex=False)).any())
-
-
-def condition_angles(row: pd.Series) -> dict[str, float]:
-    """``{condition: angle}`` of a cell's world (the paper's three and its own)."""
-    extra = row.get("world.extra_conditions", "[]")
-    extra = json.loads(extra) if isinstance(extra, str) and extra else []
-    return {**CANONICAL_ANGLES, **{name: float(angle) for name, angle in extra}}
 
 
 def angular_distance(a: float, b: float) -> float:

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sp_stats
 
-from mjx_reach.analysis.results import Results
+from mjx_reach.analysis.results import Results, cell_geometry, condition_angles
 from mjx_reach.core.names import CONDITIONS, NETWORKS
 
 PAPER_THREE_HANDLE_PATTERN = "left=centre!=right"
@@ -214,23 +214,41 @@ def shared_top_by_window(
 def initial_allocation(cells: pd.DataFrame, world=None, net: str = "actor") -> pd.DataFrame:
     """Per cell (index cell_id): the top expert of each of its conditions under the
     initial gate weights that its seed gives (``Trainer.init``'s key split), columns =
-    conditions. Default parameters of the cell's ``init_gate_scale``."""
+    conditions. The eye map of each condition's handle in the cell's own world (its
+    geometry and its conditions' angles, :meth:`World.layout`); default parameters of the
+    cell's ``init_gate_scale``."""
     import jax
+    import jax.numpy as jnp
 
     from mjx_reach import agent as agent_lib
-    from mjx_reach.world.env import World, WorldConfig, WorldParams
-    from mjx_reach.world.perception import PerceptionConfig, PerceptionParams, observe
+    from mjx_reach.world.env import World, WorldConfig, gaze_angles
+    from mjx_reach.world.perception import gaze_map
 
     world = world or World(WorldConfig())
-    perception = PerceptionConfig.for_world(world)
-    gaze = []
-    for c in range(len(CONDITIONS)):
-        state = world.reset_to(WorldParams(), world.test_grid(c)[0], c)
-        obs = observe(
-            perception, PerceptionParams(), state.qpos, state.hand_pos, state.handle_pos, state.gaze
-        )
-        gaze.append(np.asarray(obs.gaze))
-    gaze = np.stack(gaze)  # [3, G]
+    eye_maps: dict[tuple, np.ndarray] = {}
+
+    def eye_map(geometry, angles: tuple[float, ...]) -> np.ndarray:
+        """[C, G] the eye map of every condition's handle."""
+        key = (geometry, angles)
+        if key not in eye_maps:
+            layout = world.layout(geometry, angles)
+            eye = jnp.asarray(world.eye_pos, jnp.float32)
+            height = jnp.full(1, world.handle_height, jnp.float32)
+            # the gaze as World.reset_to computes it (float32), the map as training does
+            eye_maps[key] = np.stack(
+                [
+                    np.asarray(
+                        gaze_map(
+                            gaze_angles(eye, jnp.concatenate([jnp.asarray(handle), height])),
+                            jnp.asarray(layout.gaze_low),
+                            jnp.asarray(layout.gaze_scale),
+                        )
+                    )
+                    for handle in layout.handle_pos
+                ]
+            )
+        return eye_maps[key]
+
     rows = {}
     for _, cell in cells.iterrows():
         config = agent_lib.AgentConfig(n_experts=int(cell["n_experts"]))
@@ -239,10 +257,11 @@ def initial_allocation(cells: pd.DataFrame, world=None, net: str = "actor") -> p
         _, k_agent, _, _ = jax.random.split(jax.random.key(int(cell["seed"])), 4)
         state = agent_lib.init(config, params, k_agent)
         weights = np.asarray(getattr(state, f"{net}_gate_weights"))  # [E, G]
-        top = (weights @ gaze.T).argmax(axis=0)  # [3]
-        rows[cell["cell_id"]] = {
-            c: int(top[CONDITIONS.index(c)]) for c in cell["conditions"].split("+")
-        }
+        angles = condition_angles(cell)
+        gaze = eye_map(cell_geometry(cell), tuple(angles.values()))
+        top = (weights @ gaze.T).argmax(axis=0)  # [C]
+        names = list(angles)
+        rows[cell["cell_id"]] = {c: int(top[names.index(c)]) for c in cell["conditions"].split("+")}
     return pd.DataFrame.from_dict(rows, orient="index")
 
 

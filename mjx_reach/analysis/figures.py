@@ -27,8 +27,14 @@ from scipy import stats as sp_stats  # noqa: E402
 
 from mjx_reach.analysis import allocation  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
-from mjx_reach.analysis.results import Results  # noqa: E402
-from mjx_reach.core.names import CONDITIONS, NETWORKS, RANK  # noqa: E402
+from mjx_reach.analysis.results import (  # noqa: E402
+    Results,
+    cell_geometry,
+    condition_angles,
+    condition_order,
+)
+from mjx_reach.core.names import NETWORKS, RANK  # noqa: E402
+from mjx_reach.world.geometry import handle_positions  # noqa: E402
 
 COLOURS = {1: "tab:orange", 2: "tab:green", 3: "tab:purple", 4: "tab:blue"}
 
@@ -99,7 +105,7 @@ def success_bars(results: Results):
     x, ticks, labels = 0.0, [], []
     rng = np.random.default_rng(0)
     for (experiment, n_experts, gating), group in groups:
-        for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
+        for condition in condition_order(group["condition"]):
             values = group.loc[group["condition"] == condition, "success"].to_numpy()
             hatch = None if gating == RANK else "//"
             bar = {"color": COLOURS.get(n_experts), "alpha": 0.6, "hatch": hatch}
@@ -149,9 +155,12 @@ def trajectories(results: Results, world=None):
             colour = "tab:green" if path["success"].iloc[0] else "tab:red"
             ax.plot(path["x"], path["y"], color=colour, linewidth=0.6, alpha=0.7)
             ax.plot(path["x"].iloc[0], path["y"].iloc[0], ".", color="grey", markersize=2)
-        c = CONDITIONS.index(condition)
-        ax.add_patch(plt.Circle(world.cup_pos[:2], world.cup_radius, color="tab:blue", alpha=0.6))
-        ax.add_patch(plt.Circle(world.handle_poses[c][:2], world.handle_radius, color="tab:red"))
+        # the cell's own world: its geometry and its conditions' angles
+        geometry = cell_geometry(row)
+        handle = handle_positions(geometry, [condition_angles(row)[condition]])[0]
+        cup = (geometry.cup_x, geometry.cup_y)
+        ax.add_patch(plt.Circle(cup, world.cup_radius, color="tab:blue", alpha=0.6))
+        ax.add_patch(plt.Circle(handle, world.handle_radius, color="tab:red"))
         ax.set_aspect("equal")
         ax.set_title(
             f"{row['experiment']}, {row['n_experts']}E {row['gating']}, "

@@ -36,11 +36,10 @@ from mjx_reach.analysis.paper import (
     TOLERANCE_CONFIDENCE,
     TOLERANCE_COVERAGE,
 )
-from mjx_reach.analysis.results import Results, load_results
+from mjx_reach.analysis.results import Results, condition_order, load_results
 from mjx_reach.core.atomic import atomic_write_bytes
 from mjx_reach.core.names import (
     ABILITY_SCHEDULES,
-    CONDITIONS,
     EXPERIMENTS,
     GATING_KINDS,
     MODEL_OPTIONS,
@@ -280,7 +279,7 @@ def ablation_table(results: Results) -> pd.DataFrame:
     for (experiment, label), group in ev.groupby(["experiment", "pair"], sort=False):
         if set(group["gating"]) != set(RANK_AND_SOFTMAX):
             continue
-        for condition in [c for c in CONDITIONS if c in set(group["condition"])]:
+        for condition in condition_order(group["condition"]):
             g = group[group["condition"] == condition]
             rank = g[g["gating"] == RANK].sort_values("seed")["success"]
             soft = g[g["gating"] == SOFTMAX].sort_values("seed")["success"]

@@ -10,11 +10,13 @@ the manifest holds the same values under ``resolved``)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pandas as pd
 
 from mjx_reach.sweep.store import ResultsError, read_manifest, read_table
+from mjx_reach.world.geometry import CANONICAL_ANGLES, GeometryParams
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "mjx-reach-results"
@@ -224,3 +226,26 @@ def load_results(directory: str | Path) -> Results:
         trajectories=read_table(directory, "trajectories"),
         knockouts=finished("knockouts"),
     )
+
+
+def condition_angles(row: pd.Series) -> dict[str, float]:
+    """``{condition: angle}`` of a cell's world (the paper's three and its own, at the
+    angles its variant gives them), from its row of cells.parquet."""
+    extra = row.get("world.extra_conditions", "[]")
+    extra = json.loads(extra) if isinstance(extra, str) and extra else []
+    return {**CANONICAL_ANGLES, **{name: float(angle) for name, angle in extra}}
+
+
+def cell_geometry(row: pd.Series) -> GeometryParams:
+    """A cell's geometry from its row of cells.parquet (defaults where a column is absent)."""
+    default = GeometryParams()
+    return GeometryParams(*(float(row.get(f, getattr(default, f))) for f in GeometryParams._fields))
+
+
+def condition_order(names) -> list[str]:
+    """The distinct condition names of ``names`` in the world's order: the paper's three
+    (left, centre, right), then the sweep's own in order of appearance."""
+    seen = list(dict.fromkeys(names))
+    return [c for c in CANONICAL_ANGLES if c in seen] + [
+        c for c in seen if c not in CANONICAL_ANGLES
+    ]

@@ -99,7 +99,8 @@ def max_trial_seconds(spec: SweepSpec) -> float:
 def stack_params(cells: tuple[Cell, ...], world=None) -> Params:
     """A :class:`Params` whose every leaf is a [B] array, one entry per cell (options as
     their traced integer codes), with each cell's geometry resolved by ``world``
-    (:meth:`mjx_reach.world.env.World.layout`) into ``layout`` [B, ...]. Without a world the
+    (:meth:`mjx_reach.world.env.World.layout`, its handles at the cell's own angles) into
+    ``layout`` [B, ...]. Without a world the
     layout stays ``None`` (the MJCF's geometry), which only cells at the default geometry
     may use."""
     resolved = [c.resolved()["params"] for c in cells]
@@ -119,10 +120,16 @@ def stack_params(cells: tuple[Cell, ...], world=None) -> Params:
     }
     layout = None
     if world is not None:
-        layouts = [world.layout(c.geometry) for c in cells]
+        layouts = [world.layout(c.geometry, c.condition_angles.values()) for c in cells]
         layout = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
-    elif any(c.geometry != GeometryParams() for c in cells):
-        raise ValueError("cells away from the default geometry need the world to lay it out")
+    elif any(
+        c.geometry != GeometryParams() or c.condition_angles != cells[0].condition_angles
+        for c in cells
+    ):
+        raise ValueError(
+            "cells away from the default geometry, or whose conditions' angles differ, need "
+            "the world to lay them out"
+        )
     return Params(**groups, layout=layout)
 
 

@@ -73,6 +73,8 @@ PARAMETER_TYPES = {
 """The parameter groups: the pytrees of ``Params`` by their names, and the geometry,
 resolved on the host into ``Params.layout`` (:mod:`mjx_reach.world.geometry`)."""
 GEOMETRY_FIELDS = GeometryParams._fields
+ANGLES_KEY = "angles"
+"""The key of a variant that moves the sweep's own conditions (``{name: degrees}``)."""
 PARAMETER_GROUPS: dict[str, str] = {
     field: group for group, cls in PARAMETER_TYPES.items() for field in cls._fields
 }
@@ -254,11 +256,14 @@ class SweepSpec(BaseModel):
     overrides: dict[str, Setting | list[Setting]] = {}
     variants: dict[
         Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
-        dict[str, Setting],
+        dict[str, Setting | dict[str, Annotated[float, Field(ge=-360.0, le=360.0)]]],
     ] = {}
     """Named sets of parameter values, one axis: ``[variants.literal-75]`` then ``noise_reading
     = "literal"`` and ``noise_max = 75`` run every other cell of the sweep once under each
-    set (for settings that a product of ``overrides`` axes would waste cells on)."""
+    set (for settings that a product of ``overrides`` axes would waste cells on). A variant
+    may also move the sweep's own conditions: ``angles = { first = 60, second = 225 }``
+    (degrees around the cup), so that a search over worlds (geometry and handle angles) is
+    one axis whose worlds, all of one shape, share one compiled batch (issue 29)."""
     models: dict[
         Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.+-]+$")],
         ModelSpec,
@@ -393,10 +398,25 @@ class SweepSpec(BaseModel):
         ]
 
     def variant_list(self) -> list[tuple[str, dict[str, Setting]]]:
-        """(name, settings) of each variant; one unnamed empty variant if there are none."""
+        """(name, settings) of each variant, without its ``angles``; one unnamed empty
+        variant if there are none."""
         if not self.variants:
             return [("", {})]
-        return [(n, {k: _canonical(v) for k, v in s.items()}) for n, s in self.variants.items()]
+        return [
+            (n, {k: _canonical(v) for k, v in s.items() if k != ANGLES_KEY})
+            for n, s in self.variants.items()
+        ]
+
+    def world_of(self, variant: str) -> dict[str, Any]:
+        """The static world settings of a variant's cells: ``[world]`` and the sweep's own
+        conditions, at the angles the variant gives them (``angles``) or the file's."""
+        world = self.world.model_dump()
+        if self.conditions:
+            moved = self.variants.get(variant, {}).get(ANGLES_KEY, {})
+            world["extra_conditions"] = [
+                [name, float(moved.get(name, c.angle))] for name, c in self.conditions.items()
+            ]
+        return world
 
     def cells(self) -> list[Cell]:
         """Every cell of the sweep, in a fixed order.
@@ -420,9 +440,7 @@ class SweepSpec(BaseModel):
                 or any(overrides[n] != _canonical(v) for n, v in gate_only_first.items())
             ):
                 continue
-            world = self.world.model_dump()
-            if self.conditions:
-                world["extra_conditions"] = self.extra_conditions
+            world = self.world_of(name if not self.models else "")
             cells.append(
                 Cell(
                     experiment=experiment.label,
@@ -487,12 +505,17 @@ class Cell(BaseModel):
 
     @property
     def static_key(self) -> tuple:
-        """Cells with equal static keys share one compiled batch."""
+        """Cells with equal static keys share one compiled batch. The conditions' angles
+        are not in it: each cell's handles are laid out on the host into its traced
+        ``Layout`` (:func:`mjx_reach.sweep.plan.stack_params`), so worlds of one shape
+        (the same condition names) compile once."""
+        world = dict(self.world)
+        world["extra_conditions"] = [n for n, _ in world.get("extra_conditions", [])]
         return (
             self.n_experts,
             self.train_seconds,
             self.window_steps,
-            json.dumps(self.world, sort_keys=True),
+            json.dumps(world, sort_keys=True),
         )
 
     @property
@@ -792,6 +815,13 @@ def check_conditions(spec: SweepSpec, source: str) -> None:
         check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in spec.conditions.items()}})
     except GeometryError as err:
         raise SpecError(f"{source}: field '{err.field}': {err}") from None
+    for variant, settings in spec.variants.items():
+        unknown = sorted(set(settings.get(ANGLES_KEY, {})) - set(spec.conditions))
+        if unknown:
+            raise SpecError(
+                f"{source}: field 'variants.{variant}.{ANGLES_KEY}.{unknown[0]}': a variant "
+                f"moves only the sweep's own conditions {sorted(spec.conditions)}"
+            )
     for i, entry in enumerate(spec.experiments or []):
         bad = [c for c in entry if c not in names] if isinstance(entry, list) else []
         if bad:
@@ -910,16 +940,24 @@ def check_overrides(value: dict[str, Setting | list[Setting]]) -> None:
             _check_setting(name, v)
 
 
-def check_variants(value: dict[str, dict[str, Setting]]) -> None:
-    """Each variant sets admissible values, and no two set the same ones."""
+def check_variants(value: dict[str, dict[str, Setting | dict[str, float]]]) -> None:
+    """Each variant sets admissible values, and no two set the same ones (``angles``, the
+    conditions a variant moves, are checked against the sweep's conditions in
+    :func:`check_conditions`)."""
     seen: dict[tuple, str] = {}
     for variant, settings in value.items():
         for name, v in settings.items():
+            if name == ANGLES_KEY and isinstance(v, dict):
+                continue
+            if isinstance(v, dict):
+                raise ValueError(
+                    f"variant {variant!r}: {name} is a table; only {ANGLES_KEY!r} may be one"
+                )
             try:
                 _check_setting(name, v)
             except ValueError as err:
                 raise ValueError(f"variant {variant!r}: {err}") from None
-        key = tuple(sorted(settings.items()))
+        key = tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in settings.items()))
         if key in seen:
             raise ValueError(f"variants {seen[key]!r} and {variant!r} set the same values")
         seen[key] = variant
@@ -928,7 +966,7 @@ def check_variants(value: dict[str, dict[str, Setting]]) -> None:
 def check_variants_apart(spec: SweepSpec) -> None:
     """No variant sets what ``overrides`` sets."""
     for variant, settings in spec.variants.items():
-        both = sorted(set(settings) & set(spec.overrides))
+        both = sorted((set(settings) - {ANGLES_KEY}) & set(spec.overrides))
         if both:
             raise ValueError(f"variant {variant!r} sets {both[0]!r}, which overrides also sets")
 
@@ -988,10 +1026,21 @@ def check_geometry(spec: SweepSpec, cells: list[Cell], source: str) -> None:
                 "reads the MJCF's cup, so it keeps the cup where the MJCF puts it"
             )
         try:
-            check_arm_geometry(arm, cell.geometry, angles)
+            moves = ANGLES_KEY in spec.variants.get(cell.variant, {})
+            check_arm_geometry(
+                arm,
+                cell.geometry,
+                angles,
+                trained=cell.conditions,
+                distinct=list(spec.conditions) if moves else None,
+            )
         except GeometryError as err:
             field = err.field if "." in err.field else _setting_field(spec, cell, err.field)
-            raise SpecError(f"{source}: field '{field}': {err}") from None
+            moved = spec.variants.get(cell.variant, {}).get(ANGLES_KEY, {})
+            if field.startswith("conditions.") and field.split(".")[1] in moved:
+                field = f"variants.{cell.variant}.{ANGLES_KEY}.{field.split('.')[1]}"
+            world = f" in world {cell.variant!r}" if cell.variant in spec.variants else ""
+            raise SpecError(f"{source}: field '{field}'{world}: {err}") from None
 
 
 # ------------------------------------------------------------------ init_from

@@ -49,8 +49,10 @@ from mjx_reach.world.geometry import (
     GeometryError,
     GeometryParams,
     Layout,
+    gaze_window,
     handle_positions,
 )
+from mjx_reach.world.geometry import gaze_angles as geometry_gaze_angles
 from mjx_reach.world.linalg import closed_form_cholesky
 
 __all__ = ["CONDITIONS", "GeometryError", "GeometryParams", "Layout", "World", "WorldConfig"]
@@ -165,13 +167,9 @@ def _load_mjmodel(config: WorldConfig) -> mujoco.MjModel:
 
 
 def gaze_angles(eye_pos: np.ndarray | jax.Array, target_pos: np.ndarray | jax.Array):
-    """Pan (azimuth from the +y axis, positive to the right) and tilt (elevation, negative
-    looking down) of an eye at ``eye_pos`` [3] fixating ``target_pos`` [3]. Returns [2]."""
-    xp = jnp if isinstance(target_pos, jax.Array) or isinstance(eye_pos, jax.Array) else np
-    delta = target_pos - eye_pos
-    pan = xp.arctan2(delta[0], delta[1])
-    tilt = xp.arctan2(delta[2], xp.sqrt(delta[0] ** 2 + delta[1] ** 2))
-    return xp.stack([pan, tilt])
+    """:func:`mjx_reach.world.geometry.gaze_angles` in NumPy or, for JAX arrays, traced."""
+    traced = isinstance(target_pos, jax.Array) or isinstance(eye_pos, jax.Array)
+    return geometry_gaze_angles(eye_pos, target_pos, jnp if traced else np)
 
 
 class World:
@@ -254,8 +252,6 @@ class World:
         handles, cup, the eye map's window (around the three canonical handles of this
         geometry, as ``PerceptionConfig.for_world``) and the test grid's starts, cleared
         of every touch zone of this geometry (docs/world.md). Cached per geometry."""
-        from mjx_reach.world.perception import gaze_window
-
         geometry = GeometryParams(*(float(v) for v in (geometry or GeometryParams())))
         angles = tuple(float(a) for a in (self.condition_angles if angles is None else angles))
         key = (geometry, angles)

@@ -93,6 +93,35 @@ def angle_name(angle: float) -> str:
     return f"a{angle:g}"
 
 
+def gaze_angles(eye_pos, target_pos, xp=np):
+    """Pan (azimuth from the +y axis, positive to the right) and tilt (elevation, negative
+    looking down) of an eye at ``eye_pos`` [3] fixating ``target_pos`` [3]. Returns [2].
+    ``xp`` is the array module (NumPy on the host, ``jax.numpy`` traced)."""
+    delta = target_pos - eye_pos
+    pan = xp.arctan2(delta[0], delta[1])
+    tilt = xp.arctan2(delta[2], xp.sqrt(delta[0] ** 2 + delta[1] ** 2))
+    return xp.stack([pan, tilt])
+
+
+def gaze_window(gaze: np.ndarray, margin: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """(low [2], high [2]) of the eye map: a square window around the gaze directions
+    ``gaze`` [3, 2] of the three canonical handles, padded by ``margin`` of its span on
+    each side, so that the handles are well inside the map and several grid units apart."""
+    gaze = np.asarray(gaze, np.float64)
+    centre = (gaze.max(0) + gaze.min(0)) / 2
+    half = (gaze.max(0) - gaze.min(0)).max() / 2 * (1 + 2 * margin)
+    return centre - half, centre + half
+
+
+GAZE_MAP_SPACINGS = 20
+"""Grid spacings across the eye map (21 units a side; docs/model.md section 2)."""
+GAZE_INSIDE_SPACINGS = 2.0
+"""How far inside the eye map's window a trained handle's gaze must sit (grid spacings):
+the tuning curves are ``exp(-d^2 / 2)`` in spacings, so at 2 spacings from the edge the
+population's bump is cut only below exp(-2) = 0.14 of its peak, as it is for the
+canonical handles (3.3 spacings in along the window's long axis)."""
+
+
 class GeometryError(ValueError):
     """A geometry the arm cannot work in; ``field`` names the offending setting."""
 
@@ -112,6 +141,8 @@ class Arm:
     hand_radius: float
     handle_radius: float
     cup_radius: float
+    eye_pos: np.ndarray
+    handle_height: float
 
     @classmethod
     def from_mjcf(cls, path: str | None = None) -> Arm:
@@ -136,7 +167,27 @@ class Arm:
             hand_radius=float(m.geom_size[hand, 0]),
             handle_radius=float(m.geom_size[ident(geom, "handle"), 0]),
             cup_radius=float(m.geom_size[ident(geom, "cup"), 0]),
+            eye_pos=np.array(m.site_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "eye")]),
+            handle_height=float(m.body_pos[ident(body, "handle")][2]),
         )
+
+    def gaze_inside(self, geometry: GeometryParams, angles) -> np.ndarray:
+        """[C] how far (grid spacings) each handle at ``angles`` (degrees) sits inside the
+        eye map's window, which is drawn around the geometry's three canonical handles
+        (:func:`gaze_window`); negative outside."""
+
+        def gaze(handles):
+            return np.stack(
+                [
+                    gaze_angles(self.eye_pos, np.array([x, y, self.handle_height]))
+                    for x, y in handles
+                ]
+            )
+
+        low, high = gaze_window(gaze(handle_positions(geometry, CANONICAL_ANGLES.values())))
+        g = gaze(handle_positions(geometry, angles))
+        scale = GAZE_MAP_SPACINGS / (high - low)
+        return np.minimum((g - low) * scale, (high - g) * scale).min(axis=1)
 
     def reachable(self, handle_xy, cup_xy) -> bool:
         """Whether some posture within the joint ranges (a 241 x 241 grid) touches a
@@ -176,11 +227,17 @@ def check_angles(angles: dict[str, float]) -> None:
         seen[key] = name
 
 
-def check_geometry(arm: Arm, geometry: GeometryParams, angles: dict[str, float]) -> None:
+def check_geometry(
+    arm: Arm, geometry: GeometryParams, angles: dict[str, float], trained=None, distinct=None
+) -> None:
     """:class:`GeometryError` naming the first problem: two conditions at one angle, the
-    cup over the shoulder, a handle inside the cup, or a handle out of the arm's reach
-    (no posture touches it without touching the cup)."""
-    check_angles(angles)
+    cup over the shoulder, a handle inside the cup, a handle out of the arm's reach (no
+    posture touches it without touching the cup), two of the ``trained`` conditions (names;
+    default all) so close that their touch zones overlap, or a trained handle's gaze not
+    :data:`GAZE_INSIDE_SPACINGS` inside the eye map's window. Only the conditions named in
+    ``distinct`` (default all) must lie at distinct angles: a searched world may put one of
+    its own handles where one of the paper's is."""
+    check_angles(angles if distinct is None else {n: angles[n] for n in distinct})
     cup = np.array([geometry.cup_x, geometry.cup_y])
     clear_of_shoulder = arm.cup_radius + 0.05
     if np.linalg.norm(cup - arm.shoulder_pos[:2]) < clear_of_shoulder:
@@ -201,5 +258,27 @@ def check_geometry(arm: Arm, geometry: GeometryParams, angles: dict[str, float])
             raise GeometryError(
                 f"the handle of {name!r} ({angle:g} deg) at ({handle[0]:.3f}, {handle[1]:.3f})"
                 " m is out of the arm's reach",
+                "geometry" if name in CANONICAL_ANGLES else f"conditions.{name}.angle",
+            )
+    trained = list(angles) if trained is None else list(trained)
+    where = {name: handles[list(angles).index(name)] for name in trained}
+    zone = 2 * (arm.hand_radius + arm.handle_radius)
+    for i, first in enumerate(trained):
+        for second in trained[i + 1 :]:
+            gap = float(np.linalg.norm(where[first] - where[second]))
+            if gap < zone:
+                raise GeometryError(
+                    f"the handles of {first!r} and {second!r} are {gap * 100:.1f} cm apart, "
+                    f"closer than their touch zones allow ({zone * 100:.1f} cm: a hand on one "
+                    "could touch the other)",
+                    "geometry" if second in CANONICAL_ANGLES else f"conditions.{second}.angle",
+                )
+    inside = arm.gaze_inside(geometry, [angles[n] for n in trained])
+    for name, spacings in zip(trained, inside, strict=True):
+        if spacings < GAZE_INSIDE_SPACINGS:
+            raise GeometryError(
+                f"the handle of {name!r} ({angles[name]:g} deg) is seen {spacings:.1f} grid "
+                f"spacings inside the eye map's window (which the three canonical handles "
+                f"set), fewer than {GAZE_INSIDE_SPACINGS:g}",
                 "geometry" if name in CANONICAL_ANGLES else f"conditions.{name}.angle",
             )

@@ -24,6 +24,7 @@ import numpy as np
 
 from mjx_reach.core.fusion import materialised
 from mjx_reach.core.parameters import Range
+from mjx_reach.world.geometry import gaze_window
 
 MAP_SIDE = 21
 MAP_UNITS = MAP_SIDE * MAP_SIDE
@@ -52,16 +53,6 @@ class PerceptionConfig:
             (float(lo), float(hi)) for lo, hi in zip(world.joint_low, world.joint_high, strict=True)
         )
         return cls(joint_range=joint_range, gaze_range=gaze_range)
-
-
-def gaze_window(gaze: np.ndarray, margin: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
-    """(low [2], high [2]) of the eye map: a square window around the gaze directions
-    ``gaze`` [3, 2] of the three canonical handles, padded by ``margin`` of its span on
-    each side, so that the handles are well inside the map and several grid units apart."""
-    gaze = np.asarray(gaze, np.float64)
-    centre = (gaze.max(0) + gaze.min(0)) / 2
-    half = (gaze.max(0) - gaze.min(0)).max() / 2 * (1 + 2 * margin)
-    return centre - half, centre + half
 
 
 class PerceptionParams(NamedTuple):
