@@ -527,6 +527,54 @@ def _add_compare(sub) -> None:
     compare.add_argument("--label-b", default="B", help="name of the second in the tables")
 
 
+def _add_world_search(sub) -> None:
+    search = _command(
+        sub,
+        "world-search",
+        _world_search,
+        "the world search's report: the map, the best worlds, the confirmation apart",
+        "mjx-reach world-search results/world_search --three results/world_search_three "
+        "--confirm results/world_search_confirm --out docs/results/world_search",
+        "Reads result directories of sweeps whose variants are worlds (sweeps/world_search*\n"
+        ".toml: own conditions h_a, h_b, h_c moved by each variant's angles) and writes the\n"
+        "per-seed rows, the world table (k/n with Wilson intervals), the map and report.md.\n"
+        "With --mechanism WORLD, re-runs that world's saved 1E agents (policy field, test\n"
+        "along the arc between the pair).",
+    )
+    search.add_argument("search", nargs="+", help="the search's results directories")
+    search.add_argument("--three", nargs="*", default=[], help="three-handle search directories")
+    search.add_argument("--confirm", nargs="*", default=[], help="confirmation directories")
+    search.add_argument(
+        "--confirm-three", nargs="*", default=[], help="three-handle confirmation directories"
+    )
+    search.add_argument("--mechanism", help="a world whose saved 1E agents to re-run")
+    search.add_argument(
+        "--mechanism-dir", help="the directory with that world's agents (default: the first search)"
+    )
+    search.add_argument("--out", required=True, help="directory for report.md and the tables")
+
+
+def _world_search(args: argparse.Namespace) -> int:
+    from mjx_reach.analysis import world_search
+    from mjx_reach.sweep import ResultsError
+    from mjx_reach.trained.agents import AgentError
+
+    try:
+        path = world_search.build(
+            args.search,
+            args.out,
+            three=args.three,
+            confirm=args.confirm,
+            confirm_three=args.confirm_three,
+            mechanism=args.mechanism,
+            mechanism_dir=args.mechanism_dir or (args.search[0] if args.mechanism else None),
+        )
+    except (ResultsError, AgentError, world_search.SearchError) as err:
+        return _fail(str(err))
+    print(f"world search -> {path}")
+    return 0
+
+
 def _one_cell_arguments(parser, experiment: str, seconds: float, seconds_help: str) -> None:
     parser.add_argument(
         "--experiment",
@@ -686,6 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_status,
         _add_report,
         _add_compare,
+        _add_world_search,
         _add_train,
         _add_diagnose,
         _add_bench,

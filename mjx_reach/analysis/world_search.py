@@ -23,6 +23,8 @@ Wilson interval (:func:`mjx_reach.analysis.stats.proportion`).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -46,6 +48,10 @@ MOST = 0.5
 """'Most seeds': more than half."""
 
 
+class SearchError(ValueError):
+    """A results directory that is not a world search (one line, naming it)."""
+
+
 def pair_shape(a: float, b: float) -> tuple[float, float]:
     """(separation, rotation) of a pair of handle angles (degrees): the smaller arc
     between them and the direction of its bisector, in [0, 360)."""
@@ -64,9 +70,9 @@ def worlds(results: Results) -> pd.DataFrame:
 
     arm = Arm.from_mjcf()
     rows = []
-    for variant, cell in results.done.groupby("variant", sort=False).head(1).set_index(
-        "variant"
-    ).iterrows():
+    for variant, cell in (
+        results.done.groupby("variant", sort=False).head(1).set_index("variant").iterrows()
+    ):
         angles = condition_angles(cell)
         geometry = cell_geometry(cell)
         separation, rotation = pair_shape(angles[PAIR[0]], angles[PAIR[1]])
@@ -88,10 +94,21 @@ def worlds(results: Results) -> pd.DataFrame:
 
 
 def seed_rows(results: Results) -> pd.DataFrame:
-    """One row per (world, seed) of the two-handle experiment: the 1E and 4E success of
-    each handle, the 4E's top actor expert of each, and the halves and the whole of the
-    paper's pattern."""
+    """One row per (world, seed) of the two-handle experiment (:func:`seeds_of`)."""
     ev = results.final_eval()
+    if ev.empty or not (ev["conditions"] == "+".join(PAIR)).any():
+        raise SearchError(
+            f"{results.directory}: no finished cells of the experiment {'+'.join(PAIR)}; "
+            "a world search trains its own conditions h_a and h_b (sweeps/world_search.toml)"
+        )
+    return seeds_of(ev)
+
+
+def seeds_of(ev: pd.DataFrame) -> pd.DataFrame:
+    """One row per (world, seed) of the two-handle experiment of final tests ``ev``
+    (columns variant, seed, n_experts, conditions, condition, success, actor_expert): the
+    1E and 4E success of each handle, whether the 4E's top actor experts differ, and the
+    halves and the whole of the paper's pattern."""
     ev = ev[ev["conditions"] == "+".join(PAIR)]
     rows = []
     for (world, seed), g in ev.groupby(["variant", "seed"], sort=False):
@@ -101,7 +118,9 @@ def seed_rows(results: Results) -> pd.DataFrame:
             for c in PAIR:
                 row[f"{label}_{c}"] = float(m.loc[c, "success"]) if c in m.index else np.nan
             if n > 1 and set(PAIR) <= set(m.index):
-                row["4E_actors_apart"] = bool(m.loc[PAIR[0], "actor_expert"] != m.loc[PAIR[1], "actor_expert"])
+                row["4E_actors_apart"] = bool(
+                    m.loc[PAIR[0], "actor_expert"] != m.loc[PAIR[1], "actor_expert"]
+                )
         rows.append(row)
     seeds = pd.DataFrame(rows)
     one = seeds[[f"1E_{c}" for c in PAIR]].to_numpy()
@@ -156,8 +175,14 @@ def world_table(seeds: pd.DataFrame, shapes: pd.DataFrame, three=None) -> pd.Dat
         if three is not None and not three.empty:
             t = three[three["world"] == world]
             p = stats.proportion(t["three_all"])
-            row.update({"three_all": p.k, "three_all_low": p.ci_low, "three_all_high": p.ci_high,
-                        "three_seeds": len(t)})
+            row.update(
+                {
+                    "three_all": p.k,
+                    "three_all_low": p.ci_low,
+                    "three_all_high": p.ci_high,
+                    "three_seeds": len(t),
+                }
+            )
         rows.append(row)
     table = pd.DataFrame(rows)
     return shapes.merge(table, on="world")
@@ -200,8 +225,11 @@ def map_figure(table: pd.DataFrame):
     the band its 95% Wilson interval over seeds (a count of seeds, not an IQM)."""
     distances = sorted(table["handle_distance"].unique())
     fig, axes = plt.subplots(
-        len(HALVES), len(distances), figsize=(4.2 * len(distances), 2.6 * len(HALVES)),
-        squeeze=False, sharey=True,
+        len(HALVES),
+        len(distances),
+        figsize=(4.2 * len(distances), 2.6 * len(HALVES)),
+        squeeze=False,
+        sharey=True,
     )
     colours = plt.get_cmap("viridis")
     separations = sorted(table["separation"].unique())
@@ -217,8 +245,11 @@ def map_figure(table: pd.DataFrame):
                 frac = s[column] / s["seeds"]
                 ax.plot(s["rotation"], 100 * frac, "o-", color=colour, label=f"s = {sep:g} deg")
                 ax.fill_between(
-                    s["rotation"], 100 * s[f"{column}_low"], 100 * s[f"{column}_high"],
-                    color=colour, alpha=0.15,
+                    s["rotation"],
+                    100 * s[f"{column}_low"],
+                    100 * s[f"{column}_high"],
+                    color=colour,
+                    alpha=0.15,
                 )
             ax.axhline(100 * MOST, color="grey", linestyle=":", linewidth=0.8)
             ax.set_ylim(-2, 102)
@@ -237,3 +268,288 @@ def map_figure(table: pd.DataFrame):
     )
     fig.tight_layout()
     return fig
+
+
+# ------------------------------------------------------------------ the mechanism
+def arc_angles(a: float, b: float, n: int = 9) -> list[float]:
+    """``n`` angles from ``a`` to ``b`` (degrees) along the smaller arc, both ends in."""
+    separation, rotation = pair_shape(a, b)
+    start = (rotation - separation / 2.0) % 360.0
+    return [float((start + separation * t) % 360.0) for t in np.linspace(0.0, 1.0, n)]
+
+
+def mechanism_rows(results_dir, world: str, grid: int = 11) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """What the single expert does in ``world`` (its 1E two-handle agents, re-run).
+
+    Returns ``(fields, arc)``:
+
+    - ``fields``, one row per (seed, shown handle): the actor's equilibrium points over a
+      ``grid`` x ``grid`` lattice of postures (:func:`mjx_reach.trained.watch.policy_field`)
+      taken to the hand positions they command (the arm's planar kinematics), and the
+      median distance of those positions from each handle of the pair. Where the expert
+      ignores which handle is shown, both shown handles command the same place.
+    - ``arc``: the noise-free grid test (:func:`mjx_reach.trained.retest.retest`) at nine
+      handles along the smaller arc from h_a to h_b, per seed.
+    """
+    from mjx_reach.trained.agents import load_agents
+    from mjx_reach.trained.retest import retest
+    from mjx_reach.trained.watch import policy_field
+    from mjx_reach.world.geometry import Arm, handle_positions
+
+    arm = Arm.from_mjcf()
+    agents = load_agents(results_dir, variant=world, n_experts=1, experiment="+".join(PAIR))
+    upper, fore = arm.link_lengths
+    rows = []
+    for agent in agents:
+        cell = agent.cell
+        handles = handle_positions(cell.geometry, [cell.condition_angles[c] for c in PAIR])
+        _, eps, _, names = policy_field(agent, list(PAIR), grid)
+        for shown, ep in zip(names, eps, strict=True):
+            q = ep.reshape(-1, 2).astype(np.float64)
+            hand = (
+                np.stack(
+                    [
+                        upper * np.cos(q[:, 0]) + fore * np.cos(q.sum(1)),
+                        upper * np.sin(q[:, 0]) + fore * np.sin(q.sum(1)),
+                    ],
+                    -1,
+                )
+                + arm.shoulder_pos[:2]
+            )
+            rows.append(
+                {
+                    "world": world,
+                    "seed": cell.seed,
+                    "shown": shown,
+                    **{
+                        f"to_{c}_cm": float(100 * np.median(np.linalg.norm(hand - h, axis=1)))
+                        for c, h in zip(PAIR, handles, strict=True)
+                    },
+                    "commanded_x_cm": float(100 * np.median(hand[:, 0])),
+                    "commanded_y_cm": float(100 * np.median(hand[:, 1])),
+                }
+            )
+    first = agents[0].cell.condition_angles
+    angles = arc_angles(first[PAIR[0]], first[PAIR[1]])
+    arc = retest(
+        results_dir,
+        conditions=[f"a{a:g}" for a in angles],
+        knockouts=["none"],
+        variant=world,
+        n_experts=1,
+        experiment="+".join(PAIR),
+    )
+    arc = arc.assign(world=world)[["world", "seed", "condition", "angle", "success"]]
+    return pd.DataFrame(rows), arc
+
+
+def mechanism_summary(fields: pd.DataFrame, seeds: pd.DataFrame) -> pd.DataFrame:
+    """Per seed of the mechanism's world: which handle the single expert learned (the
+    higher success), where each shown handle makes it reach, and whether the failed
+    handle's field sends the hand nearer the learned handle than the failed one."""
+    rows = []
+    for seed, g in fields.groupby("seed"):
+        s = seeds[(seeds["world"] == g["world"].iloc[0]) & (seeds["seed"] == seed)].iloc[0]
+        success = {c: s[f"1E_{c}"] for c in PAIR}
+        learned = max(PAIR, key=lambda c: success[c])
+        failed = PAIR[1 - PAIR.index(learned)]
+        shown_failed = g[g["shown"] == failed].iloc[0]
+        shown_learned = g[g["shown"] == learned].iloc[0]
+        rows.append(
+            {
+                "seed": int(seed),
+                "pattern": bool(s["one_expert_pattern"]),
+                "learned": learned,
+                "success_learned": success[learned],
+                "success_failed": success[failed],
+                "failed_shown_to_learned_cm": shown_failed[f"to_{learned}_cm"],
+                "failed_shown_to_failed_cm": shown_failed[f"to_{failed}_cm"],
+                "learned_shown_to_learned_cm": shown_learned[f"to_{learned}_cm"],
+                "fields_apart_cm": float(
+                    np.hypot(
+                        shown_failed["commanded_x_cm"] - shown_learned["commanded_x_cm"],
+                        shown_failed["commanded_y_cm"] - shown_learned["commanded_y_cm"],
+                    )
+                ),
+            }
+        )
+    out = pd.DataFrame(rows)
+    out["failed_goes_to_learned"] = (
+        out["failed_shown_to_learned_cm"] < out["failed_shown_to_failed_cm"]
+    )
+    return out
+
+
+# ------------------------------------------------------------------ the report
+def _load_all(directories) -> list[Results]:
+    from mjx_reach.analysis.results import load_results
+
+    return [load_results(d) for d in directories]
+
+
+def _two_and_shapes(directories) -> tuple[pd.DataFrame, pd.DataFrame]:
+    loaded = _load_all(directories)
+    seeds = pd.concat([seed_rows(r) for r in loaded], ignore_index=True)
+    shapes = pd.concat([worlds(r) for r in loaded], ignore_index=True).drop_duplicates("world")
+    return seeds, shapes
+
+
+def _three(directories) -> pd.DataFrame:
+    loaded = _load_all(directories)
+    return (
+        pd.concat([three_rows(r) for r in loaded], ignore_index=True) if loaded else pd.DataFrame()
+    )
+
+
+def verdict_lines(table: pd.DataFrame, label: str) -> list[str]:
+    """The headline of a world table: the best world's whole pattern, each half's best,
+    and whether the halves overlap in most seeds anywhere."""
+    best = ranked(table).iloc[0]
+    n = int(best["seeds"])
+    lines = [
+        f"- {label}: the best world is `{best['world']}` (separation {best['separation']:g} deg, "
+        f"rotation {best['rotation']:g} deg, handle {100 * best['handle_distance']:g} cm): the "
+        f"whole pattern in {k_of_n(int(best['whole_pattern']), n)} seeds; 1E half "
+        f"{k_of_n(int(best['one_expert_pattern']), n)}, 4E half "
+        f"{k_of_n(int(best['four_expert_half']), n)}."
+    ]
+    for column, words in HALVES.items():
+        top = table.loc[(table[column] / table["seeds"]).idxmax()]
+        lines.append(
+            f"- {words}: at most {k_of_n(int(top[column]), int(top['seeds']))} seeds "
+            f"(`{top['world']}`)."
+        )
+    most = {c: set(table.loc[table[c] / table["seeds"] > MOST, "world"]) for c in HALVES}
+    both = most["one_expert_pattern"] & most["four_expert_half"]
+    lines.append(
+        f"- Worlds where the 1E half holds in most seeds: {len(most['one_expert_pattern'])} of "
+        f"{len(table)}; the 4E half: {len(most['four_expert_half'])}; both: {len(both)}"
+        + (f" ({', '.join(sorted(both))})" if both else "")
+        + f"; the whole pattern in most seeds: {len(most['whole_pattern'])}."
+    )
+    return lines
+
+
+def build(
+    search: list,
+    out,
+    three: list = (),
+    confirm: list = (),
+    confirm_three: list = (),
+    mechanism: str | None = None,
+    mechanism_dir=None,
+) -> Path:
+    """Write the world search's report under ``out``: the search's per-seed rows and world
+    table (``search`` result directories: the coarse grid and its refinement; ``three``: the
+    three-handle runs of the same worlds), the map, the confirmation (``confirm``,
+    ``confirm_three``: fresh seeds) reported apart, and, with ``mechanism`` (a world) and
+    ``mechanism_dir`` (the directory that saved its 1E agents), the single expert's fields
+    and arc test. Returns the report's path."""
+    from mjx_reach.analysis.format import markdown_table
+    from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def csv(frame: pd.DataFrame, name: str) -> None:
+        atomic_write_bytes(out / name, frame.to_csv(index=False).encode())
+
+    seeds, shapes = _two_and_shapes(search)
+    three_seeds = _three(three)
+    table = ranked(world_table(seeds, shapes, three_seeds))
+    csv(seeds, "search_seeds.csv")
+    if not three_seeds.empty:
+        csv(three_seeds, "search_three_seeds.csv")
+    csv(table, "search_worlds.csv")
+    fig = map_figure(table)
+    for ext in ("png", "pdf"):
+        fig.savefig(out / f"world_search_map.{ext}", dpi=130)
+    plt.close(fig)
+
+    lines = [
+        "# World search (issue 29)",
+        "",
+        "Is there a world in which the paper's Table 1 holds? The objective, fixed before the "
+        "search ran: the fraction of seeds in which one seed gives the paper's whole two-handle "
+        "pattern, eq. 10, rank b = 6, the default reading: the 1-expert model learns one handle "
+        f"(>= {100 * PAPER_LEARNED:.0f} %) and not the other (<= {100 * PAPER_FAILED:.0f} %), "
+        f"and the 4-expert model of the same seed reaches {100 * SUCCESS:.0f} % on both with "
+        "its handles' top actor experts apart. Every k/n with its 95% Wilson interval; the map "
+        "counts seeds (no IQM).",
+        "",
+        "## The search",
+        "",
+        f"{len(table)} worlds, {int(table['seeds'].max())} search seeds each "
+        f"({seeds['seed'].min()}-{seeds['seed'].max()}).",
+        "",
+        *verdict_lines(table, "Search"),
+        "",
+        markdown_table(display_table(table)),
+        "",
+        "![map](world_search_map.png)",
+        "",
+    ]
+    if len(confirm):
+        c_seeds, c_shapes = _two_and_shapes(confirm)
+        c_three = _three(confirm_three)
+        c_table = ranked(world_table(c_seeds, c_shapes, c_three))
+        csv(c_seeds, "confirmation_seeds.csv")
+        if not c_three.empty:
+            csv(c_three, "confirmation_three_seeds.csv")
+        csv(c_table, "confirmation_worlds.csv")
+        overlap = sorted(set(c_seeds["seed"]) & set(seeds["seed"]))
+        lines += [
+            "## The confirmation (fresh seeds)",
+            "",
+            f"{len(c_table)} world(s) on {int(c_table['seeds'].max())} seeds "
+            f"({c_seeds['seed'].min()}-{c_seeds['seed'].max()}) that neither the search nor "
+            "any committed study used"
+            + (f" (overlap with the search: {overlap})" if overlap else "")
+            + ".",
+            "",
+            *verdict_lines(c_table, "Confirmation"),
+            "",
+            markdown_table(display_table(c_table)),
+            "",
+        ]
+    if mechanism is not None and mechanism_dir is not None:
+        fields, arc = mechanism_rows(mechanism_dir, mechanism)
+        summary = mechanism_summary(fields, seeds)
+        csv(fields, "mechanism_fields.csv")
+        csv(arc, "mechanism_arc.csv")
+        csv(summary, "mechanism_summary.csv")
+        pattern = summary[summary["pattern"]]
+        goes = stats.proportion(pattern["failed_goes_to_learned"])
+        arc_table = (
+            arc.merge(summary[["seed", "pattern", "learned"]], on="seed")
+            .query("pattern")
+            .assign(position=lambda f: f.groupby("seed").cumcount())
+        )
+        lines += [
+            f"## The mechanism: what the single expert does in `{mechanism}`",
+            "",
+            "The 1E agents re-run: the actor's equilibrium points over an 11 x 11 lattice of "
+            "postures, taken to the hand positions they command, for each shown handle "
+            "(`mechanism_fields.csv`), and the grid test at nine handles along the arc "
+            "between the pair (`mechanism_arc.csv`).",
+            "",
+            f"- Seeds with the paper's 1E pattern: {len(pattern)} of {len(summary)}. In "
+            f"{goes.k}/{goes.n} of them the failed handle's field commands the hand nearer "
+            "the learned handle than the failed one (median over postures: "
+            f"{pattern['failed_shown_to_learned_cm'].median():.1f} cm from the learned, "
+            f"{pattern['failed_shown_to_failed_cm'].median():.1f} cm from the failed; the two "
+            f"fields' medians {pattern['fields_apart_cm'].median():.1f} cm apart).",
+            "",
+            markdown_table(summary.round(2)),
+            "",
+            "Success along the arc from h_a (position 0) to h_b (8), seeds with the pattern:",
+            "",
+            markdown_table(
+                arc_table.pivot_table(index="seed", columns="position", values="success")
+                .round(2)
+                .reset_index()
+            ),
+            "",
+        ]
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return out / "report.md"

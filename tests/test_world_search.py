@@ -1,0 +1,220 @@
+"""The world search (issue 29): worlds as variants that move the sweep's own conditions,
+their refusals, the pattern's rule seed by seed, and the report end to end on a tiny
+search (two worlds, one seed, seconds of training)."""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reach.analysis import world_search as ws
+from mjx_reach.sweep import SpecError, SweepRun
+from mjx_reach.sweep.plan import plan_batches
+from mjx_reach.sweep.spec import parse_spec
+
+TINY = """
+name = "tiny_search"
+train_seconds = 2.5
+window_steps = 25
+seeds = [7]
+experiments = [["h_a", "h_b"]]
+n_experts = [1, 4]
+[conditions]
+h_a = { angle = 20 }
+h_b = { angle = 200 }
+[trajectories]
+seeds = []
+[variants.wide]
+handle_distance = 0.06
+angles = { h_a = 300, h_b = 120 }
+[variants.narrow]
+handle_distance = 0.06
+angles = { h_a = 240, h_b = 300 }
+"""
+
+
+def test_pair_shape_by_hand():
+    assert ws.pair_shape(180.0, 0.0) == (180.0, 270.0) or ws.pair_shape(180.0, 0.0) == (
+        180.0,
+        90.0,
+    )
+    assert ws.pair_shape(225.0, 315.0) == (90.0, 270.0)
+    assert ws.pair_shape(315.0, 225.0) == (90.0, 270.0)
+    assert ws.pair_shape(60.0, 225.0) == (165.0, 142.5)
+    assert ws.pair_shape(350.0, 10.0) == (20.0, 0.0)
+    assert ws.arc_angles(350.0, 10.0, 3) == [350.0, 0.0, 10.0]
+
+
+def _ev(rows):
+    """Final tests by hand: (variant, seed, n_experts, condition, success, actor)."""
+    return pd.DataFrame(
+        [
+            {
+                "variant": v,
+                "seed": s,
+                "n_experts": n,
+                "conditions": "h_a+h_b",
+                "condition": c,
+                "success": x,
+                "actor_expert": e,
+            }
+            for v, s, n, c, x, e in rows
+        ]
+    )
+
+
+def test_the_patterns_rule_seed_by_seed():
+    """1E: one >= 75 % and the other <= 25 %; 4E: both >= 85 % with actors apart; the
+    whole pattern needs both halves in the same seed."""
+    ev = _ev(
+        [
+            # seed 0: the whole pattern
+            ("w", 0, 1, "h_a", 0.80, 0),
+            ("w", 0, 1, "h_b", 0.20, 0),
+            ("w", 0, 4, "h_a", 0.90, 1),
+            ("w", 0, 4, "h_b", 0.86, 2),
+            # seed 1: 1E half only (4E actors shared)
+            ("w", 1, 1, "h_a", 0.10, 0),
+            ("w", 1, 1, "h_b", 0.75, 0),
+            ("w", 1, 4, "h_a", 0.95, 3),
+            ("w", 1, 4, "h_b", 0.95, 3),
+            # seed 2: lenient 1E (<= 50 %) but not the paper's (the other is 74 %)
+            ("w", 2, 1, "h_a", 0.74, 0),
+            ("w", 2, 1, "h_b", 0.40, 0),
+            ("w", 2, 4, "h_a", 0.85, 0),
+            ("w", 2, 4, "h_b", 0.90, 1),
+            # seed 3: the 4E misses a handle by a hair
+            ("w", 3, 1, "h_a", 0.90, 0),
+            ("w", 3, 1, "h_b", 0.25, 0),
+            ("w", 3, 4, "h_a", 0.849, 0),
+            ("w", 3, 4, "h_b", 0.90, 1),
+        ]
+    )
+    seeds = ws.seeds_of(ev).set_index("seed")
+    assert seeds["one_expert_pattern"].tolist() == [True, True, False, True]
+    assert seeds["one_expert_lenient"].tolist() == [True, True, True, True]
+    assert seeds["four_expert_half"].tolist() == [True, False, True, False]
+    assert seeds["whole_pattern"].tolist() == [True, False, False, False]
+    shapes = pd.DataFrame(
+        [
+            {
+                "world": "w",
+                "handle_distance": 0.06,
+                "separation": 90.0,
+                "rotation": 270.0,
+                "gaze_inside_min": 4.0,
+            }
+        ]
+    )
+    table = ws.world_table(seeds.reset_index(), shapes)
+    row = table.iloc[0]
+    assert (row["whole_pattern"], row["one_expert_pattern"], row["four_expert_half"]) == (1, 3, 2)
+    # 1 of 4 with its Wilson interval
+    np.testing.assert_allclose(
+        [row["whole_pattern_low"], row["whole_pattern_high"]], [0.0456, 0.6994], atol=1e-4
+    )
+    assert ws.k_of_n(1, 4) == "1/4 (25 %, [5, 70])"
+
+
+def _spec(text):
+    return parse_spec(tomllib.loads(text), "tiny.toml")
+
+
+def test_worlds_of_one_shape_share_one_batch():
+    batches = plan_batches(_spec(TINY))
+    # 1E and 4E: two programs, each running both worlds
+    assert sorted(b.size for b in batches) == [2, 2]
+    assert all({c.variant for c in b.cells} == {"wide", "narrow"} for b in batches)
+
+
+@pytest.mark.parametrize(
+    ("angles", "words"),
+    [
+        ("{ h_a = 240, h_b = 270 }", "closer than their touch zones allow"),
+        ("{ h_x = 240 }", "field 'variants.bad.angles.h_x'"),
+    ],
+)
+def test_a_bad_world_is_refused_naming_it(angles, words):
+    text = TINY + f"[variants.bad]\nhandle_distance = 0.06\nangles = {angles}\n"
+    with pytest.raises(SpecError) as err:
+        _spec(text)
+    message = str(err.value)
+    assert words in message and "\n" not in message
+    if "touch" in words:
+        assert "in world 'bad'" in message and "variants.bad.angles.h_b" in message
+
+
+def test_a_handle_out_of_reach_or_inside_the_cup_is_refused():
+    far = TINY + "[variants.far]\ncup_y = 0.38\nangles = { h_a = 90, h_b = 180 }\n"
+    with pytest.raises(SpecError, match="out of the arm's reach"):
+        _spec(far)
+    inside = TINY + "[variants.inside]\nhandle_distance = 0.01\nangles = { h_a = 90, h_b = 0 }\n"
+    with pytest.raises(SpecError, match="inside the cup"):
+        _spec(inside)
+
+
+def test_the_eye_window_check_measures_in_grid_spacings():
+    """The canonical left and right handles sit 3.3 spacings inside the window along its
+    long axis (0.25 / 1.5 of 20); a handle far beyond them falls outside."""
+    from mjx_reach.world.geometry import Arm, GeometryError, GeometryParams, check_geometry
+
+    arm = Arm.from_mjcf()
+    inside = arm.gaze_inside(GeometryParams(), [180.0, 0.0])
+    np.testing.assert_allclose(inside, [20 * 0.25 / 1.5] * 2, atol=1e-9)
+    # 15 cm from the cup, towards the robot's right: the handle is seen 1.6 spacings in
+    far = GeometryParams(handle_distance=0.15)
+    np.testing.assert_allclose(arm.gaze_inside(far, [310.0]), [1.58], atol=0.01)
+    with pytest.raises(GeometryError, match="1.6 grid spacings inside the eye map's window"):
+        check_geometry(arm, far, {"h": 310.0})
+    check_geometry(arm, GeometryParams(handle_distance=0.1), {"h": 310.0})  # 2.44 spacings
+
+
+@pytest.fixture(scope="module")
+def tiny_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("search") / "results"
+    SweepRun(_spec(TINY), TINY, out).run(progress=False)
+    return out
+
+
+def test_the_report_of_a_tiny_search(tiny_results, tmp_path):
+    report = ws.build([tiny_results], tmp_path, mechanism="wide", mechanism_dir=tiny_results)
+    text = report.read_text()
+    assert "## The search" in text and "wide" in text and "narrow" in text
+    table = pd.read_csv(tmp_path / "search_worlds.csv").set_index("world")
+    assert table.loc["wide", "separation"] == 180.0 and table.loc["narrow", "separation"] == 60.0
+    assert table.loc["narrow", "rotation"] == 270.0
+    assert (table["seeds"] == 1).all()
+    seeds = pd.read_csv(tmp_path / "search_seeds.csv")
+    assert set(seeds["world"]) == {"wide", "narrow"} and len(seeds) == 2
+    # the table's counts are the per-seed rows' counts
+    for world, g in seeds.groupby("world"):
+        assert table.loc[world, "whole_pattern"] == g["whole_pattern"].sum()
+    assert (tmp_path / "world_search_map.png").stat().st_size > 0
+    fields = pd.read_csv(tmp_path / "mechanism_fields.csv")
+    assert (
+        set(fields["shown"]) == {"h_a", "h_b"}
+        and (fields[["to_h_a_cm", "to_h_b_cm"]] > 0).all().all()
+    )
+    arc = pd.read_csv(tmp_path / "mechanism_arc.csv")
+    np.testing.assert_allclose(sorted(arc["angle"]), sorted(ws.arc_angles(300.0, 120.0)))
+
+
+def test_a_directory_that_is_no_search_is_refused(tmp_path, capsys):
+    from mjx_reach.cli import main
+
+    assert main(["world-search", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing" in capsys.readouterr().err
+
+    class NoPair:
+        directory = "results/paper"
+
+        def final_eval(self):
+            return _ev([("", 0, 1, "left", 0.5, 0)]).assign(conditions="left+right")
+
+    with pytest.raises(
+        ws.SearchError, match="results/paper: no finished cells of the experiment h_a"
+    ):
+        ws.seed_rows(NoPair())
