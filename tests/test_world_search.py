@@ -200,6 +200,13 @@ def test_the_report_of_a_tiny_search(tiny_results, tmp_path):
     )
     arc = pd.read_csv(tmp_path / "mechanism_arc.csv")
     np.testing.assert_allclose(sorted(arc["angle"]), sorted(ws.arc_angles(300.0, 120.0)))
+    # the exported per-seed data alone give the same tables (no curves, no agents there)
+    data = tmp_path / "data" / "results"
+    assert {p.name for p in data.iterdir()} == {"manifest.json", "cells.parquet", "eval.parquet"}
+    again = tmp_path / "again"
+    ws.build([data], again)
+    for name in ("search_seeds.csv", "search_worlds.csv"):
+        assert (again / name).read_bytes() == (tmp_path / name).read_bytes()
 
 
 def test_a_directory_that_is_no_search_is_refused(tmp_path, capsys):

@@ -438,18 +438,28 @@ def build(
     confirm_three: list = (),
     mechanism: str | None = None,
     mechanism_dir=None,
+    export: bool = True,
 ) -> Path:
     """Write the world search's report under ``out``: the search's per-seed rows and world
     table (``search`` result directories: the coarse grid and its refinement; ``three``: the
     three-handle runs of the same worlds), the map, the confirmation (``confirm``,
     ``confirm_three``: fresh seeds) reported apart, and, with ``mechanism`` (a world) and
     ``mechanism_dir`` (the directory that saved its 1E agents), the single expert's fields
-    and arc test. Returns the report's path."""
+    and arc test. With ``export``, the per-seed data of every input directory is copied to
+    ``out/data/NAME/`` (:func:`mjx_reach.sweep.store.export_results`: manifest, cells and
+    tests, no curves or agents), from which this function reruns everything but the
+    mechanism. Returns the report's path."""
     from mjx_reach.analysis.format import markdown_table
     from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_text
+    from mjx_reach.sweep.store import export_results
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if export:
+        for directory in [*search, *three, *confirm, *confirm_three]:
+            target = out / "data" / Path(directory).name
+            if Path(directory).resolve() != target.resolve():
+                export_results(Path(directory), target)
 
     def csv(frame: pd.DataFrame, name: str) -> None:
         atomic_write_bytes(out / name, frame.to_csv(index=False).encode())

@@ -267,3 +267,47 @@ def empty_table(name: str) -> pd.DataFrame:
         frame["actor_gates"] = pd.Series(dtype=object)
         frame["critic_gates"] = pd.Series(dtype=object)
     return frame
+
+
+EXPORTED_MANIFEST_DROPS = ("resolved",)
+"""Manifest entries an export leaves out: every cell's resolved config is recomputed from
+``spec_text`` (and the cells table's parameter columns hold each cell's values)."""
+
+
+def export_results(
+    directory: Path, out: Path, curve_metrics: tuple[str, ...] = (), cells: set | None = None
+) -> dict[str, int]:
+    """Copy the per-seed data of a results directory into ``out``, a results directory
+    that ``load_results`` and the reports read (issue 30): the manifest (less
+    :data:`EXPORTED_MANIFEST_DROPS`, marked ``exported_from``), cells, every test (eval,
+    knock-outs, generalisation, trajectories) and only the curves whose metric starts with
+    one of ``curve_metrics`` (none by default: no curves beyond what some number needs).
+    ``cells``: keep only these cell ids. No agents, checkpoints or shards. Returns rows per
+    table written."""
+    directory, out = Path(directory), Path(out)
+    manifest = read_manifest(directory)
+    if is_locked(directory):
+        raise ResultsError(f"{directory}: a sweep is writing here; export when it has finished")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = {k: v for k, v in manifest.items() if k not in EXPORTED_MANIFEST_DROPS}
+    manifest["exported_from"] = {"directory": str(directory), "curve_metrics": list(curve_metrics)}
+    rows = {}
+    for name in TABLES:
+        frame = read_table(directory, name)
+        if frame.empty:
+            continue
+        if cells is not None:
+            frame = frame[frame["cell_id"].isin(cells)]
+        if name == "curves":
+            keep = frame["metric"].str.startswith(tuple(curve_metrics)) if curve_metrics else False
+            frame = frame[keep] if curve_metrics else frame.iloc[:0]
+            if frame.empty:
+                continue
+        atomic_write_parquet(out / f"{name}.parquet", frame.reset_index(drop=True))
+        rows[name] = len(frame)
+    if cells is not None:
+        manifest["cell_ids"] = [c for c in manifest.get("cell_ids", []) if c in cells]
+    atomic_write_bytes(
+        out / MANIFEST, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode()
+    )
+    return rows
