@@ -290,7 +290,8 @@ def test_three_handles_early_phase_of_three_experts(early):
 # ------------------------------------------------------------------ Table 1 in one seed
 def test_table1_pattern_in_one_seed_matches_seeds_by_number():
     """Seeds 0 and 1 give the pattern in every cell; seed 2's 4E three-handle centre
-    fails; seed 3's 1E model learns both handles: 2 of 4."""
+    fails; seed 3's 1E model learns both handles: 2 of 4. Under the lenient rule too, as
+    the 1E model's failed handle is at 10 %."""
     specs = []
     for s in SEEDS:
         specs.append(cell(f"o{s}", "one", s, 4))
@@ -305,6 +306,44 @@ def test_table1_pattern_in_one_seed_matches_seeds_by_number():
     assert (row.k, row.n) == (2, 4) and row.verdict == claims.NOT_JUDGED
     assert row.ci_low < 0.5 < row.ci_high
     assert "4E three centre" in row.measure
+    assert (rows(build(specs))["Table 1 in one seed, lenient"].k, row.n) == (2, 4)
+
+
+def test_table1_under_the_papers_rule_and_the_lenient_one():
+    """The paper's 1E pattern is one handle >= 75 % and the other <= 25 %; the lenient
+    rule asks only <= 50 % on one. Seed 0: the whole pattern; seed 1: its 1E model is at
+    80 / 40 (lenient only); seed 2: the 4E three-handle centre fails; seed 3: the 1E model
+    learns both. Paper 1/4, lenient 2/4, the 1E half 2/4 (seeds 0, 2), the 4E half 3/4."""
+    specs = []
+    ones = {0: (0.8, 0.1), 1: (0.8, 0.4), 2: (0.8, 0.1), 3: (0.8, 0.9)}
+    for s in SEEDS:
+        specs.append(cell(f"o{s}", "one", s, 4))
+        specs.append(cell(f"t{s}", "two", s, 4))
+        three = dict.fromkeys(CONDITIONS["three"], 0.9)
+        if s == 2:
+            three["centre"] = 0.5
+        specs.append(cell(f"h{s}", "three", s, 4, three))
+        left, right = ones[s]
+        specs.append(
+            cell(f"a{s}", "two", s, 1, {"left": left, "right": right}, {"left": 0, "right": 0})
+        )
+    table = rows(build(specs))
+    got = {
+        key: (table[key].k, table[key].n)
+        for key in (
+            "Table 1 in one seed",
+            "Table 1 in one seed, lenient",
+            "Table 1's 1-expert half",
+            "Table 1's 4-expert half",
+        )
+    }
+    assert got == {
+        "Table 1 in one seed": (1, 4),
+        "Table 1 in one seed, lenient": (2, 4),
+        "Table 1's 1-expert half": (2, 4),
+        "Table 1's 4-expert half": (3, 4),
+    }
+    assert all(table[k].verdict == claims.NOT_JUDGED for k in got)
 
 
 def test_table1_pattern_absent_without_one_expert_cells():

@@ -30,6 +30,8 @@ from mjx_reach.analysis.paper import (
     EARLY_PHASE_FRACTION,
     ONE_EXPERT_FAILS,
     PAPER_EXPERTS,
+    PAPER_FAILED,
+    PAPER_LEARNED,
     SKILL_LOST,
     STABLE_SHARE,
     SUCCESS_MULTI,
@@ -428,13 +430,33 @@ def three_handles_four_experts(
 
 
 # ------------------------------------------------------------------ Table 1 in one seed
-def table1_pattern_by_seed(results: Results, ev: pd.DataFrame, gating: str = RANK):
-    """Per seed (matched by seed number across the cells): whether it gives the paper's
-    Table 1 pattern, every 4-expert cell >= 85% and the 1-expert model <= 50% on at least
-    one of the two handles; with the Table 1 cells used (those these results hold).
-    ``(None, [])`` without the two-handle models of both sizes."""
-    if not (len(_cells(results, "two", 1, gating)) and len(_cells(results, "two", 4, gating))):
-        return None, []
+TABLE1_RULES = ("paper", "lenient")
+"""How a seed's 1-expert model must fail one of two handles: ``paper``, the paper's own
+pattern (one handle >= 75 %, the other <= 25 %: Table 1's 82.81 / 14.06); ``lenient``,
+<= 50 % on one handle (the rule of the claims before issue 30, which nearly every seed
+passes)."""
+
+
+def one_expert_half(results: Results, ev: pd.DataFrame, rule: str = "paper", gating=RANK):
+    """Per seed: whether the 1-expert model of two handles fails one of them under ``rule``
+    (:data:`TABLE1_RULES`); None without that cell."""
+    if rule not in TABLE1_RULES:
+        raise ValueError(f"rule must be one of {TABLE1_RULES}, got {rule!r}")
+    if not len(_cells(results, "two", 1, gating)):
+        return None
+    success = pd.concat(
+        [_success(results, ev, "two", 1, c, gating) for c in EXPERIMENTS["two"]], axis=1
+    )
+    if rule == "lenient":
+        return (success.min(axis=1) <= ONE_EXPERT_FAILS).rename("1E two fails one")
+    return ((success.max(axis=1) >= PAPER_LEARNED) & (success.min(axis=1) <= PAPER_FAILED)).rename(
+        "1E two: one learned, one not"
+    )
+
+
+def four_expert_half(results: Results, ev: pd.DataFrame, gating: str = RANK):
+    """Per seed: whether every 4-expert cell of Table 1 these results hold is >= 85 %,
+    with the cells used; ``(None, [])`` without any."""
     columns, used = [], []
     for (experiment, condition), paper in TABLE1.items():
         if paper[PAPER_EXPERTS] is None:
@@ -443,31 +465,82 @@ def table1_pattern_by_seed(results: Results, ev: pd.DataFrame, gating: str = RAN
         if len(s):
             columns.append((s >= SUCCESS_MULTI).rename(f"{experiment} {condition}"))
             used.append(f"4E {experiment} {condition}")
-    one_worst = pd.concat(
-        [_success(results, ev, "two", 1, c, gating) for c in EXPERIMENTS["two"]], axis=1
-    ).min(axis=1)
-    columns.append((one_worst <= ONE_EXPERT_FAILS).rename("1E two fails one"))
-    used.append("1E two <= 50% on one handle")
-    frame = pd.concat(columns, axis=1, join="inner")  # the seeds every cell has
+    if not columns:
+        return None, []
+    return pd.concat(columns, axis=1, join="inner").all(axis=1), used
+
+
+def _rule_words(rule: str) -> str:
+    if rule == "paper":
+        return (
+            f"the 1-expert model >= {100 * PAPER_LEARNED:.0f}% on one of two handles and "
+            f"<= {100 * PAPER_FAILED:.0f}% on the other"
+        )
+    return f"the 1-expert model <= {100 * ONE_EXPERT_FAILS:.0f}% on one of two handles"
+
+
+def table1_pattern_by_seed(
+    results: Results, ev: pd.DataFrame, gating: str = RANK, rule: str = "paper"
+):
+    """Per seed (matched by seed number across the cells): whether it gives the paper's
+    Table 1 pattern, every 4-expert cell >= 85% and the 1-expert model failing one of the
+    two handles under ``rule`` (:data:`TABLE1_RULES`); with the Table 1 cells used (those
+    these results hold). ``(None, [])`` without the two-handle models of both sizes."""
+    if not (len(_cells(results, "two", 1, gating)) and len(_cells(results, "two", 4, gating))):
+        return None, []
+    four, used = four_expert_half(results, ev, gating)
+    one = one_expert_half(results, ev, rule, gating)
+    used = [
+        *used,
+        "1E two: " + ("one >= 75%, other <= 25%" if rule == "paper" else "<= 50% on one"),
+    ]
+    frame = pd.concat([four, one], axis=1, join="inner")  # the seeds every cell has
     return frame.all(axis=1), used
 
 
 def table1_in_one_seed(results: Results, ev: pd.DataFrame, gating: str = RANK) -> Rows:
     """The probability that one seed gives the paper's Table 1 pattern (the paper ran
-    one), k of n seeds with its Wilson interval; reported without a threshold."""
-    pattern, used = table1_pattern_by_seed(results, ev, gating)
+    one), k of n seeds with its Wilson interval, under the paper's rule and the lenient
+    one, and each half on its own; reported without a threshold."""
+    pattern, used = table1_pattern_by_seed(results, ev, gating, "paper")
     if pattern is None:
         return []
+    lenient, _ = table1_pattern_by_seed(results, ev, gating, "lenient")
+    four, four_used = four_expert_half(results, ev, gating)
     return [
         _per_seed(
             "Table 1 in one seed",
             "the paper's Table 1 pattern in a single seed",
-            "seeds with every 4-expert cell >= 85% and the 1-expert model <= 50% on one of "
-            f"two handles (cells: {', '.join(used)})",
+            f"seeds with every 4-expert cell >= 85% and {_rule_words('paper')} "
+            f"(cells: {', '.join(used)})",
             pattern,
             "one seed, that pattern",
             threshold=False,
-        )
+        ),
+        _per_seed(
+            "Table 1 in one seed, lenient",
+            "the same with the lenient 1-expert rule",
+            f"seeds with every 4-expert cell >= 85% and {_rule_words('lenient')}",
+            lenient,
+            "one seed, that pattern",
+            threshold=False,
+        ),
+        _per_seed(
+            "Table 1's 1-expert half",
+            "two handles, 1 expert: one learned, the other not",
+            f"seeds with {_rule_words('paper')}",
+            one_expert_half(results, ev, "paper", gating),
+            "one learned, one not",
+            threshold=False,
+        ),
+        _per_seed(
+            "Table 1's 4-expert half",
+            "every 4-expert cell >= 85%",
+            f"seeds with every 4-expert cell >= 85% (cells: {', '.join(four_used)})",
+            four,
+            "all >= 85%",
+            threshold=False,
+        ),
     ]
 
 

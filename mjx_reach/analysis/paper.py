@@ -22,7 +22,11 @@ SUCCESS_ONE = 0.90
 SUCCESS_MULTI = 0.85
 """Two and three handles: "at least 85 % on every handle"."""
 ONE_EXPERT_FAILS = 0.50
-"""Two handles: "the 1-expert model stays at or below 50 % on one handle"."""
+"""Two handles, the lenient reading: "the 1-expert model stays at or below 50 % on one
+handle"."""
+PAPER_LEARNED, PAPER_FAILED = 0.75, 0.25
+"""Two handles, the paper's own pattern (Table 1: 82.81 / 14.06): the 1-expert model learns
+one handle (>= 75 %) and not the other (<= 25 %); the worlds study's definition."""
 EARLY_FRACTION = 0.125
 """"Early" = the first eighth of training (1000 s of 8000 s)."""
 EARLY_PHASE_FRACTION = 0.05

@@ -98,17 +98,31 @@ def table1(results: Results) -> pd.DataFrame:
 
 def headline(results: Results) -> str | None:
     """One line: the probability, with its Wilson 95% CI over seeds, that a single seed
-    gives the paper's Table 1 pattern; None where the results cannot say."""
+    gives the paper's Table 1 pattern under the paper's 1-expert rule (one handle >= 75 %,
+    the other <= 25 %), beside the lenient rule (<= 50 % on one) and each half on its own;
+    None where the results cannot say."""
     ev = results.final_eval()
-    pattern, used = claims.table1_pattern_by_seed(results, ev)
+    pattern, used = claims.table1_pattern_by_seed(results, ev, rule="paper")
     if pattern is None or not len(pattern):
         return None
-    p = stats.proportion(pattern.to_numpy())
+    lenient, _ = claims.table1_pattern_by_seed(results, ev, rule="lenient")
+    one = claims.one_expert_half(results, ev, "paper")
+    four, _ = claims.four_expert_half(results, ev)
+
+    def share(mask) -> str:
+        p = stats.proportion(np.asarray(mask, bool))
+        return (
+            f"{p.k} of {p.n} seeds ({100 * p.fraction:.0f}% [95% Wilson CI "
+            f"{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])"
+        )
+
     return (
         f"**A single seed gives the paper's Table 1 pattern** (every 4-expert cell >= 85% "
-        f"and the 1-expert model <= 50% on one of two handles; cells: {', '.join(used)}; "
-        f"seeds matched by number) in {p.k} of {p.n} seeds: probability "
-        f"{100 * p.fraction:.0f}% [95% Wilson CI {100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}]."
+        f"and the 1-expert model >= 75% on one of two handles and <= 25% on the other; cells: "
+        f"{', '.join(used)}; seeds matched by number) in {share(pattern)}; with the lenient "
+        f"1-expert rule (<= 50% on one handle) in {share(lenient)}. The halves alone: the "
+        f"1-expert model learns one handle and not the other in {share(one)}, every 4-expert "
+        f"cell reaches 85% in {share(four)}."
     )
 
 

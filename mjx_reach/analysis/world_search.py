@@ -34,15 +34,14 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
+from mjx_reach.analysis.paper import PAPER_FAILED, PAPER_LEARNED, SUCCESS_MULTI  # noqa: E402
 from mjx_reach.analysis.results import Results, cell_geometry, condition_angles  # noqa: E402
 
 PAIR = ("h_a", "h_b")
 """The search's pair of handles (its own conditions)."""
 THIRD = "h_c"
 """The third handle of the three-handle result."""
-PAPER_LEARNED, PAPER_FAILED = 0.75, 0.25
-"""The paper's 1-expert pattern: one handle learned (>= 75 %), the other not (<= 25 %)."""
-SUCCESS = 0.85
+SUCCESS = SUCCESS_MULTI
 """A handle learned by the 4-expert model (the worlds study's rule)."""
 MOST = 0.5
 """'Most seeds': more than half."""

@@ -15,13 +15,11 @@ import numpy as np
 import pandas as pd
 
 from mjx_reach.analysis import stats
+from mjx_reach.analysis.paper import PAPER_FAILED, PAPER_LEARNED
 from mjx_reach.analysis.results import Results
 
 SUCCESS = 0.85
 ONE_EXPERT_FAILS = 0.50
-PAPER_LEARNED, PAPER_FAILED = 0.75, 0.25
-"""The paper's 1-expert pattern: one handle learned (>= 75 %), the other not (<= 25 %);
-the paper had 82.81 / 14.06."""
 GEOMETRY = ["cup_x", "cup_y", "handle_distance"]
 AWAY = 30.0
 """Degrees from the nearest trained handle beyond which a test handle counts as 'away'."""
