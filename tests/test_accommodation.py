@@ -11,6 +11,7 @@ import pytest
 from notebook_runs import run_notebook, shown_text, shows_figure, table_rows
 
 from mjx_reach.analysis import accommodation as acc
+from mjx_reach.analysis import stats
 from mjx_reach.analysis.results import load_results
 from mjx_reach.sweep import SweepRun, parse_spec
 from mjx_reach.sweep.spec import SpecError
@@ -139,6 +140,8 @@ def test_the_moved_run_from_saved_agents_is_the_whole_sequence(stages, tmp_path)
 
 
 def test_seed_rows_read_both_stages(stages):
+    """The rows from both stages' tables; issue 30 added the prior class, the ability and
+    the baseline's seeds, which FT's interval resamples."""
     first, moved, _ = stages
     study = acc.load_study(moved)  # the stage-1 directory found from init_from
     assert study.first is not None and Path(study.first.directory) == first
@@ -159,6 +162,8 @@ def test_seed_rows_read_both_stages(stages):
     for _, row in rows.iterrows():
         f = fresh[(fresh["model"] == row["model"]) & (fresh["condition"] == "left")]
         assert row["baseline_auc"] == pytest.approx(f["auc"].mean())
+        seeds = np.array(row["baseline_aucs"].split(), float)
+        assert seeds == pytest.approx(f.sort_values("seed")["auc"].to_numpy())
         if row["baseline_auc"] < 1:
             expected = (row["auc"] - row["baseline_auc"]) / (1 - row["baseline_auc"])
             assert row["forward_transfer"] == pytest.approx(expected)
@@ -171,6 +176,13 @@ def test_seed_rows_read_both_stages(stages):
     assert row["new_top"] == int(np.argmax(gates))
     ranking = [int(x) for x in row["old_ranking"].split()]
     assert row["class"] == acc.recruitment_class(ranking, row["new_top"])
+    # the class under the new handle's own ranking at the switch (the run's first test)
+    mine = moved_ev[(moved_ev["cell_id"] == row["cell_id"]) & (moved_ev["condition"] == "left")]
+    prior = mine.loc[mine["window"] == mine["window"].min(), "actor_gates"].iloc[0]
+    prior_ranking = [int(i) for i in np.argsort(-np.asarray(prior, float), kind="stable")]
+    assert row["prior_ranking"] == " ".join(map(str, prior_ranking))
+    assert row["prior_class"] == acc.prior_class(prior_ranking, row["new_top"])
+    assert row["ability"] == "phase"
     k = knock[(knock["cell_id"] == row["cell_id"]) & (knock["condition"] == "left")]
     k = k[k["network"] == "actor"].iloc[0]
     if k["intact_success"] > 0:
@@ -238,7 +250,9 @@ def test_time_to_criterion_interpolates_between_tests():
     assert acc.angular_distance(350.0, 10.0) == 20.0
 
 
-def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0, kept=0.9) -> pd.DataFrame:
+def _rows(
+    classes: dict[float, list[str]], ft=0.3, forgetting=0.0, kept=0.9, ability="phase"
+) -> pd.DataFrame:
     rows = []
     for delta, seeds in classes.items():
         for seed, c in enumerate(seeds):
@@ -247,6 +261,7 @@ def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0, kept=0.9) -> 
                     "model": "4E",
                     "n_experts": 4,
                     "delta": delta,
+                    "ability": ability,
                     "seed": seed,
                     "class": c,
                     "forward_transfer": ft + 0.01 * seed,
@@ -257,36 +272,255 @@ def _rows(classes: dict[float, list[str]], ft=0.3, forgetting=0.0, kept=0.9) -> 
     return pd.DataFrame(rows)
 
 
+def _judged(rows, fresh=None):
+    return acc.verdicts(rows, fresh).set_index("id")["verdict"].to_dict()
+
+
+def _evidence(rows, key):
+    return acc.verdicts(rows).set_index("id").loc[key, "evidence (per delta)"]
+
+
 def test_verdicts_hold_and_fail_by_their_criteria():
+    """Issue 30 changed the duplication route's test: the old runner-up's share of the
+    seeds whose new top is not the old top, against 1/(E-1) = 1/3 (exact two-sided
+    binomial test, Holm over the deltas: the smallest p times their number), no longer
+    its share of all seeds against 1/E. The three tables below keep their verdicts, now for
+    these reasons. (These rows have no AUCs: FT's interval holds the baseline fixed.)"""
     a, d, c = acc.ASSIMILATION, acc.DUPLICATION, acc.ACCOMMODATION
 
-    def judged(rows):
-        return acc.verdicts(rows).set_index("id")["verdict"].to_dict()
-
     rows = _rows({15.0: [a] * 12 + [d] * 4, 30.0: [a] * 8 + [c] * 8, 180.0: [c] * 7 + [d] * 9})
-    v = judged(rows)
+    v = _judged(rows)
     assert v["near-assimilated"] == "holds"  # 12/16 and 8/16: at least half
     assert v["far-accommodated"] == "fails"  # 7/16 < half
-    # 9/16 duplication: Wilson [33, 77] % lies above 25 %
+    # at 15 deg the runner-up wins all 4 seeds the old top lost: p = (1/3)^4 = 0.0123,
+    # times 3 deltas = 0.037 < 0.05 (9/16 at 180 deg alone: p = 0.064, not above 1/3)
     assert v["duplication-route"] == "holds" and v["duplication-transfer"] == "holds"
     assert v["near-transfer"] == "holds" and v["old-kept"] == "holds"
     assert v["background"] == "holds"
+    assert v["far-vs-control"] == "untested"  # no delta 0
     rows = _rows(
         {15.0: [a] * 7 + [d] * 9, 180.0: [c] * 12 + [d] * 4}, ft=-0.2, forgetting=0.2, kept=0.3
     )
-    v = judged(rows)
-    # 4/16 duplication: Wilson [10, 50] % does not clear 25 %; 9/16 at 15 deg does
+    v = _judged(rows)
+    # 9/9 of the others at 15 deg: p = (1/3)^9 = 5.1e-5 (4/16 at 180 deg: p = 0.79)
     assert v["near-assimilated"] == "fails" and v["far-accommodated"] == "holds"
     assert v["duplication-route"] == "holds" and v["duplication-transfer"] == "fails"
     assert v["near-transfer"] == "fails" and v["old-kept"] == "fails"
     assert v["background"] == "fails"
+    # 2/2 of the others at 15 deg: p = (1/3)^2 = 0.111, times 2 = 0.22; 4/16 at 180
     rows = _rows({15.0: [a] * 14 + [d] * 2, 180.0: [c] * 12 + [d] * 4})
-    assert judged(rows)["duplication-route"] == "fails"
+    assert _judged(rows)["duplication-route"] == "fails"
+    assert "15: 12/16 [51, 90]" in _evidence(
+        _rows({15.0: [a] * 12 + [d] * 4}), "near-assimilated"
+    )  # every k/n with its Wilson interval
     f = acc.fractions(rows)
     row = f[(f["delta"] == 180.0) & (f["class"] == d)].iloc[0]
     assert (row["k"], row["n"]) == (4, 16)
     assert row["ci_low"] == pytest.approx(0.1018, abs=1e-3)
     assert row["ci_high"] == pytest.approx(0.4950, abs=1e-3)
+
+
+def test_runner_up_is_tested_against_one_in_e_minus_one():
+    """With 4 experts and the old top lost, a new top drawn at random is the old runner-up
+    with chance 1/3. 9 runner-ups and 7 others of 16: 9/16 of the others, Wilson [33.2,
+    76.9] %, exact two-sided binomial p (n = 16, 1/3) = P(X >= 9) = 0.0500 plus the
+    outcomes below no likelier than 9, P(X <= 1) = 0.0137: 0.064, not above chance, though the
+    first reading (9/16 of all seeds, Wilson above 25 %) called it a route. 14/16: p =
+    1.2e-5. 2 old tops, 9 runner-ups, 5 others: the denominator is the 14 seeds the old top
+    lost, 9/14: p = 0.0174 + (2/3)^14 = 0.021."""
+    a, d, c = acc.ASSIMILATION, acc.DUPLICATION, acc.ACCOMMODATION
+    assert acc.chance_among_others(4) == pytest.approx(1 / 3)
+    r = acc.runner_up_test([d] * 9 + [c] * 7, 4)
+    assert (r.among_others.k, r.among_others.n) == (9, 16)
+    assert r.among_others.ci_low == pytest.approx(0.3318, abs=1e-4)
+    assert r.among_others.ci_low < r.chance  # the Wilson interval holds 1/3 too
+    assert r.p == pytest.approx(0.0637, abs=1e-4) and not r.above_chance
+    assert r.of_all.ci_low > r.chance_all == 0.25  # what the first reading judged on
+    r = acc.runner_up_test([d] * 14 + [c] * 2, 4)
+    assert r.p == pytest.approx(1.19e-5, rel=1e-2) and r.above_chance
+    r = acc.runner_up_test([a] * 2 + [d] * 9 + [c] * 5, 4)
+    assert (r.among_others.k, r.among_others.n) == (9, 14) and (r.of_all.k, r.of_all.n) == (9, 16)
+    assert r.p == pytest.approx(0.0209, abs=1e-4) and r.above_chance
+    # the verdict: 9/16 fails, 14/16 holds; 9/14 at one delta of two holds (0.021 x 2 =
+    # 0.042), at one of three fails (x 3 = 0.063: Holm over the deltas)
+    assert _judged(_rows({180.0: [d] * 9 + [c] * 7}))["duplication-route"] == "fails"
+    assert _judged(_rows({180.0: [d] * 14 + [c] * 2}))["duplication-route"] == "holds"
+    nine_of_14, six = [a] * 2 + [d] * 9 + [c] * 5, [d] * 6 + [c] * 10
+    assert _judged(_rows({15.0: nine_of_14, 180.0: six}))["duplication-route"] == "holds"
+    three = _rows({15.0: nine_of_14, 90.0: six, 180.0: six})
+    assert _judged(three)["duplication-route"] == "fails"
+    assert "Holm-adjusted smallest p = 0.063" in _evidence(three, "duplication-route")
+    table = acc.runner_up_table(three).set_index("delta (deg)")
+    assert table.loc[15, "runner-up of the others"] == "9/14 (64% [39, 84])"
+    assert table.loc[15, "runner-up of all seeds"] == "9/16 (56% [33, 77])"
+    assert table.loc[15, "p (binomial, two-sided)"] == "0.021"
+    # two experts: the runner-up is the only other expert, nothing to test
+    two = _rows({180.0: [d] * 9 + [a] * 7}).assign(n_experts=2)
+    assert _judged(two)["duplication-route"] == "untested"
+
+
+def test_classes_against_the_delta_0_control():
+    """The control (delta 0, ability phase): 0 old tops, 5 runner-ups, 11 others of 16
+    (rank b = 6 in the study). A delta with the same classes: Fisher p = 1 for every class
+    and the permutation p = 1 (chi-square 0, which every permutation reaches). 16 old tops
+    of 16: Fisher p for assimilation = 2 / C(32, 16) = 3.3e-9, and the permutation p is
+    its floor, 1 / (9999 + 1) (chi-square 32 = n, reached only by the 2 of C(32, 16)
+    arrangements that keep the 16 old tops together). The ability-run control, 6 old tops,
+    4 runner-ups, 6 others: assimilation 6/16 against 0/16, Fisher p = 2 C(16, 6) / C(32,
+    6) = 2 x 8008 / 906192 = 0.0177."""
+    a, d, c = acc.ASSIMILATION, acc.DUPLICATION, acc.ACCOMMODATION
+    control = [d] * 5 + [c] * 11
+    rows = _rows({0.0: control, 15.0: list(control), 60.0: [a] * 16, 180.0: list(control)})
+    run = _rows({0.0: [a] * 6 + [d] * 4 + [c] * 6}, ability="run")
+    table = acc.class_against_control(rows, run).set_index(["delta (deg)", "ability"])
+    assert list(table.index) == [
+        (0, "phase"),
+        (15, "phase"),
+        (60, "phase"),
+        (180, "phase"),
+        (0, "run"),
+    ]
+    assert table.loc[(0, "phase"), "against"] == "(the control)"
+    assert np.isnan(table.loc[(0, "phase"), "p against the control (permutation)"])
+    same = table.loc[(15, "phase")]
+    assert same[c] == "11/16 (69% [44, 86])"
+    assert [same[f"Fisher p: {k}"] for k in acc.CLASSES] == [1.0, 1.0, 1.0]
+    assert same["p against the control (permutation)"] == 1.0
+    apart = table.loc[(60, "phase")]
+    assert apart[f"Fisher p: {a}"] == pytest.approx(2 / 601080390, rel=1e-3)
+    assert apart["p against the control (permutation)"] == pytest.approx(1e-4)
+    reset = table.loc[(0, "run")]
+    assert reset["against"] == "delta 0, ability phase"
+    assert reset[f"Fisher p: {a}"] == pytest.approx(2 * 8008 / 906192, abs=1e-4)
+    # the class against delta over the study's deltas (the run control left out)
+    overall = acc.class_against_delta(pd.concat([rows, run]))
+    assert overall["seeds"].tolist() == [64] and overall["deltas"].tolist() == [4]
+    p = float(overall["p (class against delta, permutation)"].iloc[0])
+    assert (
+        p == pytest.approx(1e-4)
+        and (table["p class against delta (permutation, model)"] == float(f"{p:.4g}")).all()
+    )
+    # the verdicts follow the tests: far moves counted as accommodated (11/16) without
+    # differing from the control (p = 1); the class depends on delta (p = 1e-4)
+    v = _judged(pd.concat([rows, run]))
+    assert v["far-accommodated"] == "holds" and v["far-vs-control"] == "fails"
+    assert v["class-depends-on-delta"] == "holds"
+    # where nothing differs the claim fails with its p: no "does not depend" anywhere
+    flat = _rows({0.0: control, 15.0: list(control)})
+    assert _judged(flat)["class-depends-on-delta"] == "fails"
+    assert _evidence(flat, "class-depends-on-delta").startswith("p = 1.000")
+    text = acc.verdicts(flat).to_string()
+    assert "does not depend" not in text
+
+
+def _transfer_rows(moved, baseline, delta=15.0):
+    return pd.DataFrame(
+        {
+            "model": "4E",
+            "n_experts": 4,
+            "delta": delta,
+            "ability": "phase",
+            "seed": range(len(moved)),
+            "class": acc.ACCOMMODATION,
+            "new": "a015",
+            "phase_seconds": 4000.0,
+            "auc": moved,
+            "baseline_auc": float(np.mean(baseline)),
+            "baseline_aucs": " ".join(repr(float(x)) for x in baseline),
+            "forward_transfer": (np.asarray(moved) - np.mean(baseline)) / (1 - np.mean(baseline)),
+            "forgetting": 0.0,
+            "old_kept_at_switch": 0.9,
+        }
+    )
+
+
+def test_transfer_interval_resamples_the_baseline():
+    """A near-perfect fresh model: baseline AUCs 0.92, 0.94, 0.96, 0.98 (AUC_b = 0.95, 1 -
+    AUC_b = 0.05). Moved AUCs 0.96 ... 0.995 by 0.005: FT = (AUC - 0.95) / 0.05 = 0.2 ...
+    0.9 by 0.1, IQM = (0.4 + 0.5 + 0.6 + 0.7) / 4 = 0.55 either way. A resampled AUC_b
+    anywhere in [0.92, 0.98] scales every FT by 0.05 / (1 - AUC_b) (0.6 to 2.5) and shifts
+    it, so the two-sample interval is wider than the one that holds AUC_b fixed. A baseline
+    without spread adds nothing. Moved AUCs 0.955, 0.96, 0.96, 0.965, 0.965, 0.97, 0.975,
+    0.98 (FT 0.1 ... 0.6, IQM 0.30): the fixed interval lies above 0 and near transfer
+    holds; resampling the baseline puts 0 inside and it fails."""
+    base = np.array([0.92, 0.94, 0.96, 0.98])
+    moved = np.arange(0.96, 0.9951, 0.005)
+    ft = (moved - 0.95) / 0.05
+    fixed = stats.aggregate(ft)
+    both = acc.transfer_interval(moved, base)
+    assert both.n == 8 and both.iqm == pytest.approx(0.55) and fixed.iqm == pytest.approx(0.55)
+    assert both.ci_high - both.ci_low > 1.5 * (fixed.ci_high - fixed.ci_low)
+    assert both.ci_low < fixed.ci_low
+    flat = acc.transfer_interval(moved, [0.95])
+    assert (flat.ci_low, flat.ci_high) == pytest.approx(
+        acc.transfer_interval(moved, [0.95] * 4)[3:]
+    )
+    assert flat.ci_high - flat.ci_low == pytest.approx(fixed.ci_high - fixed.ci_low, abs=0.05)
+    assert acc.transfer_interval(moved, base) == both  # a fixed seed
+    # undefined: a perfect baseline, or fewer than two moved seeds
+    assert acc.transfer_interval(moved, [1.0, 1.0]).n == 0
+    assert np.isnan(acc.transfer_interval(moved[:1], base).ci_low)
+    # pooled strata: each delta's own baseline
+    pooled = acc.pooled_transfer_interval([(moved, base), (moved, [0.95])])
+    assert pooled.n == 16 and pooled.iqm == pytest.approx(0.55)
+    # the verdict and the tables use it
+    low = np.array([0.955, 0.96, 0.96, 0.965, 0.965, 0.97, 0.975, 0.98])
+    assert stats.aggregate((low - 0.95) / 0.05).ci_low > 0
+    rows = _transfer_rows(low, base)
+    assert acc.transfer_interval(low, base).ci_low < 0
+    assert _judged(rows)["near-transfer"] == "fails"
+    assert _evidence(rows, "near-transfer") == "15: " + acc._ft_text(
+        acc.transfer_interval(low, base)
+    )
+    fresh = pd.DataFrame(
+        {"model": "4E", "condition": "a015", "seed": range(4), "seconds": 4000.0, "auc": base}
+    )
+    assert _judged(rows, fresh)["near-transfer"] == "fails"
+    # with the baseline held fixed (rows without AUCs) it would have held
+    assert _judged(rows.drop(columns=["auc", "baseline_aucs"]))["near-transfer"] == "holds"
+
+
+def test_prior_class_against_the_new_handles_ranking():
+    """The new top read against the new handle's own ranking at the switch: with the new
+    handle's experts [1, 3, 0, 2] from the largest gate down, a new top 1 kept its prior
+    top, 3 is the prior runner-up, 0 or 2 another. At 180 deg, 12 seeds whose new top was
+    the new handle's prior top (all ranked 3rd or lower for the old handle: accommodation)
+    and 4 its prior runner-up: 12/16, Wilson [51, 90] %, and 4/16 [10, 49] %."""
+    prior = [1, 3, 0, 2]
+    assert acc.prior_class(prior, 1) == acc.PRIOR_TOP
+    assert acc.prior_class(prior, 3) == acc.PRIOR_RUNNER_UP
+    assert {acc.prior_class(prior, e) for e in (0, 2)} == {acc.PRIOR_OTHER}
+    rows = _rows({180.0: [acc.ACCOMMODATION] * 16})
+    rows["prior_class"] = [acc.PRIOR_TOP] * 12 + [acc.PRIOR_RUNNER_UP] * 4
+    rows["kept_prior_top"] = rows["prior_class"] == acc.PRIOR_TOP
+    table = acc.recruitment_table(rows).iloc[0]
+    assert table[acc.ACCOMMODATION] == "16/16 (100% [81, 100])"
+    assert table["new top = prior top of the new handle"] == "12/16 (75% [51, 90])"
+    assert table["new top = prior runner-up of the new handle"] == "4/16 (25% [10, 49])"
+    assert table["new top = other for the new handle"] == "0/16 (0% [0, 19])"
+    under_prior = acc.class_against_control(rows, column="prior_class").iloc[0]
+    assert under_prior[acc.PRIOR_TOP] == "12/16 (75% [51, 90])"
+
+
+def test_the_control_run_sweep_is_d000_with_ability_run():
+    """sweeps/accommodation_control_run.toml: the study's delta-0 control, every model and
+    seed of sweeps/accommodation.toml, from the same stage-1 agents, differing from d000's
+    cells only in the experiment's name and the ability (run, not phase)."""
+    control = parse_spec(
+        tomllib.loads((REPO / "sweeps" / "accommodation_control_run.toml").read_text())
+    )
+    study = parse_spec(tomllib.loads((REPO / "sweeps" / "accommodation.toml").read_text()))
+    d000 = {(c.variant, c.seed): c for c in study.cells() if c.experiment == "d000"}
+    cells = control.cells()
+    assert len(cells) == len(d000) == 5 * 16
+    assert control.seed_list == list(range(3000, 3016))
+    for cell in cells:
+        assert cell.ability == "run" and cell.phase_label == "right:4000|right:4000"
+        mine, theirs = cell.resolved(), d000[(cell.variant, cell.seed)].resolved()
+        assert theirs["ability"] == "phase"
+        for key in ("experiment", "ability"):
+            mine.pop(key), theirs.pop(key)
+        assert mine == theirs  # init (from, experiment, schedules), world, parameters
 
 
 def test_notebook_09_runs_on_both_stages(stages, monkeypatch):
