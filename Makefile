@@ -1,11 +1,14 @@
 # Two commands set everything up on a fresh machine: `make demo` and `make test`.
+# One reproduces every committed study (sweeps/studies.toml): `make reproduce`, resumable;
+# `make reproduce-plan` prints its steps and expected time first, `make reproduce-check`
+# reruns two seeds of each study against the committed per-seed rows.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 INSTALL_LOG := $(VENV)/install.log
 
-.PHONY: demo test lint clean
+.PHONY: demo test lint clean reproduce reproduce-check reproduce-plan
 
 # Reinstall when pyproject.toml is newer than the last install. The installer's output
 # goes to $(INSTALL_LOG); on failure its last lines are shown.
@@ -22,6 +25,15 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+reproduce: $(STAMP)
+	$(BIN)/python -m mjx_reach.reproduce run
+
+reproduce-check: $(STAMP)
+	$(BIN)/python -m mjx_reach.reproduce check
+
+reproduce-plan: $(STAMP)
+	$(BIN)/python -m mjx_reach.reproduce plan
 
 lint: $(STAMP)
 	$(BIN)/ruff check mjx_reach tests notebooks

@@ -1,0 +1,1402 @@
+"""One command reproduces every committed study (issue 30).
+
+``sweeps/studies.toml`` lists the studies whose reports live under ``docs/results/``: for
+each, its sweep file, results directory, report directory, the studies it must follow
+(``after``: a stage that starts from another's saved agents, a comparison of two), its
+comparisons and other analysis commands, and two seeds for the reproduce-check::
+
+    python -m mjx_reach.reproduce plan                  # the steps and the expected time
+    python -m mjx_reach.reproduce run [--only NAME ...] [--allow-dirty] [--force-reports]
+    python -m mjx_reach.reproduce check [--only NAME ...] [--skip-missing]
+
+``run`` runs every study in dependency order (sweep, report, comparisons, commands, then
+the docs tables), resuming what an earlier run left: a complete results directory is
+skipped (its report rewritten only where missing, or with ``--force-reports``), a partial
+one resumed. It refuses a working tree with uncommitted changes (the results would come
+from code no commit holds) unless ``--allow-dirty``, and records in
+``docs/results/REPRODUCTION.json`` what ran, where, at which commit and how long.
+
+``check`` is the cheap test that the committed numbers still come out of the code: every
+study's ``check_seeds`` (two seeds, every other axis of its sweep) rerun into a scratch
+directory and compared, bit for bit, with the committed per-seed rows of those seeds
+(``docs/results/NAME/data/*.parquet``).
+
+The sweeps run in this process, through the API ``mjx-reach sweep`` uses
+(:class:`mjx_reach.sweep.SweepRun` inside :func:`mjx_reach.core.interrupt.stop_on_signals`),
+not as subprocesses: Ctrl-C or SIGTERM then stops the sweep at its next safe point with a
+checkpoint, exactly as ``mjx-reach sweep`` does, and this module, which sees the
+:class:`~mjx_reach.core.interrupt.Interrupted`, prints the one command that resumes it
+and records the stop; a failing sweep's error arrives as its one-line exception rather
+than as a subprocess's stderr to parse; and one process compiles each program shape once
+for every study that shares it. The analysis commands of ``commands`` (a study's own
+``mjx-reach world-search``, ``python -m ...``) run as subprocesses: they are whole command
+lines by design, and nothing of theirs needs resuming.
+
+Paths in the studies file are relative to the repository root (``root``): the sweep files'
+``init_from`` are relative to it too, so both run with it as the working directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import heapq
+import json
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from graphlib import CycleError, TopologicalSorter
+from importlib import metadata
+from pathlib import Path, PurePosixPath
+from typing import TYPE_CHECKING, Annotated, Any, TextIO
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+)
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from mjx_reach.sweep.spec import SweepSpec
+
+STUDIES_FILE = "sweeps/studies.toml"
+RECORD = "REPRODUCTION.json"
+USER_ERROR = 2
+FAILED = 1
+PROG = "python -m mjx_reach.reproduce"
+COMMAND_PROGRAMS = ("mjx-reach", "python")
+"""What a ``commands`` entry may run: the package's command line or this Python."""
+CHECK_SCRATCH = "results/_check"
+"""Where ``check`` reruns the check seeds (under ``results/``, which git ignores)."""
+VOLATILE_COLUMNS = (
+    "batch_id",
+    "code_commit",
+    "code_dirty",
+    "code_digest",
+    "checkpoint_code",
+)
+"""Columns that name how a row was computed, not what: the batch (a rerun of two seeds
+batches them differently) and the code that ran (a check at a later commit); left out of
+the bitwise comparison."""
+ROW_KEYS = (
+    "cell_id",
+    "window",
+    "step",
+    "start",
+    "condition",
+    "metric",
+    "network",
+    "removed_actor_expert",
+    "removed_critic_expert",
+    "angle",
+)
+"""The columns that name a row of the per-seed tables (the order rows are sorted in)."""
+
+
+class StudiesError(ValueError):
+    """A studies file, or a request of it, that cannot be run: one line naming the file
+    and the field (or the study)."""
+
+
+# ==================================================================== the studies file
+def _relative(value: str) -> str:
+    """A path inside the repository, written the same on every machine."""
+    path = PurePosixPath(value)
+    if not value or path.is_absolute() or ".." in path.parts:
+        raise ValueError("a path relative to the repository root, without '..'")
+    return str(path)
+
+
+RelPath = Annotated[str, AfterValidator(_relative)]
+Name = Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.-]+$")]
+
+
+class Compare(BaseModel):
+    """``mjx-reach compare`` of two studies' results (each the study itself or one it
+    follows), written to ``out``."""
+
+    model_config = ConfigDict(extra="forbid")
+    a: Name
+    b: Name
+    out: RelPath
+    label_a: str = "A"
+    label_b: str = "B"
+
+
+class Command(BaseModel):
+    """An analysis command a study's report needs beyond ``mjx-reach report`` (the world
+    search's report, a same-runs table): its command line and the file it writes, whose
+    absence makes a resumed run rerun it."""
+
+    model_config = ConfigDict(extra="forbid")
+    argv: Annotated[list[str], Field(min_length=1)]
+    creates: RelPath
+
+    @field_validator("argv")
+    @classmethod
+    def _program(cls, argv: list[str]) -> list[str]:
+        if argv[0] not in COMMAND_PROGRAMS:
+            raise ValueError(f"runs {argv[0]!r}; a command runs one of {COMMAND_PROGRAMS}")
+        return argv
+
+
+class Study(BaseModel):
+    """One committed study: a sweep, its results and what is written from them."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: Name
+    sweep: RelPath
+    results: RelPath
+    report: RelPath | None = None
+    """``mjx-reach report RESULTS --out REPORT``; none for a stage whose report is
+    another study's (``accommodation_first``'s is ``accommodation``'s)."""
+    no_agents: bool = False
+    """The report without the sections that re-run saved agents (``--no-agents``)."""
+    rows: RelPath | None = None
+    """The report directory whose ``data/`` holds this study's committed per-seed rows
+    (default: ``report``): a stage without a report of its own commits them beside the
+    report that reads it."""
+    after: list[Name] = []
+    compare: list[Compare] = []
+    commands: list[Command] = []
+    check_seeds: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1, max_length=2)]
+    """The seeds the reproduce-check reruns: two (one where the sweep has only one)."""
+
+    @field_validator("compare", mode="before")
+    @classmethod
+    def _one_or_many(cls, value):
+        return [value] if isinstance(value, dict) else value
+
+    @field_validator("check_seeds")
+    @classmethod
+    def _distinct(cls, seeds: list[int]) -> list[int]:
+        if len(set(seeds)) != len(seeds):
+            raise ValueError("seeds are repeated")
+        return seeds
+
+    @property
+    def rows_dir(self) -> str | None:
+        return self.rows or self.report
+
+
+class Studies(BaseModel):
+    """The contents of ``sweeps/studies.toml``."""
+
+    model_config = ConfigDict(extra="forbid")
+    docs: RelPath = "docs/results"
+    """The docs directory: its README's generated tables, and ``REPRODUCTION.json``."""
+    bench: RelPath = "docs/bench/bench.json"
+    """The benchmark whose measured throughput gives the expected times."""
+    docs_tables: bool = True
+    """Regenerate the docs tables (``python -m mjx_reach.analysis.docs_tables``) at the end."""
+    study: Annotated[list[Study], Field(min_length=1)]
+    _source: str = PrivateAttr("<studies>")
+    _order: list[str] = PrivateAttr(default_factory=list)
+
+    @property
+    def source(self) -> str:
+        return self._source
+
+    @property
+    def by_name(self) -> dict[str, Study]:
+        return {s.name: s for s in self.study}
+
+    @property
+    def order(self) -> list[str]:
+        """Every study, each after those it follows; otherwise in the file's order."""
+        return list(self._order)
+
+    def ancestors(self, name: str) -> set[str]:
+        """The studies ``name`` follows, directly or through others."""
+        by_name, seen, todo = self.by_name, set(), list(self.by_name[name].after)
+        while todo:
+            dep = todo.pop()
+            if dep not in seen:
+                seen.add(dep)
+                todo.extend(by_name[dep].after)
+        return seen
+
+
+def load_studies(path: str | Path = STUDIES_FILE) -> Studies:
+    """Read and check a studies file; :class:`StudiesError` in one line naming the file
+    and the field. Sweep files are not read here: a missing one is an error of the study
+    that needs it, when it runs."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise StudiesError(f"{path}: cannot read ({err.strerror or err})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise StudiesError(f"{path}: not valid TOML: {err}") from None
+    return parse_studies(raw, str(path))
+
+
+def parse_studies(raw: dict, source: str = "<studies>") -> Studies:
+    """Validate a studies table (``load_studies`` without the file)."""
+    try:
+        studies = Studies.model_validate(raw)
+    except ValidationError as err:
+        first = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]
+        message = {"extra_forbidden": "unknown field", "missing": "required field is missing"}
+        text = message.get(first["type"], first["msg"].removeprefix("Value error, "))
+        extra = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+        raise StudiesError(f"{source}: {_where(raw, first['loc'])}: {text}{extra}") from None
+    studies._source = source
+    _check_names(studies)
+    studies._order = _topological(studies)
+    return studies
+
+
+def _where(raw: dict, loc: Sequence) -> str:
+    """``study 'paper': field 'after.0'`` for an error inside a study's table (named when
+    the table has a name), ``field 'docs'`` elsewhere."""
+    parts = [str(p) for p in loc]
+    if len(loc) >= 2 and loc[0] == "study" and isinstance(loc[1], int):
+        tables = raw.get("study")
+        entry = tables[loc[1]] if isinstance(tables, list) and loc[1] < len(tables) else {}
+        name = entry.get("name") if isinstance(entry, dict) else None
+        who = f"study {name!r}" if isinstance(name, str) else f"study #{loc[1] + 1}"
+        rest = ".".join(parts[2:])
+        return f"{who}: field '{rest}'" if rest else who
+    return f"field '{'.'.join(parts) or '(top level)'}'"
+
+
+def _check_names(studies: Studies) -> None:
+    """Unique names and results directories; outputs where they belong; every name in
+    ``after`` and ``compare`` a study (a comparison's sides: the study or one it follows)."""
+    source, seen, results = studies.source, set(), {}
+    docs = PurePosixPath(studies.docs)
+    for s in studies.study:
+        if s.name in seen:
+            raise StudiesError(f"{source}: study {s.name!r}: field 'name': listed twice")
+        seen.add(s.name)
+        if s.results in results:
+            raise StudiesError(
+                f"{source}: study {s.name!r}: field 'results': {s.results} is also "
+                f"study {results[s.results]!r}'s"
+            )
+        results[s.results] = s.name
+        if PurePosixPath(s.results).parts[0] != "results":
+            raise StudiesError(f"{source}: study {s.name!r}: field 'results': not under results/")
+        outputs = {"report": s.report, "rows": s.rows}
+        outputs.update({f"compare.{i}.out": c.out for i, c in enumerate(s.compare)})
+        for field, value in outputs.items():
+            if value is not None and not PurePosixPath(value).is_relative_to(docs):
+                raise StudiesError(
+                    f"{source}: study {s.name!r}: field '{field}': not under {studies.docs}/"
+                )
+    for s in studies.study:
+        for i, dep in enumerate(s.after):
+            if dep not in seen:
+                raise StudiesError(
+                    f"{source}: study {s.name!r}: field 'after.{i}': unknown study {dep!r}"
+                )
+
+
+def _topological(studies: Studies) -> list[str]:
+    """The studies in dependency order (:class:`graphlib.TopologicalSorter`), the file's
+    order wherever the dependencies leave a choice; a cycle is one line naming it. Then
+    each comparison's sides are checked against the order."""
+    index = {s.name: i for i, s in enumerate(studies.study)}
+    sorter = TopologicalSorter({s.name: s.after for s in studies.study})
+    try:
+        sorter.prepare()
+    except CycleError as err:
+        cycle = " -> ".join(err.args[1])
+        raise StudiesError(
+            f"{studies.source}: the studies' 'after' lists form a cycle: {cycle}"
+        ) from None
+    order: list[str] = []
+    ready: list[tuple[int, str]] = []
+    while sorter.is_active():
+        for name in sorter.get_ready():
+            heapq.heappush(ready, (index[name], name))
+        _, name = heapq.heappop(ready)
+        order.append(name)
+        sorter.done(name)
+    for s in studies.study:
+        allowed = {s.name} | studies.ancestors(s.name)
+        for i, c in enumerate(s.compare):
+            for side in ("a", "b"):
+                other = getattr(c, side)
+                if other not in studies.by_name:
+                    raise StudiesError(
+                        f"{studies.source}: study {s.name!r}: field 'compare.{i}.{side}': "
+                        f"unknown study {other!r}"
+                    )
+                if other not in allowed:
+                    raise StudiesError(
+                        f"{studies.source}: study {s.name!r}: field 'compare.{i}.{side}': "
+                        f"{other!r} is neither this study nor one it follows (add it to after)"
+                    )
+    return order
+
+
+def select(studies: Studies, only: Sequence[str] | None = None) -> list[str]:
+    """The studies to run, in dependency order: all (``only`` None), or those named in
+    ``only``."""
+    if only is None:
+        return studies.order
+    unknown = [n for n in only if n not in studies.by_name]
+    if unknown:
+        raise StudiesError(
+            f"{studies.source}: no study {unknown[0]!r} (known: {', '.join(studies.order)})"
+        )
+    return [n for n in studies.order if n in set(only)]
+
+
+# ==================================================================== plan
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One step of a reproduction and the command line that does the same by hand."""
+
+    study: str | None
+    """None for the steps after every study (the docs tables)."""
+    kind: str
+    """``sweep``, ``report``, ``compare``, ``command`` or ``docs-tables``."""
+    argv: tuple[str, ...]
+    index: int = 0
+    """Which of the study's comparisons or commands."""
+
+    @property
+    def command(self) -> str:
+        return shlex.join(self.argv)
+
+
+def plan(studies: Studies, only: Sequence[str] | None = None) -> list[Step]:
+    """The ordered steps of ``run``: for each study its sweep, report, comparisons and
+    commands; then the docs tables."""
+    by_name, steps = studies.by_name, []
+    for name in select(studies, only):
+        s = by_name[name]
+        steps.append(Step(name, "sweep", ("mjx-reach", "sweep", s.sweep, "--out", s.results)))
+        if s.report is not None:
+            argv = ("mjx-reach", "report", s.results, "--out", s.report)
+            steps.append(Step(name, "report", argv + (("--no-agents",) if s.no_agents else ())))
+        for i, c in enumerate(s.compare):
+            argv = (
+                "mjx-reach",
+                "compare",
+                by_name[c.a].results,
+                by_name[c.b].results,
+                "--out",
+                c.out,
+                "--label-a",
+                c.label_a,
+                "--label-b",
+                c.label_b,
+            )
+            steps.append(Step(name, "compare", argv, i))
+        for i, command in enumerate(s.commands):
+            steps.append(Step(name, "command", tuple(command.argv), i))
+    if studies.docs_tables:
+        argv = ("python", "-m", "mjx_reach.analysis.docs_tables", studies.docs)
+        steps.append(Step(None, "docs-tables", argv))
+    return steps
+
+
+# ==================================================================== estimate
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """A study's expected time: the replicate-steps its sweep has still to run over the
+    measured throughput (compilation not counted)."""
+
+    study: str
+    cells: int | None
+    replicate_steps: int | None
+    """All of the sweep's (for ``check``: of its check seeds)."""
+    remaining_steps: int | None
+    """Those its results directory does not hold yet."""
+    seconds: float | None
+    state: str
+
+
+def throughput(path: str | Path) -> tuple[float | None, str]:
+    """The benchmark's best measured replicate-steps/s (``summary.best_replicate_steps_per_s``
+    of ``docs/bench/bench.json``, ``mjx-reach bench``'s record) and where it was measured;
+    ``None`` when there is no such benchmark (the times are then unknown, not guessed)."""
+    path = Path(path)
+    try:
+        bench = json.loads(path.read_text())
+        rate = float(bench["summary"]["best_replicate_steps_per_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None, f"{path}: no measured throughput"
+    machine = bench.get("machine") or {}
+    where = ", ".join(
+        str(v)
+        for v in (
+            f"{machine['cpu_count']} CPUs" if "cpu_count" in machine else None,
+            machine.get("platform"),
+            bench.get("date"),
+        )
+        if v
+    )
+    return rate, f"{path}: {rate:,.0f} replicate-steps/s" + (f" ({where})" if where else "")
+
+
+def remaining_steps(spec: SweepSpec, directory: str | Path) -> tuple[int, int, int]:
+    """(cells, replicate-steps of the sweep, those not yet in ``directory``), from the
+    batches ``mjx-reach sweep`` would run (:func:`mjx_reach.sweep.plan.plan_batches`) and
+    the shards the directory has finished."""
+    from mjx_reach.sweep import plan_batches, store
+
+    batches = plan_batches(spec)
+    total = sum(b.replicate_steps for b in batches)
+    left = sum(
+        b.replicate_steps for b in batches if not store.shard_done(Path(directory), b.batch_id)
+    )
+    return sum(b.size for b in batches), total, left
+
+
+def estimate(
+    studies: Studies,
+    only: Sequence[str] | None = None,
+    root: str | Path = ".",
+    check: bool = False,
+    scratch: str = CHECK_SCRATCH,
+) -> tuple[list[Estimate], float | None, str]:
+    """Every selected study's expected time (``check``: of its check seeds' rerun into
+    ``scratch``), the throughput and where it comes from. A study whose sweep file cannot
+    be read gets its state, not an error: the error is the study's, when it runs."""
+    from mjx_reach.sweep import SpecError, load_spec
+
+    names = select(studies, only)
+    with contextlib.chdir(root):
+        rate, about = throughput(studies.bench)
+        rows = []
+        for name in names:
+            s = studies.by_name[name]
+            try:
+                spec = load_spec(s.sweep)
+            except SpecError as err:
+                missing = not Path(s.sweep).exists()
+                state = "no sweep file" if missing else f"sweep file error: {err}"
+                rows.append(Estimate(name, None, None, None, None, state))
+                continue
+            directory = s.results
+            if check:
+                spec = check_spec(studies, s, spec, scratch)[0]
+                directory = str(Path(scratch) / name)
+            cells, total, left = remaining_steps(spec, directory)
+            state = "done" if left == 0 else "partial" if left < total else "to run"
+            seconds = left / rate if rate else None
+            rows.append(Estimate(name, cells, total, left, seconds, state))
+    return rows, rate, about
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def format_estimate(rows: list[Estimate], rate: float | None, about: str) -> str:
+    """The table of expected times with a total (what ``run``, ``check`` and ``plan``
+    print first, so that a long run says how long before it starts)."""
+    header = ("study", "cells", "replicate-steps", "to run", "expected", "state")
+    body = [
+        (
+            r.study,
+            "-" if r.cells is None else f"{r.cells:,}",
+            "-" if r.replicate_steps is None else f"{r.replicate_steps:,}",
+            "-" if r.remaining_steps is None else f"{r.remaining_steps:,}",
+            "-" if r.remaining_steps is None else _duration(r.seconds),
+            r.state,
+        )
+        for r in rows
+    ]
+    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
+
+    def line(cells) -> str:
+        return "  ".join(
+            c.ljust(w) if i in (0, 5) else c.rjust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        ).rstrip()
+
+    left = sum(r.remaining_steps or 0 for r in rows)
+    unknown = [r.study for r in rows if r.remaining_steps is None]
+    total = f"total: {left:,} replicate-steps to run, {_duration(left / rate if rate else None)}"
+    if unknown:
+        total += f" (without {', '.join(unknown)}: no sweep to measure)"
+    lines = [f"expected time at {about}" if rate else about, line(header)]
+    lines += [line(b) for b in body] + [total]
+    return "\n".join(lines)
+
+
+# ==================================================================== git and the record
+@dataclasses.dataclass(frozen=True)
+class GitState:
+    """The checkout the reproduction runs from."""
+
+    commit: str | None
+    changes: list[str] | None
+    """Changed paths (``git status --porcelain``); None: not a git checkout."""
+
+
+def git_state(root: str | Path) -> GitState:
+    """``git rev-parse HEAD`` and ``git status --porcelain`` of ``root``."""
+
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=60
+        )
+
+    try:
+        status = git("status", "--porcelain")
+        head = git("rev-parse", "HEAD")
+    except (OSError, subprocess.TimeoutExpired):
+        return GitState(None, None)
+    if status.returncode != 0:
+        return GitState(None, None)
+    changes = []
+    for entry in status.stdout.splitlines():
+        path = entry[3:].split(" -> ")[-1].strip('"')
+        changes.append(path)
+    return GitState(head.stdout.strip() if head.returncode == 0 else None, changes)
+
+
+def relevant_changes(changes: list[str], studies: Studies) -> list[str]:
+    """The changes that could alter a result: everything but ``results/`` (results and the
+    check's scratch, which git ignores) and the docs directory, which the reproduction
+    itself rewrites (a resumed run would otherwise refuse the reports its first part
+    wrote)."""
+    ignored = (PurePosixPath("results"), PurePosixPath(studies.docs))
+    return [
+        c
+        for c in changes
+        if not any(PurePosixPath(c.rstrip("/")).is_relative_to(i) for i in ignored)
+    ]
+
+
+def machine() -> dict[str, Any]:
+    """Where the reproduction ran."""
+
+    def version(name: str) -> str | None:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return None
+
+    out: dict[str, Any] = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": version("jax"),
+        "jaxlib": version("jaxlib"),
+        "mujoco": version("mujoco"),
+    }
+    if "jax" in sys.modules:
+        jax = sys.modules["jax"]
+        out["devices"] = [str(d) for d in jax.local_devices()]
+    return out
+
+
+def _iso(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+
+
+class _Record:
+    """``REPRODUCTION.json``, rewritten (atomically) after every study, so that a killed
+    run leaves a record of what it did. Entries of studies that an earlier invocation at
+    the same commit ran are kept, so a resumed run's record still has every wall time."""
+
+    def __init__(self, path: Path, argv: list[str], git: GitState, dirty: list[str]):
+        self.path = path
+        old = {}
+        if path.exists():
+            with contextlib.suppress(OSError, ValueError):
+                old = json.loads(path.read_text())
+        same = old.get("commit") == git.commit and git.commit is not None
+        started = time.time()
+        self.data: dict[str, Any] = {
+            "format": "mjx-reach-reproduction",
+            "command": shlex.join(["python", "-m", "mjx_reach.reproduce", *argv]),
+            "argv": list(argv),
+            "commit": git.commit,
+            "dirty": None if git.changes is None else bool(dirty),
+            "changed_files": None if git.changes is None else list(dirty),
+            "started_at": _iso(started),
+            "ended_at": None,
+            "status": "running",
+            "machine": machine(),
+            "studies": dict(old.get("studies", {})) if same else {},
+            "earlier_invocations": [
+                *(old.get("earlier_invocations", []) if same else []),
+                *(
+                    [{k: old.get(k) for k in ("command", "started_at", "ended_at", "status")}]
+                    if same
+                    else []
+                ),
+            ],
+        }
+        self.write()
+
+    def study(self, name: str, **entry) -> None:
+        """A study's entry; a study skipped now keeps the entry of the run that made its
+        results (``earlier``), with that run's wall time."""
+        before = self.data["studies"].get(name)
+        if entry.get("state") == "skipped" and before:
+            entry["earlier"] = before.get("earlier", before)
+        self.data["studies"][name] = entry
+        self.write()
+
+    def end(self, status: str) -> None:
+        self.data["status"] = status
+        self.data["ended_at"] = _iso(time.time())
+        self.write()
+
+    def write(self) -> None:
+        from mjx_reach.core.atomic import atomic_write_json
+
+        atomic_write_json(self.path, self.data)
+
+
+# ==================================================================== run
+class _StudyFailedError(Exception):
+    """A step of a study failed: the one line to print."""
+
+
+def results_state(directory: str | Path, spec: SweepSpec | None = None) -> str:
+    """``missing``, ``partial``, ``complete`` or ``other spec`` (a directory of another
+    sweep spec than ``spec``), from the manifest ``mjx-reach sweep`` writes."""
+    from mjx_reach.sweep import ResultsError, store
+
+    directory = Path(directory)
+    if not (directory / store.MANIFEST).exists():
+        return "missing"
+    try:
+        manifest = store.read_manifest(directory)
+    except ResultsError:
+        return "partial"
+    if spec is not None and manifest.get("spec_digest") != spec.digest():
+        return "other spec"
+    return "complete" if manifest.get("status") == "complete" else "partial"
+
+
+def _results_code(directory: Path) -> str | None:
+    from mjx_reach.core.provenance import describe
+    from mjx_reach.sweep import store
+
+    with contextlib.suppress(Exception):
+        return describe(store.read_manifest(directory).get("environment", {}).get("code"))
+    return None
+
+
+def _here(root: Path) -> str:
+    """``cd ROOT && `` when the commands printed are not to be run from here."""
+    return "" if root.resolve() == Path.cwd().resolve() else f"cd {shlex.quote(str(root))} && "
+
+
+def run(
+    studies: Studies,
+    root: str | Path = ".",
+    only: Sequence[str] | None = None,
+    allow_dirty: bool = False,
+    force_reports: bool = False,
+    progress: bool = True,
+    argv: Sequence[str] | None = None,
+    probe: Callable[[Path], GitState] = git_state,
+    out: TextIO | None = None,
+    err: TextIO | None = None,
+) -> int:
+    """Run the studies (all, or ``only``) in order; 0 when all are done, 1 when a step
+    failed (one line naming the study and the command that resumes it), 2 when the run
+    was refused (a dirty tree, a dependency of ``only`` not there), 130 / 143 when a
+    signal stopped it. An interrupted run is continued by running it again."""
+    from tqdm.auto import tqdm
+
+    from mjx_reach.core import interrupt
+
+    out, err = out or sys.stdout, err or sys.stderr
+    root = Path(root)
+    argv = list(argv) if argv is not None else _run_argv(only, allow_dirty, force_reports)
+    names = select(studies, only)
+    steps = plan(studies, only)
+    git = probe(root)
+    if git.changes is None and not allow_dirty:
+        return _fail(
+            f"{root}: not a git checkout, so the code the results come from is not recorded; "
+            "run from a clone, or pass --allow-dirty",
+            err,
+        )
+    dirty = relevant_changes(git.changes or [], studies)
+    if dirty and not allow_dirty:
+        shown = ", ".join(dirty[:5]) + (f" and {len(dirty) - 5} more" if len(dirty) > 5 else "")
+        return _fail(
+            f"the working tree has uncommitted changes ({shown}): commit them, or pass "
+            "--allow-dirty to run anyway (REPRODUCTION.json then lists them)",
+            err,
+        )
+    with contextlib.chdir(root):
+        for name in names:
+            for dep in studies.by_name[name].after:
+                if dep in names:
+                    continue
+                state = results_state(studies.by_name[dep].results)
+                if state != "complete":
+                    where = studies.by_name[dep].results
+                    what = "is missing" if state == "missing" else "is not complete"
+                    return _fail(
+                        f"study {name!r} follows study {dep!r}, whose results {where} {what}: "
+                        f"run {dep!r} first (add it to --only)",
+                        err,
+                    )
+    rows, rate, about = estimate(studies, only, root)
+    print(format_estimate(rows, rate, about), file=out, flush=True)
+    expected = {r.study: r.seconds for r in rows}
+    record = _Record(root / studies.docs / RECORD, argv, git, dirty)
+    ran: set[str] = set()
+    by_study: dict[str | None, list[Step]] = {}
+    for step in steps:
+        by_study.setdefault(step.study, []).append(step)
+    here = _here(root)  # before the chdir: the commands printed are typed from here
+    again = "" if "--root" in argv else here
+    reproduce = again + shlex.join(["python", "-m", "mjx_reach.reproduce", *argv])
+    with contextlib.chdir(root), interrupt.stop_on_signals():
+        bar = tqdm(names, desc="studies", unit="study", disable=not progress, file=err)
+        try:
+            for name in bar:
+                bar.set_postfix_str(name)
+                t0 = time.time()
+                try:
+                    interrupt.check()
+                    state = _run_study(
+                        studies, name, by_study[name], ran, force_reports, progress, here
+                    )
+                except interrupt.Interrupted as stop:
+                    record.study(name, state="interrupted", wall_seconds=time.time() - t0)
+                    record.end("interrupted")
+                    resume = _resume_line(studies.by_name[name], here)
+                    print(
+                        f"reproduce: study {name!r} interrupted by {stop.signal_name}; "
+                        f"resume with: {reproduce} (or just this study: {resume})",
+                        file=err,
+                    )
+                    return stop.exit_code
+                except _StudyFailedError as failure:
+                    record.study(name, state="failed", wall_seconds=time.time() - t0)
+                    record.end("failed")
+                    print(f"{failure}; after fixing it, rerun: {reproduce}", file=err)
+                    return FAILED
+                s = studies.by_name[name]
+                record.study(
+                    name,
+                    state=state,
+                    wall_seconds=round(time.time() - t0, 3),
+                    expected_seconds=expected.get(name),
+                    results=s.results,
+                    report=s.report,
+                    results_code=_results_code(Path(s.results)),
+                )
+                tqdm.write(f"{name}: {state} ({time.time() - t0:.1f} s)", file=out)
+            try:
+                interrupt.check()
+                if by_study.get(None):
+                    _docs_tables(studies.docs, out)
+            except interrupt.Interrupted as stop:
+                record.end("interrupted")
+                print(f"reproduce: interrupted by {stop.signal_name}; rerun: {reproduce}", file=err)
+                return stop.exit_code
+            except Exception as error:  # noqa: BLE001 - one line, not a traceback
+                record.end("failed")
+                print(
+                    f"reproduce: the docs tables failed: {_one_line(error)}; redo with: "
+                    f"{here}{by_study[None][0].command}",
+                    file=err,
+                )
+                return FAILED
+        finally:
+            bar.close()
+    record.end("complete")
+    print(
+        f"reproduced {len(names)} studies ({len(ran)} run now) -> {root / studies.docs / RECORD}",
+        file=out,
+    )
+    return 0
+
+
+def _run_argv(only, allow_dirty: bool, force_reports: bool) -> list[str]:
+    return [
+        "run",
+        *(["--only", *only] if only else []),
+        *(["--allow-dirty"] if allow_dirty else []),
+        *(["--force-reports"] if force_reports else []),
+    ]
+
+
+def _resume_line(study: Study, here: str = "") -> str:
+    """The command that resumes the study's sweep where it stopped (``here``: the
+    ``cd ROOT && `` it needs)."""
+    return here + shlex.join(
+        ["mjx-reach", "sweep", study.sweep, "--out", study.results, "--resume"]
+    )
+
+
+def _one_line(error: BaseException) -> str:
+    """An error's message on one line (with its type where the type is not ours)."""
+    text = " ".join(str(error).split())
+    if isinstance(error, ValueError | RuntimeError):
+        return text
+    return f"{type(error).__name__}: {text}"
+
+
+def _run_study(
+    studies: Studies,
+    name: str,
+    steps: list[Step],
+    ran: set[str],
+    force_reports: bool,
+    progress: bool,
+    here: str = "",
+) -> str:
+    """One study's steps (run from the repository root); returns ``ran`` or ``skipped``
+    (its results were complete). Raises :class:`_StudyFailedError` with the line to print
+    (``here``: the ``cd ROOT && `` its commands need)."""
+    from mjx_reach.core import interrupt
+    from mjx_reach.sweep import SweepRun, load_spec, read_spec_text
+
+    s = studies.by_name[name]
+    try:
+        spec = load_spec(s.sweep)
+        complete = results_state(s.results, spec) == "complete"
+        if not complete:
+            resume = Path(s.results).exists()
+            sweep = SweepRun(spec, read_spec_text(s.sweep), Path(s.results), resume=resume)
+            sweep.run(progress=progress)
+            ran.add(name)
+    except interrupt.Interrupted:
+        raise
+    except Exception as error:  # noqa: BLE001 - one line, not a traceback
+        raise _StudyFailedError(
+            f"reproduce: study {name!r} failed: {_one_line(error)}; resume it with: "
+            f"{_resume_line(s, here)}"
+        ) from None
+    for step in steps[1:]:
+        interrupt.check()
+        try:
+            _output_step(studies, s, step, ran, force_reports)
+        except interrupt.Interrupted:
+            raise
+        except Exception as error:  # noqa: BLE001
+            raise _StudyFailedError(
+                f"reproduce: study {name!r}: {step.kind} failed: {_one_line(error)}; redo "
+                f"it with: {here}{step.command}"
+            ) from None
+    return "ran" if name in ran else "skipped"
+
+
+def _output_step(studies: Studies, s: Study, step: Step, ran: set[str], force: bool) -> None:
+    """A report, comparison or command: written when its study ran in this invocation,
+    when its output is missing, or with ``force``."""
+    if step.kind == "report":
+        from mjx_reach.analysis.report import build_report
+
+        if force or s.name in ran or not (Path(s.report) / "report.md").exists():
+            build_report(Path(s.results), Path(s.report), agents=not s.no_agents)
+    elif step.kind == "compare":
+        from mjx_reach.analysis.compare import build_comparison
+
+        c = s.compare[step.index]
+        fresh = {c.a, c.b} & ran
+        if force or fresh or not (Path(c.out) / "comparison.md").exists():
+            a, b = studies.by_name[c.a].results, studies.by_name[c.b].results
+            build_comparison(a, b, c.out, c.label_a, c.label_b)
+    elif step.kind == "command":
+        command = s.commands[step.index]
+        if force or s.name in ran or not Path(command.creates).exists():
+            program, *rest = command.argv
+            prefix = [sys.executable, "-m", "mjx_reach.cli"] if program == "mjx-reach" else []
+            done = subprocess.run(
+                [*(prefix or [sys.executable]), *rest], capture_output=True, text=True
+            )
+            if done.returncode != 0:
+                last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+                raise RuntimeError(f"exit status {done.returncode}: {last}")
+
+
+def _docs_tables(docs: str, out: TextIO) -> None:
+    """Rewrite the docs README's generated tables from the committed CSVs."""
+    from mjx_reach.analysis import docs_tables
+    from mjx_reach.core.atomic import atomic_write_text
+
+    path = Path(docs) / docs_tables.README
+    text = path.read_text()
+    new = docs_tables.rewrite(Path(docs), text)
+    if new != text:
+        atomic_write_text(path, new)
+    print(f"{path}: {len(docs_tables.BLOCK.findall(new))} generated blocks", file=out)
+
+
+# ==================================================================== check
+def committed_rows(report_dir: str | Path) -> dict[str, pd.DataFrame]:
+    """Every committed per-seed table of a report directory: ``data/NAME.parquet`` by
+    ``NAME`` (empty when it has none). Parquet, not the CSVs beside the reports: the
+    check is bitwise, and only Parquet keeps every float and dtype as written."""
+    import pandas as pd
+
+    data = Path(report_dir) / "data"
+    return {p.stem: pd.read_parquet(p) for p in sorted(data.glob("*.parquet"))}
+
+
+def derived_rows(
+    results_dir: str | Path, names: Sequence[str] | None = None
+) -> dict[str, pd.DataFrame]:
+    """The per-seed tables of a results directory as they are committed: the tables of
+    :data:`mjx_reach.sweep.store.TABLES` (cells, curves, eval, trajectories, knockouts,
+    generalisation) and ``eval_final`` (each cell's last test); ``names``: these only
+    (empty frames where the directory has none), else every one it has rows of."""
+    from mjx_reach.analysis.results import last_tests
+    from mjx_reach.sweep import store
+
+    directory = Path(results_dir)
+    out = {}
+    for name in names or (*store.TABLES, "eval_final"):
+        if name == "eval_final":
+            frame = last_tests(store.read_table(directory, "eval"))
+        elif name in store.TABLES:
+            frame = store.read_table(directory, name)
+        else:
+            continue
+        if names is None and frame.empty:
+            continue
+        out[name] = frame.reset_index(drop=True)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Difference:
+    """The first place where a rerun's rows and the committed ones differ."""
+
+    table: str
+    row: str
+    column: str | None
+    committed: Any
+    rerun: Any
+
+    def __str__(self) -> str:
+        if self.column is None:
+            return f"table {self.table!r}: {self.row}"
+        return (
+            f"table {self.table!r}: row ({self.row}): column {self.column!r}: committed "
+            f"{_show(self.committed)}, rerun {_show(self.rerun)}"
+        )
+
+
+def _show(value: Any) -> str:
+    import numpy as np
+
+    if isinstance(value, np.ndarray | list | tuple):
+        return repr(np.asarray(value).tolist())
+    if isinstance(value, np.generic):
+        return repr(value.item())
+    return repr(value)
+
+
+def _prepared(frame: pd.DataFrame, cell_ids: set[str] | None) -> pd.DataFrame:
+    frame = frame.drop(columns=[c for c in VOLATILE_COLUMNS if c in frame.columns])
+    if cell_ids is not None and "cell_id" in frame.columns:
+        frame = frame[frame["cell_id"].isin(cell_ids)]
+    keys = [k for k in ROW_KEYS if k in frame.columns]
+    if keys:
+        frame = frame.sort_values(keys, kind="stable")
+    return frame.reset_index(drop=True)
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    import numpy as np
+    import pandas as pd
+
+    if isinstance(a, np.ndarray | list | tuple) or isinstance(b, np.ndarray | list | tuple):
+        x, y = np.asarray(a), np.asarray(b)
+        if x.shape != y.shape or x.dtype != y.dtype:
+            return False
+        try:
+            return bool(np.array_equal(x, y, equal_nan=True))
+        except TypeError:
+            return bool(np.array_equal(x, y))
+    na_a, na_b = pd.isna(a), pd.isna(b)
+    if na_a or na_b:
+        return bool(na_a and na_b)
+    return bool(a == b)
+
+
+def _unequal(a: pd.Series, b: pd.Series):
+    """Row mask where two aligned columns differ (NaN equal to NaN: what
+    ``assert_frame_equal`` allows)."""
+    import numpy as np
+
+    if a.dtype == b.dtype and isinstance(a.dtype, np.dtype) and a.dtype.kind in "biuf":
+        x, y = a.to_numpy(), b.to_numpy()
+        equal = x == y
+        if a.dtype.kind == "f":
+            equal |= np.isnan(x) & np.isnan(y)
+        return ~equal
+    return np.array([not _same_value(x, y) for x, y in zip(a, b, strict=True)], dtype=bool)
+
+
+def first_difference(
+    table: str, committed: pd.DataFrame, rerun: pd.DataFrame, cell_ids: set[str] | None = None
+) -> Difference | None:
+    """Where the rerun's rows of ``cell_ids`` first differ from the committed rows of the
+    same cells (``pandas.testing.assert_frame_equal`` with ``check_exact=True``, after
+    sorting both by the row keys); None when they are the same, bit for bit."""
+    import pandas as pd
+
+    c, r = _prepared(committed, cell_ids), _prepared(rerun, cell_ids)
+    if table == "curves" and "metric" in c.columns and "metric" in r.columns:
+        r = r[r["metric"].isin(set(c["metric"]))].reset_index(drop=True)
+    only_c = [x for x in c.columns if x not in r.columns]
+    only_r = [x for x in r.columns if x not in c.columns]
+    if only_c or only_r:
+        side, cols = ("committed rows", only_c) if only_c else ("rerun", only_r)
+        return Difference(table, f"column {cols[0]!r} is only in the {side}", None, None, None)
+    r = r[list(c.columns)]
+    keys = [k for k in ROW_KEYS if k in c.columns]
+    kc = list(c[keys].itertuples(index=False, name=None))
+    kr = list(r[keys].itertuples(index=False, name=None))
+    if kc != kr:
+        missing, extra = set(kc) - set(kr), set(kr) - set(kc)
+        if missing:
+            key = next(k for k in kc if k in missing)
+            where = "is committed but not in the rerun"
+        elif extra:
+            key = next(k for k in kr if k in extra)
+            where = "is in the rerun but not committed"
+        else:
+            key, where = kc[0], "repeats in one of them"
+        described = ", ".join(f"{k}={_show(v)}" for k, v in zip(keys, key, strict=True))
+        return Difference(table, f"row ({described}) {where}", None, None, None)
+    try:
+        pd.testing.assert_frame_equal(c, r, check_exact=True)
+        return None
+    except AssertionError as error:
+        detail = " ".join(str(error).split())
+    first: tuple[int, int] | None = None
+    for j, column in enumerate(c.columns):
+        rows = _unequal(c[column], r[column]).nonzero()[0]
+        if len(rows) and (first is None or rows[0] < first[0]):
+            first = (int(rows[0]), j)
+    if first is None:  # equal values of another dtype
+        for column in c.columns:
+            if c[column].dtype != r[column].dtype:
+                return Difference(
+                    table, "dtypes differ", column, str(c[column].dtype), str(r[column].dtype)
+                )
+        return Difference(table, detail, None, None, None)
+    i, j = first
+    column = c.columns[j]
+    row = ", ".join(f"{k}={_show(c.at[i, k])}" for k in keys) or f"#{i}"
+    return Difference(table, row, column, c.at[i, column], r.at[i, column])
+
+
+def check_spec(
+    studies: Studies, study: Study, spec: SweepSpec, scratch: str = CHECK_SCRATCH
+) -> tuple[SweepSpec, dict[str, str]]:
+    """The sweep of a study's check: its spec with only ``check_seeds`` (every other axis
+    whole), its ``init_from`` moved from a study's results to that study's check run in
+    ``scratch``; and ``{rerun cell id: committed cell id}``, since a cell's id includes
+    where it starts from (the same cells, in the same order, otherwise)."""
+    seeds = list(study.check_seeds)
+    missing = [x for x in seeds if x not in spec.seed_list]
+    if missing:
+        raise StudiesError(
+            f"{studies.source}: study {study.name!r}: field 'check_seeds': seed {missing[0]} "
+            f"is not one of {study.sweep}'s seeds"
+        )
+    committed = spec.model_copy(update={"seeds": seeds})
+    rerun = committed
+    source = _init_study(studies, spec)
+    if source is not None:
+        absent = [x for x in seeds if x not in studies.by_name[source].check_seeds]
+        if absent:
+            raise StudiesError(
+                f"{studies.source}: study {study.name!r}: field 'check_seeds': seed {absent[0]} "
+                f"is not among study {source!r}'s check seeds, whose agents it starts from"
+            )
+        rerun = committed.model_copy(update={"init_from": str(Path(scratch) / source)})
+    ids = {a.cell_id: b.cell_id for a, b in zip(rerun.cells(), committed.cells(), strict=True)}
+    return rerun, ids
+
+
+def _init_study(studies: Studies, spec: SweepSpec) -> str | None:
+    """The study whose results a sweep's ``init_from`` names (run from the root)."""
+    if spec.init_from is None:
+        return None
+    target = Path(spec.init_from).resolve()
+    for s in studies.study:
+        if Path(s.results).resolve() == target:
+            return s.name
+    return None
+
+
+def check(
+    studies: Studies,
+    root: str | Path = ".",
+    only: Sequence[str] | None = None,
+    skip_missing: bool = False,
+    scratch: str = CHECK_SCRATCH,
+    progress: bool = True,
+    out: TextIO | None = None,
+    err: TextIO | None = None,
+) -> int:
+    """The reproduce-check: each study's check seeds rerun into ``scratch`` and compared
+    bit for bit with its committed rows. 0 when every study matches; 1 when one differs
+    (one line naming the study, the table, the first differing row and column and both
+    values), has no committed data (unless ``skip_missing``) or cannot be rerun."""
+    from tqdm.auto import tqdm
+
+    from mjx_reach.core import interrupt
+    from mjx_reach.sweep import SpecError, load_spec
+
+    out, err = out or sys.stdout, err or sys.stderr
+    root = Path(root)
+    names = select(studies, only)
+    failures: list[str] = []
+    results: dict[str, str] = {}
+    with contextlib.chdir(root):
+        committed = {
+            n: committed_rows(studies.by_name[n].rows_dir) if studies.by_name[n].rows_dir else {}
+            for n in names
+        }
+        specs: dict[str, SweepSpec] = {}
+        failed_runs: set[str] = set()
+        wanted = [n for n in names if committed[n]]
+        skipped = []
+        for n in names:
+            if not committed[n]:
+                where = studies.by_name[n].rows_dir
+                line = f"study {n!r}: no committed data"
+                line += f" ({where}/data/*.parquet)" if where else " (no report directory)"
+                results[n] = "no committed data"
+                if skip_missing:
+                    skipped.append(f"reproduce check: {line} (skipped)")
+                else:
+                    failures.append(line)
+        needed, todo = set(), list(wanted)
+        while todo:  # with the studies whose agents they start from
+            n = todo.pop()
+            if n in needed:
+                continue
+            needed.add(n)
+            try:
+                specs[n] = load_spec(studies.by_name[n].sweep)
+            except SpecError as error:
+                failures.append(f"study {n!r}: {error}")
+                failed_runs.add(n)
+                continue
+            source = _init_study(studies, specs[n])
+            if source is not None:
+                todo.append(source)
+        order = [n for n in studies.order if n in specs]
+        rows, rate, about = estimate(studies, order, ".", check=True, scratch=scratch)
+        print(format_estimate(rows, rate, about), file=out, flush=True)
+        for line in skipped:
+            print(line, file=out)
+        with interrupt.stop_on_signals():
+            quiet = not progress or not order
+            bar = tqdm(order, desc="check", unit="study", disable=quiet, file=err)
+            try:
+                for n in bar:
+                    bar.set_postfix_str(n)
+                    line = _check_study(
+                        studies, n, specs[n], committed.get(n, {}), scratch, failed_runs, progress
+                    )
+                    if line is None:
+                        continue
+                    results[n] = line
+                    if line.startswith("match"):
+                        tqdm.write(f"{n}: {line}", file=out)
+                    else:
+                        failures.append(f"study {n!r}: {line}")
+            except interrupt.Interrupted as stop:
+                print(
+                    f"reproduce check: interrupted by {stop.signal_name}; rerun the same "
+                    "command to continue (finished reruns are kept)",
+                    file=err,
+                )
+                return stop.exit_code
+            finally:
+                bar.close()
+    for line in failures:
+        print(f"reproduce check: {line}", file=err)
+    matched = sum(1 for v in results.values() if v.startswith("match"))
+    print(
+        f"reproduce check: {matched} of {len(names)} studies match their committed rows "
+        f"bit for bit; {len(failures)} failed"
+        + (f", {len(skipped)} without committed data skipped" if skipped else ""),
+        file=out,
+    )
+    return FAILED if failures else 0
+
+
+def _check_study(
+    studies: Studies,
+    name: str,
+    spec: SweepSpec,
+    committed: dict[str, pd.DataFrame],
+    scratch: str,
+    failed_runs: set[str],
+    progress: bool,
+) -> str | None:
+    """Rerun one study's check seeds and compare; the outcome's line (``match ...`` or
+    what differs), or None for a study rerun only as another's starting point."""
+    from mjx_reach.core import interrupt
+    from mjx_reach.core.provenance import code_version, same_code
+    from mjx_reach.sweep import SweepRun, read_spec_text, store
+
+    s = studies.by_name[name]
+    source = _init_study(studies, spec)
+    if source in failed_runs:
+        failed_runs.add(name)
+        return f"cannot rerun: study {source!r}'s check run, whose agents it starts from, failed"
+    directory = Path(scratch) / name
+    try:
+        rerun, ids = check_spec(studies, s, spec, scratch)
+        if (directory / store.MANIFEST).exists():  # our scratch: kept only if it fits
+            manifest = store.read_manifest(directory)
+            old_code = manifest.get("environment", {}).get("code")
+            if manifest.get("spec_digest") != rerun.digest() or not same_code(
+                old_code, code_version()
+            ):
+                shutil.rmtree(directory)
+        if results_state(directory, rerun) != "complete":
+            sweep = SweepRun(rerun, read_spec_text(s.sweep), directory, resume=directory.exists())
+            sweep.run(progress=progress)
+    except interrupt.Interrupted:
+        raise
+    except Exception as error:  # noqa: BLE001 - one line, not a traceback
+        failed_runs.add(name)
+        return f"cannot rerun the check seeds: {_one_line(error)}"
+    if not committed:
+        return None
+    mine = derived_rows(directory, list(committed))
+    for frame in mine.values():  # the committed ids (the dtype kept: it is compared too)
+        if "cell_id" in frame.columns:
+            column = frame["cell_id"]
+            frame["cell_id"] = column.map(lambda v: ids.get(v, v)).astype(column.dtype)
+    cells = set(ids.values())
+    for table, frame in committed.items():
+        if table not in mine:
+            return f"table {table!r}: the rerun gives no such table"
+        difference = first_difference(table, frame, mine[table], cells)
+        if difference is not None:
+            return str(difference)
+    return f"match ({len(cells)} cells, tables {', '.join(committed)})"
+
+
+# ==================================================================== command line
+def _fail(message: str, err: TextIO | None = None) -> int:
+    print(f"reproduce: error: {message}", file=err or sys.stderr)
+    return USER_ERROR
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--studies", default=STUDIES_FILE, help=f"the studies file (default {STUDIES_FILE})"
+    )
+    common.add_argument(
+        "--root", default=".", help="the repository root its paths are relative to (default .)"
+    )
+    common.add_argument(
+        "--devices", type=int, default=None, help="CPU devices to shard over (default: per core)"
+    )
+    common.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Reproduce every committed study (sweeps/studies.toml): sweeps, reports, "
+        "comparisons, docs tables; or check two seeds of each against the committed rows.",
+        epilog=f"examples:\n  {PROG} plan\n  {PROG} run\n  {PROG} check --only paper",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    only = {"nargs": "+", "metavar": "NAME", "help": "only these studies (their dependencies "}
+    p = sub.add_parser("run", parents=[common], help="run every study, resuming an earlier run")
+    p.add_argument("--only", **{**only, "help": only["help"] + "must be complete)"})
+    p.add_argument(
+        "--allow-dirty",
+        action="store_true",
+        help="run from a tree with uncommitted changes (recorded in REPRODUCTION.json)",
+    )
+    p.add_argument(
+        "--force-reports", action="store_true", help="rewrite the reports of finished studies too"
+    )
+    p = sub.add_parser(
+        "check", parents=[common], help="rerun two seeds of each study, compare bit for bit"
+    )
+    p.add_argument("--only", **{**only, "help": only["help"] + "are rerun as needed)"})
+    p.add_argument(
+        "--skip-missing",
+        action="store_true",
+        help="a study without committed data is skipped, not a failure",
+    )
+    p.add_argument("--scratch", default=CHECK_SCRATCH, help="where the reruns go")
+    p = sub.add_parser("plan", parents=[common], help="the steps and the expected time")
+    p.add_argument("--only", **{**only, "help": only["help"] + "are not listed)"})
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m mjx_reach.reproduce``: 0 done, 1 a study failed, 2 a bad request."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    from mjx_reach.training.devices import configure_cpu_devices
+
+    configure_cpu_devices(args.devices)
+    root = Path(args.root)
+    try:
+        studies = load_studies(root / args.studies)
+        if args.command == "plan":
+            rows, rate, about = estimate(studies, args.only, root)
+            print(format_estimate(rows, rate, about))
+            print()
+            for i, step in enumerate(plan(studies, args.only), 1):
+                print(f"{i:3d}. {step.study or '(all)'}: {step.command}")
+            return 0
+        if args.command == "run":
+            return run(
+                studies,
+                root,
+                only=args.only,
+                allow_dirty=args.allow_dirty,
+                force_reports=args.force_reports,
+                progress=not args.quiet,
+                argv=argv,
+            )
+        return check(
+            studies,
+            root,
+            only=args.only,
+            skip_missing=args.skip_missing,
+            scratch=args.scratch,
+            progress=not args.quiet,
+        )
+    except StudiesError as error:
+        return _fail(str(error))
+    except KeyboardInterrupt:
+        print(f"reproduce {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

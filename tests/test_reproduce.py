@@ -1,0 +1,354 @@
+"""Issue 30: one command reproduces every study (``python -m mjx_reach.reproduce``): the
+studies file and its dependency order, the expected time, a run into a scratch repository
+(results, reports, a comparison, the record), a failing study that stops the run and a
+rerun that resumes it, the dirty-tree refusal, and the reproduce-check passing against
+rows of the same run and failing, at the first difference, against one altered value.
+
+Two tiny studies share one compiled shape (that of tests/test_sweep.py's tiny sweep, so
+the persistent cache serves both files): ``a``, and ``b`` trained from ``a``'s saved agents
+(``init_from``); ``c`` is a sweep file with an error."""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import subprocess
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import pandas as pd
+import pytest
+
+from mjx_reach import reproduce as rp
+from mjx_reach.core.interrupt import Interrupted
+
+REPO = Path(__file__).resolve().parents[1]
+RATE = 100.0  # replicate-steps/s of the scratch repository's benchmark
+
+SWEEP = """
+name = "{name}"
+train_seconds = 5.0
+window_steps = 25
+seeds = 2
+experiments = ["one", "two"]
+n_experts = [2]
+gating = ["rank", "softmax"]
+checkpoint_every = 2
+eval_every = 2
+max_batch = 4
+{extra}
+[trajectories]
+seeds = [1]
+"""
+STUDY_A = """
+[[study]]
+name = "a"
+sweep = "sweeps/a.toml"
+results = "results/a"
+report = "docs/results/a"
+no_agents = true
+check_seeds = [0, 1]
+"""
+STUDY_B = """
+[[study]]
+name = "b"
+sweep = "sweeps/b.toml"
+results = "results/b"
+report = "docs/results/b"
+no_agents = true
+after = ["a"]
+compare = { a = "a", b = "b", out = "docs/results/a_vs_b", label_a = "first", label_b = "second" }
+check_seeds = [0, 1]
+"""
+STUDY_C = """
+[[study]]
+name = "c"
+sweep = "sweeps/c.toml"
+results = "results/c"
+after = ["b"]
+check_seeds = [0, 1]
+"""
+TOP = 'docs = "docs/results"\nbench = "docs/bench/bench.json"\ndocs_tables = false\n'
+
+
+def git(root: Path, *args: str) -> str:
+    done = subprocess.run(
+        ["git", "-C", str(root), "-c", "user.name=t", "-c", "user.email=t@example.org", *args],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return done.stdout.strip()
+
+
+def scratch_repository(root: Path) -> Path:
+    """Sweep files, studies files and a benchmark, committed in a fresh git repository."""
+    (root / "sweeps").mkdir(parents=True)
+    (root / "sweeps" / "a.toml").write_text(SWEEP.format(name="a", extra=""))
+    extra = 'init_from = "results/a"\ninit_schedules = "restart"'
+    (root / "sweeps" / "b.toml").write_text(SWEEP.format(name="b", extra=extra))
+    (root / "sweeps" / "c.toml").write_text(SWEEP.format(name="c", extra="sedes = 3"))
+    (root / "studies.toml").write_text(TOP + STUDY_A + STUDY_B)
+    (root / "studies_abc.toml").write_text(TOP + STUDY_A + STUDY_B + STUDY_C)
+    bench = {"summary": {"best_replicate_steps_per_s": RATE}, "machine": {"cpu_count": 2}}
+    (root / "docs" / "bench").mkdir(parents=True)
+    (root / "docs" / "bench" / "bench.json").write_text(json.dumps(bench))
+    git(root, "init", "-q")
+    git(root, "add", "-A")
+    git(root, "commit", "-qm", "studies")
+    return root
+
+
+def reproduce(studies: rp.Studies, root: Path, **options) -> SimpleNamespace:
+    out, err = io.StringIO(), io.StringIO()
+    code = rp.run(studies, root, progress=False, out=out, err=err, **options)
+    return SimpleNamespace(code=code, out=out.getvalue(), err=err.getvalue())
+
+
+def checked(studies: rp.Studies, root: Path, **options) -> SimpleNamespace:
+    out, err = io.StringIO(), io.StringIO()
+    code = rp.check(studies, root, progress=False, out=out, err=err, **options)
+    return SimpleNamespace(code=code, out=out.getvalue(), err=err.getvalue())
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    """The scratch repository after a run of a, b, c: a and b done, c failed."""
+    root = scratch_repository(tmp_path_factory.mktemp("reproduce") / "repo")
+    first = reproduce(rp.load_studies(root / "studies_abc.toml"), root)
+    first.record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+    return SimpleNamespace(root=root, first=first, studies=rp.load_studies(root / "studies.toml"))
+
+
+# ------------------------------------------------------------------ the studies file
+def parse(text: str) -> rp.Studies:
+    return rp.parse_studies(tomllib.loads(text), "studies.toml")
+
+
+def test_the_order_follows_the_dependencies_and_else_the_file():
+    z = STUDY_A.replace('name = "a"', 'name = "z"').replace('"results/a"', '"results/z"')
+    studies = parse(STUDY_C + STUDY_B + STUDY_A + z)
+    assert studies.order == ["a", "b", "c", "z"]
+    assert [s.study for s in rp.plan(studies, ["c", "a"]) if s.kind == "sweep"] == ["a", "c"]
+    assert studies.ancestors("c") == {"a", "b"}
+
+
+@pytest.mark.parametrize(
+    "text, names",
+    [
+        (STUDY_A.replace("check_seeds", 'after = ["c"]\ncheck_seeds') + STUDY_B + STUDY_C, "cycle"),
+        (STUDY_A + STUDY_B.replace('after = ["a"]', 'after = ["x"]'), "study 'b': field 'after.0'"),
+        (
+            STUDY_A + STUDY_B.replace('b = "b", out', 'b = "q", out'),
+            "study 'b': field 'compare.0.b'",
+        ),
+        (STUDY_A.replace("sweep =", "sweeep = 1\nsweep ="), "study 'a': field 'sweeep': unknown"),
+        (STUDY_A.replace('"results/a"', '"/tmp/a"'), "study 'a': field 'results'"),
+        (STUDY_A.replace("check_seeds = [0, 1]", ""), "study 'a': field 'check_seeds'"),
+        (STUDY_A + STUDY_A, "study 'a': field 'name': listed twice"),
+    ],
+)
+def test_a_bad_studies_file_is_one_line_naming_the_study(text, names):
+    with pytest.raises(rp.StudiesError) as err:
+        parse(text)
+    message = str(err.value)
+    assert "\n" not in message and message.startswith("studies.toml: ")
+    assert names in message
+    if names == "cycle":  # the cycle, named
+        assert message.count(" -> ") == 3 and all(f"{n} -> " in message for n in "abc")
+
+
+def test_the_committed_studies_file_lists_every_committed_study():
+    studies = rp.load_studies(REPO / "sweeps" / "studies.toml")
+    names = set(studies.by_name)
+    assert "smoke" not in names
+    assert {
+        "readings_search",
+        "readings_options",
+        "paper",
+        "paper_literal",
+        "gating_ablation",
+        "critic_mix",
+        "sequential",
+        "experts",
+        "rank_base",
+        "worlds",
+        "accommodation_first",
+        "accommodation",
+        "accommodation_sequence",
+        "accommodation_confirm_first",
+        "accommodation_confirm",
+        "gating_zoo",
+        "world_search",
+        "world_search_three",
+        "world_search_confirm",
+    } == names
+    order = studies.order
+    assert order.index("accommodation_first") < order.index("accommodation")
+    assert order.index("accommodation_confirm_first") < order.index("accommodation_confirm")
+    for s in studies.study:  # every sweep file that exists names its study
+        path = REPO / s.sweep
+        if path.exists():
+            assert tomllib.loads(path.read_text())["name"] == s.name
+
+
+# ------------------------------------------------------------------ run
+def test_the_estimate_is_printed_first_and_is_steps_over_throughput(repo):
+    assert repo.first.out.startswith("expected time at docs/bench/bench.json: 100 replicate")
+    rows, rate, _ = rp.estimate(rp.load_studies(repo.root / "studies_abc.toml"), None, repo.root)
+    assert rate == RATE
+    a = {r.study: r for r in rows}["a"]
+    assert (a.cells, a.replicate_steps) == (8, 8 * 100)  # 8 cells, 5 s of 0.05 s steps
+    assert a.remaining_steps == 0 and a.state == "done"  # after the run
+    assert {r.study: r for r in rows}["c"].state.startswith("sweep file error")
+    table = repo.first.out.splitlines()
+    assert table[2].split() == ["a", "8", "800", "800", "8", "s", "to", "run"]
+    assert "total: 1,600 replicate-steps to run, 16 s (without c" in repo.first.out
+
+
+def test_a_run_writes_results_reports_comparison_and_the_record(repo):
+    root = repo.root
+    for name in ("a", "b"):
+        assert rp.results_state(root / "results" / name) == "complete"
+        assert (root / "docs" / "results" / name / "report.md").exists()
+    assert (root / "docs" / "results" / "a_vs_b" / "comparison.md").exists()
+    record = repo.first.record
+    assert record["commit"] == git(root, "rev-parse", "HEAD")
+    assert record["dirty"] is False and record["changed_files"] == []
+    assert record["command"] == "python -m mjx_reach.reproduce run"
+    assert record["status"] == "failed"
+    assert record["studies"]["a"]["state"] == "ran" and record["studies"]["a"]["wall_seconds"] > 0
+    assert record["machine"]["cpu_count"] and record["machine"]["jax"]
+
+
+def test_a_failing_study_stops_the_run_naming_it_and_the_resume_command(repo):
+    assert repo.first.code == 1
+    lines = repo.first.err.strip().splitlines()
+    assert len(lines) == 1
+    assert "study 'c' failed: sweeps/c.toml: field 'sedes': unknown field" in lines[0]
+    assert f"cd {repo.root} && mjx-reach sweep sweeps/c.toml --out results/c --resume" in lines[0]
+    assert rp.results_state(repo.root / "results" / "a") == "complete"  # kept intact
+    assert len(pd.read_parquet(repo.root / "results" / "a" / "cells.parquet")) == 8
+
+
+def test_a_rerun_skips_finished_studies_and_rewrites_only_missing_reports(repo):
+    root = repo.root
+    report_a = root / "docs" / "results" / "a" / "report.md"
+    report_b = root / "docs" / "results" / "b" / "report.md"
+    before = report_b.stat().st_mtime_ns
+    report_a.unlink()
+    again = reproduce(repo.studies, root)
+    assert again.code == 0, again.err
+    assert "a: skipped" in again.out and "b: skipped" in again.out
+    assert report_a.exists() and report_b.stat().st_mtime_ns == before
+    record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+    assert record["status"] == "complete" and record["studies"]["b"]["state"] == "skipped"
+    assert record["studies"]["b"]["earlier"]["state"] == "ran"  # with its wall time
+    assert record["studies"]["b"]["earlier"]["wall_seconds"] > 0
+    assert record["earlier_invocations"][-1]["status"] == "failed"
+
+
+def test_an_interrupted_run_says_how_to_resume_and_records_the_stop(repo, monkeypatch):
+    """A signal during study b (here: the Interrupted that a sweep raises at its next safe
+    point, injected) stops the run with the shell's status and the resume commands."""
+    real = rp._run_study
+
+    def stop_at_b(studies, name, *args, **kwargs):
+        if name == "b":
+            raise Interrupted(signal.SIGINT)
+        return real(studies, name, *args, **kwargs)
+
+    monkeypatch.setattr(rp, "_run_study", stop_at_b)
+    stopped = reproduce(repo.studies, repo.root)
+    assert stopped.code == 130
+    (line,) = stopped.err.strip().splitlines()
+    assert f"study 'b' interrupted by SIGINT; resume with: cd {repo.root} && python -m" in line
+    assert "mjx-reach sweep sweeps/b.toml --out results/b --resume" in line
+    record = json.loads((repo.root / "docs" / "results" / rp.RECORD).read_text())
+    assert record["status"] == "interrupted" and record["studies"]["b"]["state"] == "interrupted"
+    assert record["studies"]["a"]["state"] == "skipped"
+
+
+def test_only_a_study_whose_dependency_is_missing_names_the_dependency(tmp_path):
+    root = scratch_repository(tmp_path / "fresh")
+    result = reproduce(rp.load_studies(root / "studies.toml"), root, only=["b"])
+    assert result.code == 2
+    assert "study 'b' follows study 'a', whose results results/a is missing" in result.err
+    assert not (root / "results").exists()
+
+
+def test_a_dirty_tree_is_refused_unless_allowed_and_then_recorded(repo):
+    root = repo.root
+    notes = root / "notes.txt"
+    notes.write_text("an edit nobody committed\n")
+    try:
+        refused = reproduce(repo.studies, root)
+        assert refused.code == 2
+        assert "uncommitted changes (notes.txt)" in refused.err and "--allow-dirty" in refused.err
+        assert len(refused.err.strip().splitlines()) == 1 and refused.out == ""
+        allowed = reproduce(repo.studies, root, allow_dirty=True)
+        assert allowed.code == 0, allowed.err
+        record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+        assert record["dirty"] is True and record["changed_files"] == ["notes.txt"]
+        assert record["command"] == "python -m mjx_reach.reproduce run --allow-dirty"
+    finally:
+        notes.unlink()
+    # what the run itself writes (results/, the docs directory) does not count as dirty
+    assert rp.relevant_changes(["results/", "docs/results/a/report.md"], repo.studies) == []
+
+
+# ------------------------------------------------------------------ check
+def commit_rows(root: Path, name: str) -> None:
+    """The per-seed rows of a study as the repository would commit them."""
+    data = root / "docs" / "results" / name / "data"
+    data.mkdir(parents=True, exist_ok=True)
+    for table, frame in rp.derived_rows(root / "results" / name).items():
+        frame.to_parquet(data / f"{table}.parquet", index=False)
+
+
+def test_the_check_matches_its_own_run_and_names_the_first_difference(repo):
+    root = repo.root
+    no_data = checked(repo.studies, root)
+    assert no_data.code == 1
+    assert "study 'a': no committed data (docs/results/a/data/*.parquet)" in no_data.err
+    for name in ("a", "b"):
+        commit_rows(root, name)
+    passed = checked(repo.studies, root)
+    assert passed.code == 0, passed.err
+    assert passed.out.startswith("expected time at")
+    assert "a: match (8 cells" in passed.out and "b: match (8 cells" in passed.out
+    assert rp.results_state(root / rp.CHECK_SCRATCH / "b") == "complete"
+    # c has no committed data: a failure, unless skipped
+    abc = rp.load_studies(root / "studies_abc.toml")
+    assert checked(abc, root).code == 1
+    assert checked(abc, root, skip_missing=True).code == 0
+    # one committed value altered: the first difference, in one line
+    path = root / "docs" / "results" / "b" / "data" / "eval_final.parquet"
+    frame = pd.read_parquet(path)
+    first = frame.sort_values(["cell_id", "window", "condition"]).index[0]
+    old = float(frame.at[first, "success"])
+    frame.at[first, "success"] = old + 1.0
+    frame.to_parquet(path, index=False)
+    failed = checked(repo.studies, root)
+    assert failed.code == 1
+    (line,) = [x for x in failed.err.splitlines() if "study 'b'" in x]
+    cell, condition = frame.at[first, "cell_id"], frame.at[first, "condition"]
+    assert f"table 'eval_final': row (cell_id='{cell}', window=" in line
+    values = f"committed {old + 1.0!r}, rerun {old!r}"
+    assert f"condition='{condition}'): column 'success': {values}" in line
+    assert "a: match" in failed.out
+
+
+def test_first_difference_names_missing_rows_columns_and_dtypes():
+    a = pd.DataFrame({"cell_id": ["x", "y"], "condition": ["left", "left"], "success": [0.5, 1.0]})
+    assert rp.first_difference("eval", a, a.iloc[::-1].copy()) is None  # order is not content
+    missing = rp.first_difference("eval", a, a.iloc[:1].copy())
+    assert "row (cell_id='y', condition='left') is committed but not in the rerun" in str(missing)
+    extra = rp.first_difference("eval", a, a.assign(n=1))
+    assert "column 'n' is only in the rerun" in str(extra)
+    typed = rp.first_difference("eval", a, a.astype({"success": "float32"}))
+    assert typed is not None and typed.column == "success"
+    only = rp.first_difference("eval", a, a.assign(success=[0.5, 0.25]), cell_ids={"x"})
+    assert only is None  # rows of other cells are not the check's
