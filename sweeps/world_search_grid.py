@@ -1,6 +1,7 @@
 """Writes the world search's sweep files (issue 29): ``python sweeps/world_search_grid.py``
 rewrites the coarse grid (world_search.toml, world_search_three.toml);
 ``... refine NAME...`` writes world_search_refine.toml around the named worlds;
+``... four NAME...`` writes world_search_4e.toml, the 4E half on the named worlds;
 ``... confirm NAME...`` writes world_search_confirm.toml (and _confirm_three) for them.
 
 A world: the pair of handles h_a, h_b at rotation r +- separation s / 2 degrees around the
@@ -148,7 +149,20 @@ def main(argv: list[str]) -> None:
         return
     kind, names = argv[0], argv[1:]
     chosen = [parse(n) for n in names]
-    if kind == "refine":
+    if kind == "four":
+        write(
+            "world_search_4e",
+            sweep(
+                "world_search_4e",
+                f"The 4E half of the coarse grid where the 1E half appeared: {len(chosen)} "
+                "worlds, two handles, 4E rank b = 6, the search seeds.",
+                TWO,
+                "[4]",
+                chosen,
+                SEARCH_SEEDS,
+            ),
+        )
+    elif kind == "refine":
         worlds = [w for w in refinements(chosen) if w["name"] not in {c["name"] for c in COARSE}]
         write(
             "world_search_refine",

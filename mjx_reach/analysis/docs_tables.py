@@ -469,6 +469,50 @@ def extract_table(report: Path, heading: str) -> pd.DataFrame:
     return pd.DataFrame(rows[2:], columns=rows[0])
 
 
+def _world_search_inputs(docs: Path, stage: str):
+    """The world search's per-seed rows of ``stage`` (``search`` or ``confirmation``) and
+    the worlds' shapes, from ``world_search/``'s committed CSVs."""
+    from mjx_reach.analysis import world_search as ws
+
+    seeds = pd.read_csv(docs / "world_search" / f"{stage}_seeds.csv")
+    three_path = docs / "world_search" / f"{stage}_three_seeds.csv"
+    three = pd.read_csv(three_path) if three_path.exists() else None
+    worlds = pd.read_csv(docs / "world_search" / f"{stage}_worlds.csv")
+    shapes = worlds[[c for c in worlds.columns if c in ws.SHAPE_COLUMNS]]
+    return ws.ranked(ws.world_table(seeds, shapes, three))
+
+
+def world_search(docs: Path) -> pd.DataFrame:
+    """Issue 29's search, best worlds first (recounted from
+    ``world_search/search_seeds.csv`` and ``search_three_seeds.csv``)."""
+    from mjx_reach.analysis import world_search as ws
+
+    return ws.display_table(_world_search_inputs(docs, "search"))
+
+
+def world_search_confirmation(docs: Path) -> pd.DataFrame:
+    """Issue 29's confirmation on fresh seeds (``world_search/confirmation_seeds.csv``)."""
+    from mjx_reach.analysis import world_search as ws
+
+    return ws.display_table(_world_search_inputs(docs, "confirmation"))
+
+
+def world_search_prose(docs: Path) -> str:
+    """Issue 29's headline in sentences, every number recounted from the per-seed CSVs."""
+    from mjx_reach.analysis import world_search as ws
+
+    lines = ws.verdict_lines(_world_search_inputs(docs, "search"), "Search")
+    if (docs / "world_search" / "confirmation_seeds.csv").exists():
+        lines += ws.verdict_lines(_world_search_inputs(docs, "confirmation"), "Confirmation")
+    return "\n".join(lines) + "\n"
+
+
+PROSE: dict[str, Callable[[Path], str]] = {
+    "world-search-prose": world_search_prose,
+}
+"""Generated blocks of sentences (markdown), by name: their numbers come from code."""
+
+
 TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "readings-search": readings_search,
     "readings-options": readings_options,
@@ -490,11 +534,15 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "accommodation-transfer": accommodation_transfer,
     "accommodation-verdicts": accommodation_verdicts,
     "gating-zoo": gating_zoo,
+    "world-search": world_search,
+    "world-search-confirmation": world_search_confirmation,
 }
-"""Every generated block of docs/results/README.md, by name."""
+"""Every generated table block of docs/results/README.md, by name."""
 
 
 def render(docs: Path, name: str) -> str:
+    if name in PROSE:
+        return PROSE[name](Path(docs))
     return markdown_table(TABLES[name](Path(docs))) + "\n"
 
 
@@ -503,8 +551,9 @@ def rewrite(docs: Path, text: str) -> str:
 
     def block(match: re.Match) -> str:
         name = match["name"]
-        if name not in TABLES:
-            raise KeyError(f"unknown generated block {name!r}; known: {sorted(TABLES)}")
+        if name not in TABLES and name not in PROSE:
+            known = sorted([*TABLES, *PROSE])
+            raise KeyError(f"unknown generated block {name!r}; known: {known}")
         return match.group(1) + render(docs, name) + match.group(4)
 
     return BLOCK.sub(block, text)

@@ -1,8 +1,10 @@
 """Seed statistics (honest numbers across replicates).
 
 - Aggregates: mean, interquartile mean (IQM, the mean of the middle 50%), 95% bootstrap
-  confidence intervals (``scipy.stats.bootstrap``, BCa where defined, percentile
-  otherwise; a degenerate all-equal sample gets the zero-width interval at its value).
+  confidence intervals (``scipy.stats.bootstrap``): the percentile interval by default
+  (:data:`CI_METHOD`, the field's standard, as rliable computes it), BCa as an option
+  (percentile where BCa is undefined); a degenerate all-equal sample gets the zero-width
+  interval at its value.
 - The probability of improvement between two groups (Mann-Whitney U / (n m), ties
   counting one half).
 - "k of n seeds": the fraction with its 95% Wilson score interval
@@ -23,6 +25,14 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 from scipy import stats
+
+CI_METHODS = ("percentile", "BCa")
+CI_METHOD = "percentile"
+"""The bootstrap interval :func:`bootstrap_ci` and :func:`aggregate` give by default: the
+percentile interval, the field's standard (rliable's stratified bootstrap; Agarwal et al.
+2021). "BCa" is the option: where many seeds sit tied at the ceiling its bias and
+acceleration corrections pull the interval in to the estimate (16 seeds, twelve at 96.9%:
+BCa [96.5, 96.9] against percentile [88.9, 96.9]; issue 30)."""
 
 
 class Aggregate(NamedTuple):
@@ -50,10 +60,14 @@ def bootstrap_ci(
     confidence: float = 0.95,
     n_resamples: int = 2000,
     seed: int = 0,
+    method: str = CI_METHOD,
 ) -> tuple[float, float]:
     """Bootstrap confidence interval of ``statistic`` (vectorised: it takes an ``axis``
-    keyword, as ``np.mean`` and ``interquartile_mean`` do); (v, v) when every value
-    equals v, (nan, nan) for fewer than two values."""
+    keyword, as ``np.mean`` and ``interquartile_mean`` do) by ``method``, "percentile" or
+    "BCa" (:data:`CI_METHOD`); BCa falls back to the percentile interval where it is
+    undefined. (v, v) when every value equals v, (nan, nan) for fewer than two values."""
+    if method not in CI_METHODS:
+        raise ValueError(f"unknown bootstrap method {method!r}: use one of {CI_METHODS}")
     values = np.asarray(values, np.float64)
     values = values[np.isfinite(values)]
     if values.size < 2:
@@ -65,9 +79,9 @@ def bootstrap_ci(
     def stat(sample, axis=-1):
         return statistic(sample, axis=axis)
 
-    for method in ("BCa", "percentile"):
+    for name in dict.fromkeys((method, "percentile")):
         # BCa is undefined for nearly constant samples (scipy warns and returns nan): the
-        # percentile interval below is the fallback, so the warning is only noise here.
+        # percentile interval is the fallback, so the warning is only noise here.
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", stats.DegenerateDataWarning)
             res = stats.bootstrap(
@@ -75,7 +89,7 @@ def bootstrap_ci(
                 stat,
                 confidence_level=confidence,
                 n_resamples=n_resamples,
-                method=method,
+                method=name,
                 random_state=rng,
                 vectorized=True,
             )
@@ -85,11 +99,11 @@ def bootstrap_ci(
     return float("nan"), float("nan")
 
 
-def aggregate(values: Sequence[float], seed: int = 0) -> Aggregate:
-    """n, mean, IQM and the 95% bootstrap CI of the IQM."""
+def aggregate(values: Sequence[float], seed: int = 0, method: str = CI_METHOD) -> Aggregate:
+    """n, mean, IQM and the 95% bootstrap CI of the IQM (``method``: :func:`bootstrap_ci`)."""
     values = np.asarray(values, np.float64)
     values = values[np.isfinite(values)]
-    low, high = bootstrap_ci(values, statistic=interquartile_mean, seed=seed)
+    low, high = bootstrap_ci(values, statistic=interquartile_mean, seed=seed, method=method)
     mean = float(values.mean()) if values.size else float("nan")
     return Aggregate(int(values.size), mean, iqm(values), low, high)
 

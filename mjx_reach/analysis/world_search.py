@@ -60,6 +60,19 @@ def pair_shape(a: float, b: float) -> tuple[float, float]:
     return float(d), float((a + d / 2.0) % 360.0)
 
 
+SHAPE_COLUMNS = (
+    "world",
+    "handle_distance",
+    "cup_x",
+    "cup_y",
+    *(f"angle_{c}" for c in (*PAIR, THIRD)),
+    "separation",
+    "rotation",
+    "gaze_inside_min",
+)
+"""A world's shape: the columns of :func:`worlds`."""
+
+
 def worlds(results: Results) -> pd.DataFrame:
     """One row per world (variant): geometry, the handles' angles, the pair's separation
     and rotation, and how far inside the eye map's window each trained handle is seen
