@@ -1,5 +1,7 @@
 """Writes the world search's sweep files (issue 29): ``python sweeps/world_search_grid.py``
-rewrites the coarse grid (world_search.toml, world_search_three.toml);
+rewrites the coarse grid (world_search.toml: 1E and 4E, two handles);
+``... three NAME...`` writes world_search_three.toml, the three-handle result on the named
+worlds (those where the 4E half ran: compute);
 ``... refine NAME...`` writes world_search_refine.toml around the named worlds;
 ``... four NAME...`` writes world_search_4e.toml, the 4E half on the named worlds;
 ``... confirm NAME...`` writes world_search_confirm.toml (and _confirm_three) for them.
@@ -135,21 +137,23 @@ def main(argv: list[str]) -> None:
                 SEARCH_SEEDS,
             ),
         )
+        return
+    kind, names = argv[0], argv[1:]
+    chosen = [parse(n) for n in names]
+    if kind == "three":
         write(
             "world_search_three",
             sweep(
                 "world_search_three",
-                f"The coarse grid, three handles: {n} worlds, 4E rank b = 6, 16 search seeds.",
+                f"Three handles where the 4E half ran: {len(chosen)} worlds, 4E rank b = 6, "
+                "16 search seeds.",
                 THREE,
                 "[4]",
-                COARSE,
+                chosen,
                 SEARCH_SEEDS,
             ),
         )
-        return
-    kind, names = argv[0], argv[1:]
-    chosen = [parse(n) for n in names]
-    if kind == "four":
+    elif kind == "four":
         write(
             "world_search_4e",
             sweep(

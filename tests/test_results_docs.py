@@ -21,7 +21,18 @@ def test_every_generated_block_matches_its_csvs():
 
 def test_every_table_is_in_the_readme_once():
     names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT)]
-    assert sorted(names) == sorted(docs_tables.TABLES)
+    readme_only = {"world-search-readme"}
+    assert sorted(names) == sorted(set(docs_tables.TABLES) | set(docs_tables.PROSE) - readme_only)
+
+
+def test_the_repository_readme_blocks_match_the_data():
+    """The results section of the repository's README: its generated sentences are what
+    the committed per-seed CSVs give."""
+    top = DOCS.parents[1] / "README.md"
+    assert docs_tables.documents(DOCS) == [DOCS / "README.md", top]
+    text = top.read_text()
+    assert "<!-- generated: world-search-readme -->" in text
+    assert not docs_tables.stale_blocks(DOCS, text)
 
 
 def test_a_block_that_disagrees_is_found_and_rewritten():

@@ -225,3 +225,33 @@ def test_a_directory_that_is_no_search_is_refused(tmp_path, capsys):
         ws.SearchError, match="results/paper: no finished cells of the experiment h_a"
     ):
         ws.seed_rows(NoPair())
+
+
+def test_a_pruned_4e_half_is_not_run_and_the_whole_follows_the_1e_half():
+    """The coarse grid ran the 4E model only where the 1E half appeared: a world without
+    it has the whole pattern at 0 of n (implied) and its 4E half 'not run'; a world with
+    the 1E half but no 4E run has neither."""
+    ev = _ev(
+        [
+            ("none", 0, 1, "h_a", 0.5, 0), ("none", 0, 1, "h_b", 0.5, 0),
+            ("none", 1, 1, "h_a", 0.9, 0), ("none", 1, 1, "h_b", 0.9, 0),
+            ("some", 0, 1, "h_a", 0.9, 0), ("some", 0, 1, "h_b", 0.1, 0),
+            ("some", 1, 1, "h_a", 0.9, 0), ("some", 1, 1, "h_b", 0.9, 0),
+        ]
+    )  # fmt: skip
+    shapes = pd.DataFrame(
+        [
+            {"world": w, "handle_distance": 0.06, "separation": 90.0, "rotation": 270.0,
+             "gaze_inside_min": 4.0}
+            for w in ("none", "some")
+        ]
+    )  # fmt: skip
+    table = ws.world_table(ws.seeds_of(ev), shapes).set_index("world")
+    assert table.loc["none", "whole_pattern"] == 0 and np.isnan(
+        table.loc["none", "four_expert_half"]
+    )
+    assert table.loc["some", "one_expert_pattern"] == 1
+    assert np.isnan(table.loc["some", "whole_pattern"]) and table.loc["some", "4E_seeds"] == 0
+    shown = ws.display_table(table.reset_index()).set_index("world")
+    assert shown.loc["none", ws.HALVES["four_expert_half"]] == "not run"
+    assert shown.loc["some", ws.HALVES["whole_pattern"]] == "not run"

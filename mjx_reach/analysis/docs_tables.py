@@ -27,6 +27,7 @@ import pandas as pd
 from mjx_reach.analysis import stats
 from mjx_reach.analysis.format import markdown_table
 from mjx_reach.analysis.paper import TABLE1, paper_success
+from mjx_reach.core.atomic import atomic_write_text
 from mjx_reach.core.names import EXPERIMENTS, NETWORKS, RANK, RANK_AND_SOFTMAX
 
 README = "README.md"
@@ -507,8 +508,26 @@ def world_search_prose(docs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def world_search_readme(docs: Path) -> str:
+    """The world search in one paragraph for the repository's README."""
+    from mjx_reach.analysis import world_search as ws
+
+    search = _world_search_inputs(docs, "search")
+    lines = [
+        "**Is there a world in which the paper's Table 1 holds?** (`docs/results/README.md` "
+        f"section 13, `sweeps/world_search*.toml`, {len(search)} worlds searched: the pair of "
+        "handles' separation and rotation around the cup, two handle distances; 16 search "
+        "seeds each, the best confirmed on 32 fresh seeds)"
+    ]
+    lines += ws.verdict_lines(search, "Search")
+    if (docs / "world_search" / "confirmation_seeds.csv").exists():
+        lines += ws.verdict_lines(_world_search_inputs(docs, "confirmation"), "Confirmation")
+    return "\n".join(lines) + "\n"
+
+
 PROSE: dict[str, Callable[[Path], str]] = {
     "world-search-prose": world_search_prose,
+    "world-search-readme": world_search_readme,
 }
 """Generated blocks of sentences (markdown), by name: their numbers come from code."""
 
@@ -571,18 +590,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("docs", type=Path, help="the docs/results directory")
     parser.add_argument("--check", action="store_true", help="report stale blocks, write nothing")
     args = parser.parse_args(argv)
-    path = args.docs / README
-    text = path.read_text()
-    if args.check:
-        stale = stale_blocks(args.docs, text)
-        for name in stale:
-            print(f"{path}: block {name!r} differs from the CSVs", file=sys.stderr)
-        return 1 if stale else 0
-    new = rewrite(args.docs, text)
-    if new != text:
-        path.write_text(new)
-    print(f"{path}: {len(BLOCK.findall(new))} generated blocks")
-    return 0
+    stale_any = False
+    for path in documents(args.docs):
+        text = path.read_text()
+        if args.check:
+            stale = stale_blocks(args.docs, text)
+            for name in stale:
+                print(f"{path}: block {name!r} differs from the CSVs", file=sys.stderr)
+            stale_any = stale_any or bool(stale)
+            continue
+        new = rewrite(args.docs, text)
+        if new != text:
+            atomic_write_text(path, new)
+        print(f"{path}: {len(BLOCK.findall(new))} generated blocks")
+    return 1 if stale_any else 0
+
+
+def documents(docs: Path) -> list[Path]:
+    """The files whose generated blocks come from ``docs``: its README.md and, beside the
+    docs directory's parent, the repository's README.md (its results section)."""
+    top = Path(docs).resolve().parents[1] / README
+    return [Path(docs) / README, *([top] if top.exists() else [])]
 
 
 if __name__ == "__main__":

@@ -135,13 +135,17 @@ def seeds_of(ev: pd.DataFrame) -> pd.DataFrame:
                 )
         rows.append(row)
     seeds = pd.DataFrame(rows)
-    one = seeds[[f"1E_{c}" for c in PAIR]].to_numpy()
-    four = seeds[[f"4E_{c}" for c in PAIR]].to_numpy()
+    for column in [*(f"{m}_{c}" for m in ("1E", "4E") for c in PAIR), "4E_actors_apart"]:
+        if column not in seeds:
+            seeds[column] = np.nan
+    one = seeds[[f"1E_{c}" for c in PAIR]].to_numpy(np.float64)
+    four = seeds[[f"4E_{c}" for c in PAIR]].to_numpy(np.float64)
     seeds["one_expert_pattern"] = (one.max(1) >= PAPER_LEARNED) & (one.min(1) <= PAPER_FAILED)
     seeds["one_expert_lenient"] = one.min(1) <= 0.5
     seeds["four_expert_both"] = four.min(1) >= SUCCESS
-    seeds["four_expert_half"] = seeds["four_expert_both"] & seeds["4E_actors_apart"].fillna(False)
+    seeds["four_expert_half"] = seeds["four_expert_both"] & (seeds["4E_actors_apart"] == True)  # noqa: E712 (NaN: not run)
     seeds["whole_pattern"] = seeds["one_expert_pattern"] & seeds["four_expert_half"]
+    seeds["4E_ran"] = ~np.isnan(four).any(axis=1)
     return seeds
 
 
@@ -176,14 +180,30 @@ HALVES = {
 
 def world_table(seeds: pd.DataFrame, shapes: pd.DataFrame, three=None) -> pd.DataFrame:
     """Per world: k of n seeds and its Wilson interval for each half and the whole of the
-    pattern (and, with ``three``, the three-handle result), beside the world's shape."""
+    pattern (and, with ``three``, the three-handle result), beside the world's shape.
+
+    Where the 4E half was not run (the coarse grid's pruning: the 4E model ran only where
+    the 1E half appeared in some seed), its counts are NaN, and the whole pattern is 0 of
+    n, which the 1E half's 0 of n implies. The 4E columns count the seeds whose 4E model
+    ran (``COLUMN_n`` holds each column's n)."""
     rows = []
     for world, g in seeds.groupby("world", sort=False):
         row = {"world": world}
+        ran = g["4E_ran"] if "4E_ran" in g else pd.Series(True, index=g.index)
         for column in [*HALVES, "one_expert_lenient", "four_expert_both"]:
-            p = stats.proportion(g[column])
+            four = column.startswith("four") or column == "whole_pattern"
+            rows_of = g[ran] if four else g
+            if column == "whole_pattern" and not g["one_expert_pattern"].any():
+                rows_of = g  # no 1E half in any seed: no whole pattern, 4E run or not
+            if not len(rows_of):
+                row.update({column: np.nan, f"{column}_low": np.nan, f"{column}_high": np.nan})
+                row[f"{column}_n"] = 0
+                continue
+            p = stats.proportion(rows_of[column])
             row.update({column: p.k, f"{column}_low": p.ci_low, f"{column}_high": p.ci_high})
+            row[f"{column}_n"] = p.n
         row["seeds"] = len(g)
+        row["4E_seeds"] = int(ran.sum())
         if three is not None and not three.empty:
             t = three[three["world"] == world]
             p = stats.proportion(t["three_all"])
@@ -203,7 +223,7 @@ def world_table(seeds: pd.DataFrame, shapes: pd.DataFrame, three=None) -> pd.Dat
 def ranked(table: pd.DataFrame) -> pd.DataFrame:
     """Worlds best first: the whole pattern's fraction, then its Wilson lower end, then the
     1-expert half (the half that no distance moved)."""
-    t = table.assign(_f=table["whole_pattern"] / table["seeds"])
+    t = table.assign(_f=table["whole_pattern"] / table["whole_pattern_n"])
     return t.sort_values(
         ["_f", "whole_pattern_low", "one_expert_pattern"], ascending=False, kind="stable"
     ).drop(columns="_f")
@@ -222,7 +242,10 @@ def display_table(table: pd.DataFrame) -> pd.DataFrame:
     out = out.rename(columns={"handle_distance": "d (cm)", "gaze_inside_min": "eye map margin"})
     out["eye map margin"] = out["eye map margin"].round(1)
     for column, label in HALVES.items():
-        out[label] = [k_of_n(k, n) for k, n in zip(table[column], table["seeds"], strict=True)]
+        out[label] = [
+            "not run" if k != k else k_of_n(int(k), int(n))
+            for k, n in zip(table[column], table[f"{column}_n"], strict=True)
+        ]
     if "three_all" in table:
         out["4E three >= 85 %"] = [
             k_of_n(int(k), int(n)) if n == n else ""
@@ -254,7 +277,7 @@ def map_figure(table: pd.DataFrame):
                 if s.empty:
                     continue
                 colour = colours(k / max(1, len(separations) - 1))
-                frac = s[column] / s["seeds"]
+                frac = s[column] / s[f"{column}_n"]
                 ax.plot(s["rotation"], 100 * frac, "o-", color=colour, label=f"s = {sep:g} deg")
                 ax.fill_between(
                     s["rotation"],
@@ -400,8 +423,22 @@ def _load_all(directories) -> list[Results]:
 
 
 def _two_and_shapes(directories) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The per-seed rows and the worlds' shapes of result directories taken together: a
+    world's 1E and 4E cells may come from different directories (the 4E half of the
+    coarse grid ran in its own sweep), so their final tests are pooled before seeds are
+    matched; a (world, seed, model) in two directories is an error."""
     loaded = _load_all(directories)
-    seeds = pd.concat([seed_rows(r) for r in loaded], ignore_index=True)
+    for results in loaded:
+        seed_rows(results)  # the SearchError of a directory that is no search
+    ev = pd.concat([r.final_eval() for r in loaded], ignore_index=True)
+    twice = ev.duplicated(["variant", "seed", "n_experts", "conditions", "condition"])
+    if twice.any():
+        row = ev[twice].iloc[0]
+        raise SearchError(
+            f"world {row['variant']!r}, seed {row['seed']}, {row['n_experts']}E: in two of "
+            f"the directories {[str(d) for d in directories]}"
+        )
+    seeds = seeds_of(ev)
     shapes = pd.concat([worlds(r) for r in loaded], ignore_index=True).drop_duplicates("world")
     return seeds, shapes
 
@@ -418,24 +455,31 @@ def verdict_lines(table: pd.DataFrame, label: str) -> list[str]:
     and whether the halves overlap in most seeds anywhere."""
     best = ranked(table).iloc[0]
     n = int(best["seeds"])
+    four = best["four_expert_half"]
     lines = [
         f"- {label}: the best world is `{best['world']}` (separation {best['separation']:g} deg, "
         f"rotation {best['rotation']:g} deg, handle {100 * best['handle_distance']:g} cm): the "
-        f"whole pattern in {k_of_n(int(best['whole_pattern']), n)} seeds; 1E half "
-        f"{k_of_n(int(best['one_expert_pattern']), n)}, 4E half "
-        f"{k_of_n(int(best['four_expert_half']), n)}."
+        f"whole pattern in {k_of_n(int(best['whole_pattern']), int(best['whole_pattern_n']))}"
+        f" seeds; 1E half {k_of_n(int(best['one_expert_pattern']), n)}, 4E half "
+        + ("not run" if four != four else k_of_n(int(four), int(best["four_expert_half_n"])))
+        + "."
     ]
     for column, words in HALVES.items():
-        top = table.loc[(table[column] / table["seeds"]).idxmax()]
+        if table[column].isna().all():
+            lines.append(f"- {words}: not run.")
+            continue
+        top = table.loc[(table[column] / table[f"{column}_n"]).idxmax()]
         lines.append(
-            f"- {words}: at most {k_of_n(int(top[column]), int(top['seeds']))} seeds "
+            f"- {words}: at most {k_of_n(int(top[column]), int(top[f'{column}_n']))} seeds "
             f"(`{top['world']}`)."
         )
-    most = {c: set(table.loc[table[c] / table["seeds"] > MOST, "world"]) for c in HALVES}
+    most = {c: set(table.loc[table[c] / table[f"{c}_n"] > MOST, "world"]) for c in HALVES}
     both = most["one_expert_pattern"] & most["four_expert_half"]
+    ran = int(table["four_expert_half"].notna().sum())
     lines.append(
         f"- Worlds where the 1E half holds in most seeds: {len(most['one_expert_pattern'])} of "
-        f"{len(table)}; the 4E half: {len(most['four_expert_half'])}; both: {len(both)}"
+        f"{len(table)}; the 4E half: {len(most['four_expert_half'])} of the {ran} where it ran; "
+        f"both: {len(both)}"
         + (f" ({', '.join(sorted(both))})" if both else "")
         + f"; the whole pattern in most seeds: {len(most['whole_pattern'])}."
     )
