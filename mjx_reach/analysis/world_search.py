@@ -450,6 +450,47 @@ def _three(directories) -> pd.DataFrame:
     )
 
 
+def what_ran(directories) -> pd.DataFrame:
+    """One row per results directory: its sweep, status, cells done of planned, the code it
+    ran (commits, dirty or not), and its start, end and wall time (minutes)."""
+    rows = []
+    for results in _load_all(directories):
+        m = results.manifest
+        history = m.get("code_history", [])
+        commits = sorted(
+            {
+                f"{h['code']['commit'][:7]}{' (dirty)' if h['code'].get('dirty') else ''}"
+                for h in history
+                if h.get("code", {}).get("commit")
+            }
+        )
+        start, end = m.get("started_at"), m.get("ended_at")
+        progress = Path(results.directory) / "progress.json"
+        if not end and progress.exists():  # a stopped sweep: its last progress record
+            import json
+
+            stamp = json.loads(progress.read_text()).get("updated_at")
+            end = pd.Timestamp(stamp, unit="s").strftime("%Y-%m-%dT%H:%M:%SZ") if stamp else None
+        wall = (
+            (pd.Timestamp(end) - pd.Timestamp(start)).total_seconds() / 60
+            if start and end
+            else np.nan
+        )
+        rows.append(
+            {
+                "directory": Path(results.directory).name,
+                "sweep": m.get("spec", {}).get("name", ""),
+                "status": m.get("status", ""),
+                "cells done": f"{len(results.done)}/{len(results.cells)}",
+                "code": ", ".join(commits),
+                "started": start,
+                "ended": end or "",
+                "wall (min)": round(wall, 1) if wall == wall else "",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 def verdict_lines(table: pd.DataFrame, label: str) -> list[str]:
     """The headline of a world table: the best world's whole pattern, each half's best,
     and whether the halves overlap in most seeds anywhere."""
@@ -543,6 +584,10 @@ def build(
         "its handles' top actor experts apart. Every k/n with its 95% Wilson interval; the map "
         "counts seeds (no IQM).",
         "",
+        "## What ran",
+        "",
+        markdown_table(what_ran([*search, *three, *confirm, *confirm_three])),
+        "",
         "## The search",
         "",
         f"{len(table)} worlds, {int(table['seeds'].max())} search seeds each "
@@ -591,20 +636,40 @@ def build(
             .query("pattern")
             .assign(position=lambda f: f.groupby("seed").cumcount())
         )
+        shapes_row = shapes.set_index("world").loc[mechanism]
+        handles_apart = (
+            2
+            * 100
+            * shapes_row["handle_distance"]
+            * np.sin(np.radians(shapes_row["separation"] / 2))
+        )
+        learned = summary["learned"].value_counts()
+        arc_mid = arc_table[arc_table["position"] == 4]["success"]
         lines += [
             f"## The mechanism: what the single expert does in `{mechanism}`",
             "",
             "The 1E agents re-run: the actor's equilibrium points over an 11 x 11 lattice of "
             "postures, taken to the hand positions they command, for each shown handle "
-            "(`mechanism_fields.csv`), and the grid test at nine handles along the arc "
+            "(`mechanism_fields.csv`), and the grid test at nine handles along the smaller arc "
             "between the pair (`mechanism_arc.csv`).",
             "",
-            f"- Seeds with the paper's 1E pattern: {len(pattern)} of {len(summary)}. In "
-            f"{goes.k}/{goes.n} of them the failed handle's field commands the hand nearer "
-            "the learned handle than the failed one (median over postures: "
+            f"- Seeds with the paper's 1E pattern: {len(pattern)} of {len(summary)}; the handle "
+            "learned (the higher success), over all seeds: "
+            + ", ".join(f"{c} in {k}/{len(summary)}" for c, k in learned.items())
+            + ".",
+            f"- One field for both handles: in the seeds with the pattern, the median commanded "
+            f"hand position moves {pattern['fields_apart_cm'].median():.1f} cm (median over "
+            f"seeds; range {pattern['fields_apart_cm'].min():.1f}-"
+            f"{pattern['fields_apart_cm'].max():.1f}) when the shown handle changes, while the "
+            f"handles are {handles_apart:.1f} cm apart: the expert's output barely depends on "
+            "which handle is shown, so it serves the handle its field happens to reach.",
+            f"- In {goes.k}/{goes.n} of those seeds the failed handle's field commands the hand "
+            "nearer the learned handle than the failed one (median over postures: "
             f"{pattern['failed_shown_to_learned_cm'].median():.1f} cm from the learned, "
-            f"{pattern['failed_shown_to_failed_cm'].median():.1f} cm from the failed; the two "
-            f"fields' medians {pattern['fields_apart_cm'].median():.1f} cm apart).",
+            f"{pattern['failed_shown_to_failed_cm'].median():.1f} cm from the failed).",
+            f"- Along the arc, success falls from the learned end to "
+            f"{arc_mid.median():.2f} (median over those seeds) half-way; the skill generalises "
+            "to the handles near the learned one only.",
             "",
             markdown_table(summary.round(2)),
             "",

@@ -52,6 +52,7 @@ from mjx_reach.training.train import MAX_PHASES
 from mjx_reach.world.env import WorldConfig, WorldParams, check_world_setting
 from mjx_reach.world.geometry import (
     CANONICAL_ANGLES,
+    NAMED_WORLDS,
     Arm,
     GeometryError,
     GeometryParams,
@@ -273,6 +274,10 @@ class SweepSpec(BaseModel):
     4``, ``gating = "rank"``, ``rank_base = 20``. A cell's ``variant`` is its model's name,
     and so is its model label in the report."""
     world: WorldSpec = WorldSpec()
+    named_world: str | None = None
+    """The named world the file asked for (``world = "paper_like"``,
+    :data:`mjx_reach.world.geometry.NAMED_WORLDS`), whose geometry and conditions
+    :func:`parse_spec` put into ``overrides`` and ``conditions``; None for the default."""
     conditions: dict[
         Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_]*$")],
         ConditionSpec,
@@ -680,8 +685,42 @@ def load_spec(path: str | Path, plugins: Sequence[str | Path] = ()) -> SweepSpec
     return parse_spec(raw, source=str(path))
 
 
+def expand_named_world(raw: dict, source: str) -> dict:
+    """``world = "NAME"``: the named world's conditions (first, in its order) and geometry
+    (into ``overrides``) as if the file had set them; ``[world]`` keeps its defaults. One
+    line naming the field when the name is unknown or the file sets what the world sets."""
+    name = raw.get("world")
+    if not isinstance(name, str):
+        return raw
+    if name not in NAMED_WORLDS:
+        raise SpecError(
+            f"{source}: field 'world': unknown world {name!r}; named worlds: "
+            f"{sorted(NAMED_WORLDS)} (or a [world] table of settings)"
+        )
+    named = NAMED_WORLDS[name]
+    own = dict(raw.get("conditions", {}))
+    overrides = dict(raw.get("overrides", {}))
+    for table, mine, theirs in (
+        ("conditions", own, named.conditions),
+        ("overrides", overrides, named.geometry),
+    ):
+        both = sorted(set(mine) & set(theirs))
+        if both:
+            raise SpecError(
+                f"{source}: field '{table}.{both[0]}': world {name!r} sets it; name your "
+                "own otherwise, or leave the world out"
+            )
+    out = dict(raw)
+    out["world"] = {}
+    out["named_world"] = name
+    out["conditions"] = {**{c: {"angle": a} for c, a in named.conditions.items()}, **own}
+    out["overrides"] = {**named.geometry, **overrides}
+    return out
+
+
 def parse_spec(raw: dict, source: str = "<spec>") -> SweepSpec:
     load_plugins(raw.get("plugins", []), source)
+    raw = expand_named_world(raw, source)
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as err:
@@ -811,8 +850,17 @@ def check_conditions(spec: SweepSpec, source: str) -> None:
                 f"{source}: field 'conditions.{name}': {name!r} is one of the paper's "
                 f"conditions {list(CONDITIONS)}; name yours otherwise"
             )
+    named = NAMED_WORLDS[spec.named_world].conditions if spec.named_world else {}
     try:
-        check_angles({**CANONICAL_ANGLES, **{n: c.angle for n, c in spec.conditions.items()}})
+        # a named world may put its handles where the paper's are: they are distinct among
+        # themselves, the file's own from every other
+        check_angles({n: c.angle for n, c in spec.conditions.items() if n in named})
+        check_angles(
+            {
+                **CANONICAL_ANGLES,
+                **{n: c.angle for n, c in spec.conditions.items() if n not in named},
+            }
+        )
     except GeometryError as err:
         raise SpecError(f"{source}: field '{err.field}': {err}") from None
     for variant, settings in spec.variants.items():
@@ -1026,7 +1074,7 @@ def check_geometry(spec: SweepSpec, cells: list[Cell], source: str) -> None:
                 "reads the MJCF's cup, so it keeps the cup where the MJCF puts it"
             )
         try:
-            moves = ANGLES_KEY in spec.variants.get(cell.variant, {})
+            moves = ANGLES_KEY in spec.variants.get(cell.variant, {}) or spec.named_world
             check_arm_geometry(
                 arm,
                 cell.geometry,

@@ -122,6 +122,31 @@ population's bump is cut only below exp(-2) = 0.14 of its peak, as it is for the
 canonical handles (3.3 spacings in along the window's long axis)."""
 
 
+class NamedWorld(NamedTuple):
+    """A world a sweep file names (``world = "paper_like"``): geometry parameters and
+    handle conditions of its own, by angle, which the sweep gets as if it had set them."""
+
+    geometry: dict[str, float]
+    conditions: dict[str, float]
+    about: str
+
+
+NAMED_WORLDS: dict[str, NamedWorld] = {
+    "paper_like": NamedWorld(
+        geometry={"handle_distance": 0.06},
+        conditions={"h_a": 90.0, "h_b": 270.0, "h_c": 180.0},
+        about=(
+            "issue 29's world search, confirmed on 32 fresh seeds: the two handles 6 cm "
+            "behind (h_a, 90 deg) and in front of (h_b, 270 deg) the cup, the third (h_c) "
+            "on its left (180 deg); the cup where the packaged MJCF puts it. The world "
+            "search's d6_s180_r180, bitwise (docs/results/README.md section 13)."
+        ),
+    ),
+}
+"""Worlds other than the default that a sweep file can name. Not the default: the
+paper's Fig. 1 puts its two handles left and right of the cup."""
+
+
 class GeometryError(ValueError):
     """A geometry the arm cannot work in; ``field`` names the offending setting."""
 
