@@ -547,6 +547,9 @@ def _add_world_search(sub) -> None:
     search.add_argument(
         "--confirm-three", nargs="*", default=[], help="three-handle confirmation directories"
     )
+    search.add_argument(
+        "--table1", nargs="*", default=[], help="Table 1's one-handle run in the named world"
+    )
     search.add_argument("--mechanism", help="a world whose saved 1E agents to re-run")
     search.add_argument(
         "--mechanism-dir", help="the directory with that world's agents (default: the first search)"
@@ -568,6 +571,7 @@ def _world_search(args: argparse.Namespace) -> int:
             confirm_three=args.confirm_three,
             mechanism=args.mechanism,
             mechanism_dir=args.mechanism_dir or (args.search[0] if args.mechanism else None),
+            table1=args.table1,
         )
     except (ResultsError, AgentError, world_search.SearchError) as err:
         return _fail(str(err))

@@ -255,3 +255,70 @@ def test_a_pruned_4e_half_is_not_run_and_the_whole_follows_the_1e_half():
     shown = ws.display_table(table.reset_index()).set_index("world")
     assert shown.loc["none", ws.HALVES["four_expert_half"]] == "not run"
     assert shown.loc["some", ws.HALVES["whole_pattern"]] == "not run"
+
+
+NAMED = """
+name = "named"
+world = "paper_like"
+seeds = [6000, 6031]
+experiments = [["h_a", "h_b"], ["h_a", "h_b", "h_c"]]
+n_experts = [1, 4]
+train_seconds = 8000.0
+window_steps = 1000
+[trajectories]
+seeds = []
+"""
+
+
+def test_the_named_world_is_the_confirmed_world_exactly():
+    """``world = "paper_like"`` resolves, cell for cell, to the confirmation's configurations
+    (the search's d6_s180_r180 on the same seeds): the same parameters, world and program,
+    only the variant's label differs. So its results are the confirmation's."""
+    from mjx_reach.sweep import load_spec
+
+    named = {(c.experiment, c.n_experts, c.seed): c for c in _spec(NAMED).cells()}
+    confirmed = [
+        *load_spec("sweeps/world_search_confirm.toml").cells(),
+        *load_spec("sweeps/world_search_confirm_three.toml").cells(),
+    ]
+    matched = 0
+    for cell in confirmed:
+        mine = named.get((cell.experiment, cell.n_experts, cell.seed))
+        if mine is None:
+            continue
+        theirs = cell.resolved()
+        assert theirs.pop("variant") == "d6_s180_r180"
+        assert mine.resolved() == theirs and mine.static_key == cell.static_key
+        matched += 1
+    assert matched == 6  # two seeds x (1E, 4E two handles; 4E three handles)
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        (
+            'world = "nowhere"',
+            "field 'world': unknown world 'nowhere'; named worlds: ['paper_like']",
+        ),
+        (
+            'world = "paper_like"\n[conditions]\nh_a = { angle = 45 }',
+            "field 'conditions.h_a': world 'paper_like' sets it",
+        ),
+        (
+            'world = "paper_like"\n[overrides]\nhandle_distance = 0.05',
+            "field 'overrides.handle_distance': world 'paper_like' sets it",
+        ),
+    ],
+)
+def test_a_named_world_is_refused_naming_the_field(text, words):
+    body = 'name = "n"\nseeds = 1\nexperiments = [["h_a", "h_b"]]\n'
+    with pytest.raises(SpecError) as err:
+        _spec(text.split("\n", 1)[0] + "\n" + body + "\n".join(text.split("\n")[1:]))
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_default_world_is_not_the_named_one():
+    spec = _spec('name = "d"\nseeds = 1\nexperiments = ["two"]\n')
+    assert spec.named_world is None and spec.condition_names == ["left", "centre", "right"]
+    (cell, *_) = spec.cells()
+    assert cell.geometry.handle_distance == 0.04

@@ -498,6 +498,17 @@ def world_search_confirmation(docs: Path) -> pd.DataFrame:
     return ws.display_table(_world_search_inputs(docs, "confirmation"))
 
 
+def world_search_table1(docs: Path) -> pd.DataFrame:
+    """Table 1 in the named world ``paper_like``, recomputed from the per-seed data under
+    ``world_search/data/`` (its one-handle run and the confirmation's cells)."""
+    from mjx_reach.analysis import world_search as ws
+
+    data = docs / "world_search" / "data"
+    return ws.table1_there(
+        [data / n for n in ("paper_like", "world_search_confirm", "world_search_confirm_three")]
+    )
+
+
 def world_search_prose(docs: Path) -> str:
     """Issue 29's headline in sentences, every number recounted from the per-seed CSVs."""
     from mjx_reach.analysis import world_search as ws
@@ -555,6 +566,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "gating-zoo": gating_zoo,
     "world-search": world_search,
     "world-search-confirmation": world_search_confirmation,
+    "world-search-table1": world_search_table1,
 }
 """Every generated table block of docs/results/README.md, by name."""
 

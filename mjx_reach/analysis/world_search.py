@@ -415,6 +415,38 @@ def mechanism_summary(fields: pd.DataFrame, seeds: pd.DataFrame) -> pd.DataFrame
     return out
 
 
+# ------------------------------------------------------------------ Table 1 in a named world
+AS_THE_PAPERS = {"h_a": "left", "h_b": "right", "h_c": "centre"}
+"""Which of the paper's conditions each handle of ``paper_like`` stands for: the 1-expert
+model learns h_a and fails h_b, as the paper's learned left and failed right."""
+EXPERIMENT_OF = {1: "one", 2: "two", 3: "three"}
+
+
+def table1_there(directories) -> pd.DataFrame:
+    """The paper's Table 1 beside ours in a searched world: per experiment (by its number
+    of handles) and handle, the paper's 1E and 4E success and ours, IQM [95% CI] over
+    seeds (rank gating), the handles named as the paper's (:data:`AS_THE_PAPERS`)."""
+    from mjx_reach.analysis.format import iqm_ci
+    from mjx_reach.analysis.paper import TABLE1
+
+    ev = pd.concat([r.final_eval() for r in _load_all(directories)], ignore_index=True)
+    rows = []
+    for (conditions, condition), g in ev.groupby(["conditions", "condition"], sort=False):
+        experiment = EXPERIMENT_OF[len(conditions.split("+"))]
+        paper = TABLE1.get((experiment, AS_THE_PAPERS.get(condition, "")), {})
+        row = {
+            "experiment": experiment,
+            "handle": f"{condition} (as the paper's {AS_THE_PAPERS.get(condition, '?')})",
+        }
+        for n in (1, 4):
+            values = g[g["n_experts"] == n]["success"]
+            row[f"paper {n}E"] = "-" if paper.get(n) is None else f"{paper[n]:.2f}"
+            row[f"ours {n}E"] = iqm_ci(stats.aggregate(values)) if len(values) else "-"
+        rows.append(row)
+    order = {"one": 0, "two": 1, "three": 2}
+    return pd.DataFrame(rows).sort_values("experiment", key=lambda c: c.map(order), kind="stable")
+
+
 # ------------------------------------------------------------------ the report
 def _load_all(directories) -> list[Results]:
     from mjx_reach.analysis.results import load_results
@@ -516,6 +548,15 @@ def verdict_lines(table: pd.DataFrame, label: str) -> list[str]:
         )
     most = {c: set(table.loc[table[c] / table[f"{c}_n"] > MOST, "world"]) for c in HALVES}
     both = most["one_expert_pattern"] & most["four_expert_half"]
+    papers = table[(table["separation"] == 180.0) & (table["rotation"] == 270.0)]
+    if len(papers):
+        k, n = int(papers["whole_pattern"].sum()), int(papers["whole_pattern_n"].sum())
+        lines.append(
+            f"- In the worlds whose pair is the paper's (left and right of the cup: separation "
+            f"180, rotation 270; {', '.join(f'`{w}`' for w in papers['world'])}): the whole "
+            f"pattern in {k_of_n(k, n)} seeds, the 1E half in "
+            f"{k_of_n(int(papers['one_expert_pattern'].sum()), int(papers['seeds'].sum()))}."
+        )
     ran = int(table["four_expert_half"].notna().sum())
     lines.append(
         f"- Worlds where the 1E half holds in most seeds: {len(most['one_expert_pattern'])} of "
@@ -536,6 +577,7 @@ def build(
     mechanism: str | None = None,
     mechanism_dir=None,
     export: bool = True,
+    table1: list = (),
 ) -> Path:
     """Write the world search's report under ``out``: the search's per-seed rows and world
     table (``search`` result directories: the coarse grid and its refinement; ``three``: the
@@ -553,7 +595,7 @@ def build(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if export:
-        for directory in [*search, *three, *confirm, *confirm_three]:
+        for directory in [*search, *three, *confirm, *confirm_three, *table1]:
             target = out / "data" / Path(directory).name
             if Path(directory).resolve() != target.resolve():
                 export_results(Path(directory), target)
@@ -586,7 +628,7 @@ def build(
         "",
         "## What ran",
         "",
-        markdown_table(what_ran([*search, *three, *confirm, *confirm_three])),
+        markdown_table(what_ran([*search, *three, *confirm, *confirm_three, *table1])),
         "",
         "## The search",
         "",
@@ -621,6 +663,20 @@ def build(
             *verdict_lines(c_table, "Confirmation"),
             "",
             markdown_table(display_table(c_table)),
+            "",
+        ]
+    if len(table1):
+        there = table1_there([*table1, *confirm, *confirm_three])
+        csv(there, "table1_paper_like.csv")
+        lines += [
+            "## Table 1 in the named world `paper_like`",
+            "",
+            'The confirmed world as `world = "paper_like"` (`sweeps/paper_like.toml`: the '
+            "one-handle row; the two- and three-handle rows are the confirmation's cells, "
+            "which that world resolves to exactly). IQM [95% percentile bootstrap CI] over "
+            "the confirmation's seeds, rank gating.",
+            "",
+            markdown_table(there),
             "",
         ]
     if mechanism is not None and mechanism_dir is not None:
