@@ -182,12 +182,18 @@ def test_the_committed_studies_file_lists_every_committed_study():
         "accommodation_confirm",
         "gating_zoo",
         "world_search",
+        "world_search_4e",
+        "world_search_refine",
         "world_search_three",
         "world_search_confirm",
+        "world_search_confirm_three",
+        "paper_like",
     } == names
     order = studies.order
     assert order.index("accommodation_first") < order.index("accommodation")
     assert order.index("accommodation_confirm_first") < order.index("accommodation_confirm")
+    assert order.index("world_search_refine") < order.index("world_search_confirm")
+    assert order.index("world_search_confirm_three") < order.index("paper_like")
     for s in studies.study:  # every sweep file that exists names its study
         path = REPO / s.sweep
         if path.exists():

@@ -268,8 +268,10 @@ def map_figure(table: pd.DataFrame):
     )
     colours = plt.get_cmap("viridis")
     separations = sorted(table["separation"].unique())
+    default_cup = (table["cup_x"] == 0.04) & (table["cup_y"] == 0.25)
     for j, d in enumerate(distances):
-        sub = table[table["handle_distance"] == d]
+        sub = table[(table["handle_distance"] == d) & default_cup]
+        moved = table[(table["handle_distance"] == d) & ~default_cup]
         for i, (column, label) in enumerate(HALVES.items()):
             ax = axes[i, j]
             for k, sep in enumerate(separations):
@@ -286,6 +288,13 @@ def map_figure(table: pd.DataFrame):
                     color=colour,
                     alpha=0.15,
                 )
+            if len(moved):
+                ax.plot(
+                    moved["rotation"],
+                    100 * moved[column] / moved[f"{column}_n"],
+                    "kx",
+                    label="cup moved (refinement)",
+                )
             ax.axhline(100 * MOST, color="grey", linestyle=":", linewidth=0.8)
             ax.set_ylim(-2, 102)
             ax.set_xticks(sorted(sub["rotation"].unique()))
@@ -296,9 +305,11 @@ def map_figure(table: pd.DataFrame):
                 ax.set_ylabel(f"{label}\n% of seeds", fontsize=8)
             if i == len(HALVES) - 1:
                 ax.set_xlabel("rotation of the pair (deg; 270 faces the robot)", fontsize=8)
-    axes[0, -1].legend(fontsize=7, loc="upper right")
+    for ax in axes[0]:
+        ax.legend(fontsize=7, loc="upper right")
     fig.suptitle(
-        "World search: % of 16 seeds (count of seeds, 95% Wilson band); dotted: most seeds",
+        "World search: % of the search seeds (a count of seeds, 95% Wilson band; cup at "
+        "(4, 25) cm unless marked); dotted: most seeds",
         fontsize=9,
     )
     fig.tight_layout()
@@ -458,17 +469,22 @@ def _two_and_shapes(directories) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The per-seed rows and the worlds' shapes of result directories taken together: a
     world's 1E and 4E cells may come from different directories (the 4E half of the
     coarse grid ran in its own sweep), so their final tests are pooled before seeds are
-    matched; a (world, seed, model) in two directories is an error."""
+    matched; a cell in two directories is kept once where both agree, an error where
+    they do not."""
     loaded = _load_all(directories)
     for results in loaded:
         seed_rows(results)  # the SearchError of a directory that is no search
     ev = pd.concat([r.final_eval() for r in loaded], ignore_index=True)
-    twice = ev.duplicated(["variant", "seed", "n_experts", "conditions", "condition"])
+    # the same cell (one configuration, so one cell id) in two directories: kept once
+    # where both ran it to the same result, an error where they differ
+    key = ["cell_id", "condition"]
+    ev = ev.drop_duplicates([*key, "success", "actor_expert"])
+    twice = ev.duplicated(key)
     if twice.any():
         row = ev[twice].iloc[0]
         raise SearchError(
-            f"world {row['variant']!r}, seed {row['seed']}, {row['n_experts']}E: in two of "
-            f"the directories {[str(d) for d in directories]}"
+            f"world {row['variant']!r}, seed {row['seed']}, {row['n_experts']}E: two "
+            f"directories of {[str(d) for d in directories]} disagree on cell {row['cell_id']}"
         )
     seeds = seeds_of(ev)
     shapes = pd.concat([worlds(r) for r in loaded], ignore_index=True).drop_duplicates("world")

@@ -1005,7 +1005,12 @@ def check_variants(value: dict[str, dict[str, Setting | dict[str, float]]]) -> N
                 _check_setting(name, v)
             except ValueError as err:
                 raise ValueError(f"variant {variant!r}: {err}") from None
-        key = tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in settings.items()))
+        key = tuple(
+            sorted(
+                (k, json.dumps(v, sort_keys=True) if isinstance(v, dict) else v)
+                for k, v in settings.items()
+            )
+        )
         if key in seen:
             raise ValueError(f"variants {seen[key]!r} and {variant!r} set the same values")
         seen[key] = variant
