@@ -320,11 +320,18 @@ def test_shipped_sweeps_are_valid():
     # the demo learns (one handle passes 80 % by 4000 s) yet stays within about 3 minutes
     assert smoke.train_seconds <= 4000 and len(smoke.cells()) <= 12
     # every shipped sweep parses; the search never uses a seed of the confirmation sweeps
-    every = {p.stem: load_spec(p) for p in sorted((REPO / "sweeps").glob("*.toml"))}
+    every = {
+        p.stem: load_spec(p)
+        for p in sorted((REPO / "sweeps").glob("*.toml"))
+        if p.stem != "studies"  # the list of studies (mjx_reach.reproduce), not a sweep
+    }
     assert {"paper", "gating_ablation", "critic_mix", "smoke", "readings_search"} <= set(every)
     search_seeds = set(every["readings_search"].seed_list)
     for confirmation in ("paper", "gating_ablation"):
         assert not search_seeds & set(every[confirmation].seed_list), confirmation
+    world_seeds = set(every["world_search"].seed_list)
+    for confirmation in ("world_search_confirm", "world_search_confirm_three", "paper_like"):
+        assert not world_seeds & set(every[confirmation].seed_list), confirmation
 
 
 # ------------------------------------------------------------------ results

@@ -437,6 +437,14 @@ pattern (one handle >= 75 %, the other <= 25 %: Table 1's 82.81 / 14.06); ``leni
 passes)."""
 
 
+SUPPLEMENTARY = (
+    "Table 1 in one seed, lenient",
+    "Table 1's 1-expert half",
+    "Table 1's 4-expert half",
+)
+"""Rows beside the headline that readings tables leave out (they repeat its parts)."""
+
+
 def one_expert_half(results: Results, ev: pd.DataFrame, rule: str = "paper", gating=RANK):
     """Per seed: whether the 1-expert model of two handles fails one of them under ``rule``
     (:data:`TABLE1_RULES`); None without that cell."""

@@ -24,7 +24,12 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from scipy import stats as sp_stats  # noqa: E402
 
-from mjx_reach.analysis.claims import PROBABILITY, ClaimRow, claim_rows  # noqa: E402
+from mjx_reach.analysis.claims import (  # noqa: E402
+    PROBABILITY,
+    SUPPLEMENTARY,
+    ClaimRow,
+    claim_rows,
+)
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import Results  # noqa: E402
 from mjx_reach.core.names import GATING_KINDS, RANK  # noqa: E402
@@ -58,7 +63,7 @@ def readings_table(results: Results) -> pd.DataFrame:
         sub = results.where(variant=variant)
         first = sub.done.iloc[0]
         for gating in [g for g in GATING_KINDS if g in set(sub.done["gating"])]:
-            claims = claim_rows(sub, gating)
+            claims = [c for c in claim_rows(sub, gating) if c.key not in SUPPLEMENTARY]
             row = {
                 "variant": variant,
                 "noise_reading": first.get("noise_reading", ""),

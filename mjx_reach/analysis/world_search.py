@@ -248,7 +248,7 @@ def display_table(table: pd.DataFrame) -> pd.DataFrame:
         ]
     if "three_all" in table:
         out["4E three >= 85 %"] = [
-            k_of_n(int(k), int(n)) if n == n else ""
+            k_of_n(int(k), int(n)) if n == n and n > 0 else "not run"
             for k, n in zip(table["three_all"].fillna(0), table["three_seeds"], strict=True)
         ]
     return out
