@@ -619,13 +619,19 @@ def build(
     def csv(frame: pd.DataFrame, name: str) -> None:
         atomic_write_bytes(out / name, frame.to_csv(index=False).encode())
 
-    seeds, shapes = _two_and_shapes(search)
-    three_seeds = _three(three)
-    table = ranked(world_table(seeds, shapes, three_seeds))
-    csv(seeds, "search_seeds.csv")
-    if not three_seeds.empty:
-        csv(three_seeds, "search_three_seeds.csv")
-    csv(table, "search_worlds.csv")
+    def stage(two_dirs, three_dirs, name: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The per-seed rows and ranked world table of one stage, written as CSVs."""
+        seeds, shapes = _two_and_shapes(two_dirs)
+        three_seeds = _three(three_dirs)
+        table = ranked(world_table(seeds, shapes, three_seeds))
+        csv(seeds, f"{name}_seeds.csv")
+        if not three_seeds.empty:
+            csv(three_seeds, f"{name}_three_seeds.csv")
+        csv(table, f"{name}_worlds.csv")
+        return seeds, table
+
+    seeds, table = stage(search, three, "search")
+    shapes = table[[c for c in SHAPE_COLUMNS if c in table]]
     fig = map_figure(table)
     for ext in ("png", "pdf"):
         fig.savefig(out / f"world_search_map.{ext}", dpi=130)
@@ -659,13 +665,7 @@ def build(
         "",
     ]
     if len(confirm):
-        c_seeds, c_shapes = _two_and_shapes(confirm)
-        c_three = _three(confirm_three)
-        c_table = ranked(world_table(c_seeds, c_shapes, c_three))
-        csv(c_seeds, "confirmation_seeds.csv")
-        if not c_three.empty:
-            csv(c_three, "confirmation_three_seeds.csv")
-        csv(c_table, "confirmation_worlds.csv")
+        c_seeds, c_table = stage(confirm, confirm_three, "confirmation")
         overlap = sorted(set(c_seeds["seed"]) & set(seeds["seed"]))
         lines += [
             "## The confirmation (fresh seeds)",
