@@ -4,7 +4,10 @@ rewrites the coarse grid (world_search.toml: 1E and 4E, two handles);
 worlds (those where the 4E half ran: compute);
 ``... refine NAME...`` writes world_search_refine.toml around the named worlds;
 ``... four NAME...`` writes world_search_4e.toml, the 4E half on the named worlds;
-``... confirm NAME...`` writes world_search_confirm.toml (and _confirm_three) for them.
+``... confirm NAME...`` writes world_search_confirm.toml (and _confirm_three) for them;
+``--max-batch N`` sets the cells per batch; ``--file NAME`` (after the command) writes sweeps/NAME.toml instead: the coarse grid's 4E half
+and the three-handle result on the worlds the first passes left out ran that way
+(world_search_4e_rest, world_search_three_rest).
 
 A world: the pair of handles h_a, h_b at rotation r +- separation s / 2 degrees around the
 cup (r: the bisector of the pair's smaller arc; the paper's left / right pair is s = 180,
@@ -96,7 +99,7 @@ def sweep(name: str, what: str, experiment: str, n_experts: str, worlds, seeds) 
         'gating = ["rank"]',
         "checkpoint_every = 10",
         "eval_every = 0",
-        "max_batch = 56",
+        f"max_batch = {MAX_BATCH}",
         "",
         "[conditions]",
         "h_a = { angle = 20 }",
@@ -119,11 +122,31 @@ TWO, THREE = '[["h_a", "h_b"]]', '[["h_a", "h_b", "h_c"]]'
 
 
 def write(name: str, text: str) -> None:
+    if FILE_NAME:
+        text = text.replace(f'name = "{name}"', f'name = "{FILE_NAME}"', 1)
+        name = FILE_NAME
     (HERE / f"{name}.toml").write_text(text)
     print(f"sweeps/{name}.toml")
 
 
+MAX_BATCH = 56
+"""``--max-batch N``: cells per compiled batch (56 fills the coarse grid's batches evenly)."""
+FILE_NAME: str | None = None
+"""``--file NAME``: the sweep's name and file, where a pass must not overwrite one that ran."""
+
+
 def main(argv: list[str]) -> None:
+    global FILE_NAME, MAX_BATCH
+    if "--max-batch" in argv:
+        at = argv.index("--max-batch")
+        MAX_BATCH = int(argv[at + 1])
+        argv = argv[:at] + argv[at + 2 :]
+    if "--file" in argv:
+        at = argv.index("--file")
+        if at + 1 >= len(argv):
+            raise SystemExit("--file: give the sweep's name")
+        FILE_NAME = argv[at + 1]
+        argv = argv[:at] + argv[at + 2 :]
     if not argv:
         n = len(COARSE)
         write(
@@ -145,7 +168,7 @@ def main(argv: list[str]) -> None:
             "world_search_three",
             sweep(
                 "world_search_three",
-                f"Three handles where the 4E half ran: {len(chosen)} worlds, 4E rank b = 6, "
+                f"Three handles {'on the worlds the first pass left out' if FILE_NAME else 'where the 4E half ran'}: {len(chosen)} worlds, 4E rank b = 6, "
                 "16 search seeds.",
                 THREE,
                 "[4]",
@@ -158,7 +181,7 @@ def main(argv: list[str]) -> None:
             "world_search_4e",
             sweep(
                 "world_search_4e",
-                f"The 4E half of the coarse grid where the 1E half appeared: {len(chosen)} "
+                f"The 4E half of the coarse grid {'on the worlds the first passes left out' if FILE_NAME else 'where the 1E half appeared'}: {len(chosen)} "
                 "worlds, two handles, 4E rank b = 6, the search seeds.",
                 TWO,
                 "[4]",
