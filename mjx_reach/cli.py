@@ -328,6 +328,8 @@ def _bench(args: argparse.Namespace) -> int:
             load_spec(args.sweep)
         except SpecError as err:
             return _fail(str(err))
+    if args.profile:
+        return _profile(args)
     result = bench.run_bench(quick=args.quick, sweep=args.sweep, n_experts=args.experts)
     bench.check_result(result)
     table = bench.format_table(result)
@@ -339,6 +341,25 @@ def _bench(args: argparse.Namespace) -> int:
         atomic_write_json(out / "bench.json", result)
         atomic_write_bytes(out / "bench.txt", (table + "\n").encode())
         print(f"-> {out / 'bench.json'}, {out / 'bench.txt'}")
+    return 0
+
+
+def _profile(args: argparse.Namespace) -> int:
+    from mjx_reach.tools import profile
+
+    if args.batch < 1:
+        return _fail(f"--batch: must be at least 1, got {args.batch}")
+    window = 20 if args.quick else 200
+    result = profile.profile_training(args.batch, window, args.experts)
+    table = profile.format_profile(result)
+    print(table)
+    if args.out:
+        from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_json
+
+        out = Path(args.out)
+        atomic_write_json(out / "profile.json", result)
+        atomic_write_bytes(out / "profile.txt", (table + "\n").encode())
+        print(f"-> {out / 'profile.json'}, {out / 'profile.txt'}")
     return 0
 
 
@@ -652,6 +673,13 @@ def _add_bench(sub) -> None:
     bench.add_argument("--out", default=None, help="directory for bench.json and bench.txt")
     bench.add_argument("--sweep", default=None, help="also time this sweep file end to end")
     bench.add_argument("--experts", type=int, default=4, help="number of experts")
+    bench.add_argument(
+        "--profile",
+        action="store_true",
+        help="instead: profile one training window and charge its time to the step's parts "
+        "(solver, physics, agent, perception, draws, loop) and ops (profile.json, profile.txt)",
+    )
+    bench.add_argument("--batch", type=int, default=64, help="with --profile: replicates")
 
 
 def _add_rollout(sub) -> None:

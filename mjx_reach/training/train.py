@@ -114,6 +114,9 @@ class Carry(NamedTuple):
     total_steps: jax.Array  # [] int32 length of the run (traced: one compile for any length)
 
 
+SCOPE_PERCEPTION, SCOPE_AGENT, SCOPE_WORLD, SCOPE_DRAWS = "perception", "agent", "world", "draws"
+"""Names of the control step's parts in the compiled program's metadata (``jax.named_scope``)."""
+
 GATE_NOISE_STREAM = 0x6A7E
 """What the window's key is folded with for the gates' noise."""
 
@@ -359,23 +362,29 @@ class Trainer:
         ability = noise.ability_schedule(params.agent.ability_start, params.agent.ability_end)(
             progress
         )
-        agent_state, executed, info = agent_lib.step(
-            agent_params,
-            carry.agent,
-            self.observe(params, world),
-            carry.reward,
-            carry.ended,
-            self.normalised_posture(world.qpos),
-            draws.noise,
-            ability,
-            progress,
-            draws.gate_noise,
-            self.config.agent.gating_kinds,
-        )
+        # the named scopes only label the compiled ops (``mjx-reach bench --profile``
+        # attributes the step's time by them); they change no computation
+        with jax.named_scope(SCOPE_PERCEPTION):
+            observation = self.observe(params, world)
+        with jax.named_scope(SCOPE_AGENT):
+            agent_state, executed, info = agent_lib.step(
+                agent_params,
+                carry.agent,
+                observation,
+                carry.reward,
+                carry.ended,
+                self.normalised_posture(world.qpos),
+                draws.noise,
+                ability,
+                progress,
+                draws.gate_noise,
+                self.config.agent.gating_kinds,
+            )
         condition = world.condition
-        world, reward, terminated, truncated = self.world.step(
-            params.world, world, self.equilibrium_point(executed)
-        )
+        with jax.named_scope(SCOPE_WORLD):
+            world, reward, terminated, truncated = self.world.step(
+                params.world, world, self.equilibrium_point(executed)
+            )
 
         def keep(new, old):
             return jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
@@ -396,8 +405,9 @@ class Trainer:
     ) -> tuple[Carry, StepDraws]:
         """Split the carry's key once: the draws of the next ``steps`` control steps and
         the carry with the key that follows."""
-        key, k_window = jax.random.split(carry.key)
-        draws = self.draw_steps(k_window, params, experiment, steps, carry.step)
+        with jax.named_scope(SCOPE_DRAWS):
+            key, k_window = jax.random.split(carry.key)
+            draws = self.draw_steps(k_window, params, experiment, steps, carry.step)
         return carry._replace(key=key), draws
 
     def run_window(
