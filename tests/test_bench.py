@@ -54,7 +54,7 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
     parts = result["breakdown"]
     assert parts["batch"] == 2 and "breakdown at batch 2" in printed
-    for part in ("world", "perception", "agent", "control_step", "floor"):
+    for part in ("world", "perception", "agent", "draws", "control_step", "floor"):
         assert set(parts[part]) == {
             "replicate_steps_per_s",
             "us_per_replicate_step",
@@ -64,6 +64,13 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     # the model's size, 4 experts x (2 x 2205 actor + 2205 critic) x 2 (weights, traces)
     # + 2 gates x 4 x 441, in float32, read and written.
     assert parts["floor"]["bytes_per_replicate_step"] == 2 * 4 * (4 * 3 * 2205 * 2 + 2 * 4 * 441)
+    parts_us = sum(
+        parts[p]["us_per_replicate_step"] for p in ("world", "perception", "agent", "draws")
+    )
+    assert parts["step_over_parts"] == pytest.approx(
+        parts["control_step"]["us_per_replicate_step"] / parts_us
+    )
+    assert "the whole step over the sum of its parts" in printed
     bench.check_result(result)  # raises on any non-positive or non-finite figure
 
 

@@ -11,8 +11,10 @@ memory, measured in one run on one machine, written as JSON and printed as a tab
   native MuJoCo stepping the same MJCF from Python, in control steps/s;
 - the floor kernel: a jitted read-modify-write of exactly the weights and traces of B
   replicates per step, the memory traffic no implementation of this dense model avoids;
-- a breakdown at one batch size: world, perception, agent and the whole control step each
-  alone, in microseconds and XLA's estimate of the bytes moved per replicate-step;
+- a breakdown at one batch size: world (stepping with the equilibrium points of a recorded
+  training window), perception, agent, the window's random draws and the whole control
+  step, each alone, in microseconds and XLA's estimate of the bytes moved per
+  replicate-step, with the step over the sum of its parts and the agent over the floor;
 - cold compile of the training chunk (fresh cache directory, fresh process) and the warm
   start with the persistent compilation cache;
 - peak resident memory above the process's baseline, per batch size (fresh processes);
@@ -30,6 +32,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 FULL_BATCHES = (1, 16, 64, 256, 1024)
 QUICK_BATCHES = (2,)
@@ -217,11 +221,14 @@ def _timed_scan(step, carry, steps: int) -> float:
     return _timed_call(run, carry)
 
 
-def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int = 200) -> dict:
+def measure_breakdown(
+    batch: int, n_experts: int, steps: int, window_steps: int = 200, rounds: int = 5
+) -> dict:
     """Where a training step's time goes, at ``batch`` replicates on one device: the
     world (``World.step``), perception (``observe``), the agent (``agent.step``: forward,
     TD errors, updates, traces, noise) and the whole control step, each alone in a
-    ``jit(scan(vmap(...)))``, against the floor kernel. For each part: replicate-steps/s,
+    ``jit(scan(vmap(...)))``, against the floor kernel, timed in ``rounds`` interleaved
+    rounds (medians). For each part: replicate-steps/s,
     microseconds per replicate-step, and XLA's static estimate of the bytes one step
     moves per replicate (``cost_analysis``; the world's substep loop is counted once)."""
     import jax
@@ -236,7 +243,6 @@ def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int 
     world0, obs0 = carry.world, jax.vmap(trainer.observe, in_axes=(None, 0))(params, carry.world)
     posture0 = trainer.normalised_posture(world0.qpos)
     ability = jnp.float32(0.5)
-    ep = trainer.equilibrium_point(posture0)
 
     def agent_one(state, obs, t, key, posture):
         # a trial ends every 20 steps with a handle reward: every learning path is live
@@ -255,12 +261,28 @@ def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int 
         new_state, executed, _ = agent_vmapped(state, obs, t, keys, posture0)
         return new_state, executed.sum()
 
+    # The world steps with the equilibrium points a training window produced, replayed:
+    # held at one posture instead, its arm stays still and the constraint solver, which
+    # iterates until every replicate's joint-limit problem has converged, does far less
+    # than in training (measured: docs/bench/README.md), so the parts would not add up to
+    # the whole step.
+    recorded = _training_equilibrium_points(trainer, params, experiment, carry, window_steps)
+    replayed = jnp.resize(recorded, (steps, *recorded.shape[1:]))  # [steps, batch, 2]
+
     def world_step(state, t):
-        del t
         new_state, reward, _, _ = jax.vmap(trainer.world.step, in_axes=(None, 0, 0))(
-            params.world, state, ep
+            params.world, state, replayed[t]
         )
         return new_state, reward.sum()
+
+    def draws_step(state, t):
+        # one window's draws, charged to each of its control steps: timed per window
+        del t
+        carry, total = state
+        new_carry, draws = next_draws(carry)
+        # every draw feeds the carry, so that the compiler can leave none of them out
+        total = total + sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree.leaves(draws))
+        return (new_carry, total), None
 
     observe_vmapped = jax.vmap(trainer.observe, in_axes=(None, 0))
 
@@ -271,41 +293,158 @@ def measure_breakdown(batch: int, n_experts: int, steps: int, window_steps: int 
         obs = observe_vmapped(params, moved)
         return (moved, 0.5 * arm + obs.arm, 0.5 * gaze + obs.gaze), None
 
-    parts = {
-        "world": (world_step, world0),
-        "perception": (perception_step, (world0, obs0.arm, obs0.gaze)),
-        "agent": (agent_step, carry.agent),
+    next_draws = jax.vmap(
+        lambda c: _train_setup(n_experts, window_steps, world=trainer.world)[0].next_draws(
+            c, params, experiment, window_steps
+        )
+    )
+    result: dict = {"batch": batch, "steps": steps, "rounds": rounds}
+    one_step = {  # name: (step(state, t) -> (state, out), state, control steps it covers)
+        "world": (world_step, world0, 1),
+        "perception": (perception_step, (world0, obs0.arm, obs0.gaze), 1),
+        "agent": (agent_step, carry.agent, 1),
+        "draws": (draws_step, (carry, jnp.zeros((), jnp.float32)), window_steps),
     }
-    result: dict = {"batch": batch, "steps": steps}
-
-    def record(name: str, seconds: float, bytes_per: float) -> None:
-        result[name] = {
-            "replicate_steps_per_s": batch * steps / seconds,
-            "us_per_replicate_step": 1e6 * seconds / (batch * steps),
-            "bytes_per_replicate_step": bytes_per,
-        }
-
-    for name, (step, state) in parts.items():
+    runs, bytes_per = {}, {}
+    for name, (step, state, covers) in one_step.items():
         one = jax.jit(lambda s, step=step: step(s, jnp.int32(0)))
-        bytes_per = _bytes_per_call(one, state) / batch
-        record(name, _timed_scan(step, jax.tree.map(jnp.copy, state), steps), bytes_per)
+        bytes_per[name] = _bytes_per_call(one, state) / (batch * covers)
+        length = max(1, steps // covers)
+        runs[name] = (_scan_runner(step, length), jax.tree.map(jnp.copy, state), length * covers)
 
-    # The whole control step as the training loop runs it: ``measure_training`` on one
-    # device (windows of ``window_steps``, 200 in the full bench, whose random draws are
-    # made at their start; the carry donated and sharded as in the sweep runner), so that
-    # this row and the training table agree. A jit(vmap) of one long window without
-    # donation reads some 10-50 % slower. Bytes: a one-step window's program.
+    # The whole control step as the training loop runs it (``measure_training``'s program
+    # on one device: windows of ``window_steps``, whose random draws are made at their
+    # start; the carry donated and sharded as in the sweep runner), so that this row and
+    # the training table agree. Bytes: a one-step window's program.
     def window_of(n: int):
         window_trainer = _train_setup(n_experts, n, world=trainer.world)[0]
         vmapped = jax.vmap(window_trainer.run_window, in_axes=(0, None, None))
         return jax.jit(lambda c: vmapped(c, params, experiment)[0], donate_argnums=0)
 
-    bytes_per = _bytes_per_call(window_of(1), carry) / batch
-    rate, _ = measure_training(batch, jax.local_devices()[:1], n_experts, window_steps, 3)
-    record("control_step", batch * steps / rate, bytes_per)
-    floor = measure_floor(batch, n_experts, steps)
-    record("floor", batch * steps / floor, _floor_bytes(batch, n_experts) / batch)
+    bytes_per["control_step"] = _bytes_per_call(window_of(1), carry) / batch
+    window, window_carry = _window_runner(batch, n_experts, window_steps)
+    runs["control_step"] = (window, window_carry, window_steps)
+    floor_step, floor_state = _floor_runner(batch, n_experts)
+    runs["floor"] = (_scan_runner(floor_step, steps), floor_state, steps)
+    bytes_per["floor"] = _floor_bytes(batch, n_experts) / batch
+    # Every part, the whole step and the floor timed in turn, round after round, each
+    # figure the median of its rounds: on a shared machine the speed drifts by tens of
+    # per cent between minutes, and parts timed minutes apart would not add up.
+    times = _interleaved(runs, rounds)
+    for name, seconds in times.items():
+        per_step = 1e6 * float(np.median(seconds)) / batch
+        result[name] = {
+            "replicate_steps_per_s": 1e6 / per_step,
+            "us_per_replicate_step": per_step,
+            "bytes_per_replicate_step": bytes_per[name],
+        }
+    parts_us = sum(result[name]["us_per_replicate_step"] for name in BREAKDOWN_PARTS)
+    result["step_over_parts"] = result["control_step"]["us_per_replicate_step"] / parts_us
+    result["agent_over_floor"] = (
+        result["agent"]["us_per_replicate_step"] / result["floor"]["us_per_replicate_step"]
+    )
     return result
+
+
+def _scan_runner(step, length: int):
+    """``jit(scan(step))`` over ``length`` steps, the carry donated: ``state -> state``."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.jit(lambda c: jax.lax.scan(step, c, jnp.arange(length))[0], donate_argnums=0)
+
+
+def _window_runner(batch: int, n_experts: int, window_steps: int):
+    """(``carry -> carry``: one training window at ``batch`` on one device, as
+    ``measure_training`` runs it, and its first carry)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach.training.parallel import replicate_map, shard_replicates
+
+    devices = jax.local_devices()[:1]
+    trainer, params, experiment = _train_setup(n_experts, window_steps)
+
+    def batched(tree):
+        return shard_replicates(
+            jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *jnp.shape(x))), tree), devices
+        )
+
+    keys = shard_replicates(jax.random.split(jax.random.key(0), batch), devices)
+    params, experiment = batched(params), batched(experiment)
+    carry = replicate_map(trainer.init, devices)(keys, params, experiment)
+    window = replicate_map(trainer.run_window, devices, donate=True)
+    return (lambda c: window(c, params, experiment)[0]), carry
+
+
+def _floor_runner(batch: int, n_experts: int):
+    """(``step(state, t)``: one step of ``measure_floor``'s kernel, and its state)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS
+
+    e, n, g = n_experts, ARM_UNITS, GAZE_UNITS
+    state = (
+        jnp.zeros((batch, e, 2, n)),
+        jnp.zeros((batch, e, n)),
+        jnp.zeros((batch, e, 2, n)),
+        jnp.zeros((batch, e, n)),
+        jnp.zeros((batch, 2, e, g)),
+    )
+    x = jax.random.uniform(jax.random.key(0), (batch, n))
+
+    def step(state, t):
+        actor_w, critic_w, actor_e, critic_e, gates = state
+        s = jnp.sin(t.astype(jnp.float32))
+        return (
+            actor_w + 0.1 * s * actor_e,
+            critic_w + 0.1 * s * critic_e,
+            0.9 * actor_e + x[:, None, None, :],
+            0.9 * critic_e + x[:, None, :],
+            gates * (1.0 + 0.01 * s),
+        ), None
+
+    return step, state
+
+
+def _interleaved(runs: dict, rounds: int) -> dict[str, list[float]]:
+    """Seconds per control step of each run (``name: (call, state, control steps per
+    call)``), one timed call of each in turn per round after a warm-up call each."""
+    import jax
+
+    states = {}
+    for name, (call, state, _) in runs.items():
+        states[name] = jax.block_until_ready(call(state))
+    seconds: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, (call, _, covers) in runs.items():
+            t0 = time.perf_counter()
+            states[name] = jax.block_until_ready(call(states[name]))
+            seconds[name].append((time.perf_counter() - t0) / covers)
+    return seconds
+
+
+def _training_equilibrium_points(trainer, params, experiment, carry, window_steps: int):
+    """The muscles' equilibrium points [window_steps, batch, 2] of one training window,
+    run from ``carry`` (a batch of fresh replicates) after two windows of warm-up."""
+    import jax
+    import jax.numpy as jnp
+
+    window_trainer = _train_setup(
+        trainer.config.agent.n_experts, window_steps, world=trainer.world
+    )[0]
+
+    def equilibrium_point(carry, draws, new_carry, transition):
+        del carry, draws, new_carry
+        return window_trainer.equilibrium_point(transition.info.executed_action)
+
+    run = jax.jit(
+        jax.vmap(lambda c: window_trainer.run_window(c, params, experiment, equilibrium_point)[::2])
+    )
+    for _ in range(3):
+        carry, points = run(carry)
+    return jnp.swapaxes(points, 0, 1)
 
 
 def _floor_bytes(batch: int, n_experts: int) -> float:
@@ -612,13 +751,25 @@ def _breakdown_lines(b: dict) -> list[str]:
         f"breakdown at batch {b['batch']}, one device: part, us per replicate-step, "
         "KB moved per replicate-step (XLA estimate)"
     ]
-    for name in ("world", "perception", "agent", "control_step", "floor"):
+    for name in (*BREAKDOWN_PARTS, "control_step", "floor"):
+        if name not in b:  # a run from before the part was measured
+            continue
         part = b[name]
         lines.append(
             f"  {name:<13} {part['us_per_replicate_step']:>8.1f} us "
             f"{part['bytes_per_replicate_step'] / 1e3:>9.0f} KB"
         )
+    if "step_over_parts" in b:
+        lines.append(
+            f"  the whole step over the sum of its parts: {b['step_over_parts']:.2f}x; "
+            f"the agent over the floor kernel: {b['agent_over_floor']:.2f}x"
+        )
     return lines
+
+
+BREAKDOWN_PARTS = ("world", "perception", "agent", "draws")
+"""The parts of a control step the breakdown times alone; what the whole step adds beyond
+their sum is the loop's own work (the scan, the trial resets' selects, the window's sums)."""
 
 
 def check_result(result: dict) -> None:
