@@ -732,10 +732,11 @@ def pooled_transfer_interval(
     A stratum is ``(moved AUCs, baseline AUCs)`` of one delta: each moved seed's FT is
     ``(AUC - AUC_b) / (1 - AUC_b)`` with ``AUC_b`` the mean of the stratum's baseline
     seeds. Each resample draws, in every stratum, as many moved seeds and as many baseline
-    seeds as it has, with replacement, recomputes ``AUC_b`` and the FTs, and takes the IQM
-    of all of them; the interval is the resamples' ``(1 - confidence) / 2`` and ``(1 +
-    confidence) / 2`` percentiles (``seed``: the same interval on every run). A resample
-    whose ``AUC_b`` is 1 leaves FT undefined and is left out; a stratum whose baseline
+    seeds as it has, with replacement (``scipy.stats.bootstrap``, unpaired samples),
+    recomputes ``AUC_b`` and the FTs, and takes the IQM of all of them; the interval is the
+    resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` percentiles (``seed``:
+    the same interval on every run). A resample whose ``AUC_b`` is 1 leaves FT undefined
+    and is left out; a stratum whose baseline
     mean is 1 (or that has no baseline seed) is left out altogether, as
     :func:`~mjx_reach.analysis.continual.forward_transfer` leaves its FT NaN. Fewer than two
     moved seeds: no interval (NaN), as :func:`mjx_reach.analysis.stats.bootstrap_ci`."""
@@ -751,18 +752,42 @@ def pooled_transfer_interval(
     nan = float("nan")
     if ft.size < 2:
         return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), nan, nan)
-    rng = np.random.default_rng(seed)
-    parts = []
-    for moved, base in kept:
-        m = moved[rng.integers(0, moved.size, (n_resamples, moved.size))]
-        b = base[rng.integers(0, base.size, (n_resamples, base.size))].mean(-1, keepdims=True)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            parts.append(np.where(b < 1.0, (m - b) / (1.0 - b), np.nan))
-    resampled = np.concatenate(parts, axis=-1)
-    defined = np.isfinite(resampled).all(axis=-1)
+    samples = [x for stratum in kept for x in stratum]  # moved_1, base_1, moved_2, ...
+    # scipy resamples samples of two or more values; one value resamples to itself
+    varied = [i for i, x in enumerate(samples) if x.size >= 2]
+    if not varied:  # nothing to resample: every resample is the sample itself
+        return stats.Aggregate(
+            int(ft.size), float(ft.mean()), stats.iqm(ft), stats.iqm(ft), stats.iqm(ft)
+        )
+
+    def resampled_iqm(*resampled, axis=-1):
+        drawn = list(samples)
+        for i, x in zip(varied, resampled, strict=True):
+            drawn[i] = x
+        shape = np.broadcast_shapes(*(x.shape[:-1] for x in resampled))
+        parts = []
+        for moved, base in zip(drawn[::2], drawn[1::2], strict=True):
+            moved = np.broadcast_to(moved, (*shape, moved.shape[-1]))
+            b = np.broadcast_to(base.mean(axis=axis, keepdims=True), (*shape, 1))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                parts.append(np.where(b < 1.0, (moved - b) / (1.0 - b), np.nan))
+        return stats.interquartile_mean(np.concatenate(parts, axis=axis), axis=axis)
+
+    # scipy resamples every moved and baseline sample independently (paired=False); the
+    # percentiles are taken here, over the resamples whose every AUC_b is below 1
+    result = scipy_stats.bootstrap(
+        [samples[i] for i in varied],
+        resampled_iqm,
+        n_resamples=n_resamples,
+        method="percentile",
+        paired=False,
+        vectorized=True,
+        random_state=np.random.default_rng(seed),
+    )
+    values = result.bootstrap_distribution
+    values = values[np.isfinite(values)]
     low = high = nan
-    if defined.sum() >= 2:
-        values = stats.interquartile_mean(resampled[defined], axis=-1)
+    if values.size >= 2:
         tail = 100 * (1 - confidence) / 2
         low, high = (float(v) for v in np.percentile(values, [tail, 100 - tail]))
     return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), low, high)
