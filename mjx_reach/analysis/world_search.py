@@ -576,11 +576,22 @@ def verdict_lines(table: pd.DataFrame, label: str) -> list[str]:
     ran = int(table["four_expert_half"].notna().sum())
     lines.append(
         f"- Worlds where the 1E half holds in most seeds: {len(most['one_expert_pattern'])} of "
-        f"{len(table)}; the 4E half: {len(most['four_expert_half'])} of the {ran} where it ran; "
-        f"both: {len(both)}"
+        f"{len(table)}; the 4E half: {len(most['four_expert_half'])} of "
+        + (f"{ran}; " if ran == len(table) else f"the {ran} where it ran; ")
+        + f"both: {len(both)}"
         + (f" ({', '.join(sorted(both))})" if both else "")
         + f"; the whole pattern in most seeds: {len(most['whole_pattern'])}."
     )
+    if "three_all" in table and table["three_all"].notna().any():
+        three = table[table["three_all"].notna()]
+        share = three["three_all"] / three["three_seeds"]
+        top = three.loc[share.idxmax()]
+        lines.append(
+            f"- Three handles, 4E: all three >= 85 % in at most "
+            f"{k_of_n(int(top['three_all']), int(top['three_seeds']))} seeds "
+            f"(`{top['world']}`); in most seeds in {int((share > MOST).sum())} of the "
+            f"{len(three)} worlds where it ran."
+        )
     return lines
 
 
