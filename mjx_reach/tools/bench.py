@@ -577,6 +577,9 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         )
         for batch in (QUICK_BATCHES if quick else LAPACK_BATCHES)
     ]
+    result["solver_options"] = measure_solver_options(
+        QUICK_BATCHES[0] if quick else 64, n_experts, window_steps, repeats, 1 if quick else 2
+    )
     result["twin_steps_per_s"] = measure_twin(2.0 if quick else 20.0, n_experts)
     world_steps = 50 if quick else 1000
     result["world"] = {
@@ -667,6 +670,146 @@ def measure_linalg_before_after(
     }
 
 
+SOLVER_OPTIONS = {
+    "iterations_1": {"iterations": "1"},
+    "tolerance_1e-5": {"tolerance": "1e-5"},
+}
+"""MJX solver settings that would make the step cheaper but change the physics beyond
+rounding (``measure_solver_options``: what each buys, and how far it moves the arm); the
+package keeps the MJCF's (docs/world.md)."""
+
+
+def _solver_variant_path(directory: str, settings: dict[str, str]) -> str:
+    """The packaged MJCF with its ``<option>`` attributes overridden, written into
+    ``directory`` (so that its relative asset paths still resolve: none today)."""
+    import re
+
+    from mjx_reach.world.env import default_model_path
+
+    text = Path(default_model_path()).read_text()
+    option = re.search(r"<option\b[^>]*/>", text).group(0)
+    changed = option
+    for name, value in settings.items():
+        if re.search(rf'\b{name}="[^"]*"', changed):
+            changed = re.sub(rf'\b{name}="[^"]*"', f'{name}="{value}"', changed)
+        else:
+            changed = changed.replace("/>", f' {name}="{value}"/>')
+    path = Path(directory) / f"arm_{'_'.join(f'{k}{v}' for k, v in settings.items())}.xml"
+    path.write_text(text.replace(option, changed))
+    return str(path)
+
+
+def solver_deviation(settings: dict[str, str], substeps: int = 20000, seed: int = 0) -> dict:
+    """How far a solver setting moves the arm, in native MuJoCo (float64): from the same
+    state, one substep under the packaged settings and one under ``settings``; the states
+    follow a trajectory whose equilibrium point jumps every 10 substeps, clipped to the
+    joint ranges half the time so that the joint limits bind. The largest difference of
+    the joint angles after one substep (rad), over the substeps where a limit bound, and
+    the share of those substeps."""
+    import mujoco
+
+    from mjx_reach.world.env import default_model_path
+
+    with tempfile.TemporaryDirectory() as directory:
+        variant = mujoco.MjModel.from_xml_path(_solver_variant_path(directory, settings))
+    packaged = mujoco.MjModel.from_xml_path(default_model_path())
+    for m in (packaged, variant):
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    trajectory, a, b = (mujoco.MjData(packaged), mujoco.MjData(packaged), mujoco.MjData(variant))
+    rng = np.random.default_rng(seed)
+    low, high = packaged.jnt_range[:2, 0], packaged.jnt_range[:2, 1]
+    span = high - low
+    worst, bound = 0.0, 0
+    for t in range(substeps):
+        if t % 10 == 0:
+            trajectory.ctrl[:] = np.clip(
+                rng.uniform(low - 0.3 * span, high + 0.3 * span), low, high
+            )
+        for data, model in ((a, packaged), (b, variant)):
+            data.qpos[:], data.qvel[:] = trajectory.qpos, trajectory.qvel
+            data.ctrl[:], data.qacc_warmstart[:] = trajectory.ctrl, trajectory.qacc_warmstart
+            mujoco.mj_step(model, data)
+        if a.nefc > 0:
+            bound += 1
+            worst = max(worst, float(np.abs(a.qpos - b.qpos).max()))
+        mujoco.mj_step(packaged, trajectory)
+    return {"max_one_substep_rad": worst, "substeps_with_a_limit": bound / substeps}
+
+
+def mjx_deviation(packaged, variant, batch: int = 64, steps: int = 200, seed: int = 0) -> float:
+    """The largest joint-angle difference (rad) after one control step of MJX (float32)
+    between World ``variant`` and World ``packaged`` from the same states: ``batch`` arms
+    follow ``packaged`` with equilibrium points drawn anew every step, clipped to the
+    joint ranges half the time (so that the limits bind), for ``steps`` control steps."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_reach.training.train import Params
+
+    params = Params().world
+    low = jnp.asarray(packaged.joint_low, jnp.float32)
+    high = jnp.asarray(packaged.joint_high, jnp.float32)
+    keys = jax.random.split(jax.random.key(seed), batch)
+    conditions = jnp.zeros(batch, jnp.int32)
+    state = jax.vmap(packaged.reset, in_axes=(None, 0, 0))(params, keys, conditions)
+    step_a = jax.vmap(packaged.step, in_axes=(None, 0, 0))
+    step_b = jax.vmap(variant.step, in_axes=(None, 0, 0))
+
+    def body(state, key):
+        span = high - low
+        ep = jax.random.uniform(key, (batch, 2), jnp.float32, low - 0.3 * span, high + 0.3 * span)
+        nxt, *_ = step_a(params, state, ep)
+        other, *_ = step_b(params, state, ep)
+        return nxt, jnp.max(jnp.abs(nxt.qpos - other.qpos))
+
+    run = jax.jit(lambda s, k: jax.lax.scan(body, s, jax.random.split(k, steps)))
+    _, worst = run(state, jax.random.key(seed + 1))
+    return float(jnp.max(worst))
+
+
+def measure_solver_options(
+    batch: int, n_experts: int, window_steps: int, repeats: int, rounds: int = 2
+) -> dict:
+    """Training replicate-steps/s at ``batch`` on one device under the packaged solver
+    settings and under each of ``SOLVER_OPTIONS``, alternately ``rounds`` times (the best
+    of each), with each option's speed-up and its :func:`solver_deviation`."""
+    import jax
+
+    from mjx_reach.world.env import World, WorldConfig
+
+    devices = jax.local_devices()[:1]
+    with tempfile.TemporaryDirectory() as directory:
+        worlds = {"packaged": World()}
+        for name, settings in SOLVER_OPTIONS.items():
+            path = _solver_variant_path(directory, settings)
+            worlds[name] = World(WorldConfig(model_path=path))
+        deviation = {
+            name: mjx_deviation(worlds["packaged"], worlds[name]) for name in SOLVER_OPTIONS
+        }
+        rates: dict[str, list[float]] = {name: [] for name in worlds}
+        for _ in range(rounds):
+            for name, world in worlds.items():
+                rates[name].append(
+                    measure_training(batch, devices, n_experts, window_steps, repeats, world)[0]
+                )
+    best = {name: max(values) for name, values in rates.items()}
+    return {
+        "batch": batch,
+        "packaged": best["packaged"],
+        "options": {
+            name: {
+                "settings": settings,
+                "replicate_steps_per_s": best[name],
+                "speedup": best[name] / best["packaged"],
+                "mjx_max_one_control_step_rad": deviation[name],
+                **solver_deviation(settings),
+            }
+            for name, settings in SOLVER_OPTIONS.items()
+        },
+        "rounds": rates,
+    }
+
+
 def _lapack_world():
     """The world with MJX's own LAPACK Cholesky calls: the "before" of mjx_reach.world.linalg."""
     from mjx_reach.world.env import World, WorldConfig
@@ -741,6 +884,20 @@ def format_table(result: dict) -> str:
         f"{s['speedup_over_twin']:.1f}x the twin; all devices / one = "
         f"{s['all_devices_over_one']:.2f}; floor / step = {s['step_time_over_floor']:.2f}",
     ]
+    if "solver_options" in result:  # runs from before issue 27 lack it
+        o = result["solver_options"]
+        lines.append(
+            f"solver settings not taken (B={o['batch']}, one device, alternating; "
+            f"packaged {o['packaged']:,.0f} rs/s): "
+            + ", ".join(
+                f"{name} {v['replicate_steps_per_s']:,.0f} rs/s ({v['speedup']:.2f}x), moves "
+                f"the arm up to {v.get('mjx_max_one_control_step_rad', 0):.1e} rad in one "
+                f"control step (MJX) and {v['max_one_substep_rad']:.1e} rad in one substep "
+                f"(native float64, limits binding in {100 * v['substeps_with_a_limit']:.2f} % "
+                "of substeps)"
+                for name, v in o["options"].items()
+            )
+        )
     if "sweep" in result:
         lines.append(f"sweep {result['sweep']['spec']}: {result['sweep']['wall_s'] / 60:.1f} min")
     return "\n".join(lines)
@@ -772,10 +929,16 @@ BREAKDOWN_PARTS = ("world", "perception", "agent", "draws")
 their sum is the loop's own work (the scan, the trial resets' selects, the window's sums)."""
 
 
+MAY_BE_ZERO = ("max_one_substep_rad", "substeps_with_a_limit", "mjx_max_one_control_step_rad")
+"""Figures that are measured deviations or shares: zero is a result, not a failure."""
+
+
 def check_result(result: dict) -> None:
     """Every figure is a positive finite number (the tests' check; never a threshold)."""
 
     def walk(value, path):
+        if path.rsplit(".", 1)[-1] in MAY_BE_ZERO and value == 0:
+            return
         if isinstance(value, dict):
             for k, v in value.items():
                 walk(v, f"{path}.{k}")
