@@ -38,7 +38,7 @@ def test_ops_are_charged_to_the_parts_their_metadata_names():
     assert parts["newton"] == "world: constraint solver, Newton step"
     assert parts["kin"] == "world: rest of the physics"
     assert parts["agent_op"] == "agent"
-    assert parts["dot.7"] == "agent"  # no metadata of its own: its operand's
+    assert parts["dot.7"] == "perception"  # no metadata of its own: its user's
     assert parts["eyes"] == "perception"
     assert parts["draw"] == "draws"
     assert parts["glue"] == "loop and metrics"

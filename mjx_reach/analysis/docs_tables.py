@@ -17,6 +17,7 @@ linear schedule of docs/model.md section 6 from its defaults).
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from collections.abc import Callable
@@ -536,6 +537,60 @@ def world_search_readme(docs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+BENCH = "bench"
+"""docs/bench/, beside docs/results/: the last full ``mjx-reach bench --out docs/bench``."""
+
+
+def bench_targets(docs: Path) -> pd.DataFrame:
+    """Issue 27's targets against the committed bench run (``docs/bench/bench.json``):
+    the measured figure, the target and whether it is met."""
+    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+    s, b = result["summary"], result["breakdown"]
+    best_one = max(result["training"], key=lambda r: r["one_device"])
+    best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
+    rows = [
+        (
+            "the package's best over the peer's best, all cores each",
+            f"{s['best_replicate_steps_per_s']:,.0f} / {s['best_peer_replicate_steps_per_s']:,.0f}"
+            f" rs/s = {s['speedup_over_peer']:.2f}x",
+            ">= 3x",
+            s["speedup_over_peer"] >= 3.0,
+        ),
+        (
+            "one core against one core",
+            f"{best_one['one_device']:,.0f} / {best_peer_one['one_process']:,.0f} rs/s = "
+            f"{s['speedup_over_peer_one_core']:.2f}x",
+            ">= 3x",
+            s["speedup_over_peer_one_core"] >= 3.0,
+        ),
+        (
+            f"the whole step over the sum of its parts (batch {b['batch']}, one device)",
+            f"{b['step_over_parts']:.2f}x",
+            "<= 1.2x",
+            b["step_over_parts"] <= 1.2,
+        ),
+        (
+            "the agent over the floor kernel",
+            f"{b['agent_over_floor']:.2f}x",
+            "<= 1.2x",
+            b["agent_over_floor"] <= 1.2,
+        ),
+        (
+            "cold compile of the training chunk",
+            f"{result['compile']['cold']['compile_s']:.1f} s",
+            "<= 8 s",
+            result["compile"]["cold"]["compile_s"] <= 8.0,
+        ),
+    ]
+    return pd.DataFrame(
+        [
+            (what, measured, target, "met" if met else "not met")
+            for what, measured, target, met in rows
+        ],
+        columns=["target (issue 27)", f"measured ({result['date']})", "target", ""],
+    )
+
+
 PROSE: dict[str, Callable[[Path], str]] = {
     "world-search-prose": world_search_prose,
     "world-search-readme": world_search_readme,
@@ -567,6 +622,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "world-search": world_search,
     "world-search-confirmation": world_search_confirmation,
     "world-search-table1": world_search_table1,
+    "bench-targets": bench_targets,
 }
 """Every generated table block of docs/results/README.md, by name."""
 
@@ -619,10 +675,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def documents(docs: Path) -> list[Path]:
-    """The files whose generated blocks come from ``docs``: its README.md and, beside the
-    docs directory's parent, the repository's README.md (its results section)."""
+    """The files whose generated blocks come from ``docs``: its README.md, the bench's
+    README.md beside it (``docs/bench/``) and, beside the docs directory's parent, the
+    repository's README.md (its results section)."""
     top = Path(docs).resolve().parents[1] / README
-    return [Path(docs) / README, *([top] if top.exists() else [])]
+    bench = Path(docs).parent / BENCH / README
+    return [Path(docs) / README, *(p for p in (bench, top) if p.exists())]
 
 
 if __name__ == "__main__":

@@ -67,8 +67,8 @@ def part_of(op_name: str) -> str:
 def op_names(hlo_text: str) -> dict[str, str]:
     """Instruction name -> metadata ``op_name`` of a compiled program's text (every
     computation, fused ones included). An instruction XLA made without metadata (the dots
-    it rewrites, copies it inserts) takes that of its first operand that has one, so that
-    it is charged to the part whose values it reads."""
+    it rewrites, copies it inserts) takes that of its first user that has one, else of its
+    first operand: it is charged to the part that consumes what it computes."""
     names: dict[str, str] = {}
     operands: dict[str, list[str]] = {}
     for line in hlo_text.splitlines():
@@ -78,10 +78,15 @@ def op_names(hlo_text: str) -> dict[str, str]:
             names[m.group(1)] = found.group(1) if found else ""
             head = line.split(" = ", 1)[1].split("), ", 1)[0]
             operands[m.group(1)] = re.findall(r"%([\w.\-]+)", head)
+    users: dict[str, list[str]] = {}
+    for name, inputs in operands.items():
+        for o in inputs:
+            users.setdefault(o, []).append(name)
     for _ in range(4):  # chains of instructions without metadata
         for name, op_name in names.items():
             if not op_name:
-                names[name] = next((names[o] for o in operands[name] if names.get(o)), "")
+                near = [*users.get(name, ()), *operands[name]]
+                names[name] = next((names[o] for o in near if names.get(o)), "")
     return names
 
 
@@ -140,33 +145,15 @@ def profile_training(batch: int = 64, window_steps: int = 200, n_experts: int = 
     """Profile one window of training at ``batch`` replicates on one device (above)."""
     import jax
 
-    from mjx_reach.tools.bench import _train_setup
-
     # a cached executable keeps the metadata of the program it was compiled from, which
-    # need not carry today's scopes (the cache's key ignores metadata): compile afresh
+    # need not carry today's scopes (the cache's key ignores metadata): compile afresh, and
+    # leave the cache as it was for whatever runs next in this process
+    cached = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
-    trainer, params, experiment = _train_setup(n_experts, window_steps)
-    keys = jax.random.split(jax.random.key(0), batch)
-    carry = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(keys, params, experiment)
-    window = jax.jit(
-        jax.vmap(lambda c: trainer.run_window(c, params, experiment)[0]), donate_argnums=0
-    )
-    hlo_text = window.lower(carry).compile().as_text()
-    for _ in range(2):  # compile, then one warm window
-        carry = jax.block_until_ready(window(carry))
-    t0 = time.perf_counter()
-    carry = jax.block_until_ready(window(carry))
-    unprofiled = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory(prefix="mjx-reach-profile-") as trace_dir:
-        with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
-            t0 = time.perf_counter()
-            carry = jax.block_until_ready(window(carry))
-            profiled = time.perf_counter() - t0
-        files = glob.glob(f"{trace_dir}/**/*.trace.json.gz", recursive=True)
-        if not files:
-            raise RuntimeError(f"the profiler wrote no trace under {trace_dir}")
-        with gzip.open(files[0]) as f:
-            trace = json.load(f)
+    try:
+        hlo_text, trace, unprofiled, profiled = _profiled_window(batch, window_steps, n_experts)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
     recorded = max(
         (sum(1 for e in events if e.get("name") == n) for n in _substep_loops(hlo_text)), default=0
@@ -182,6 +169,38 @@ def profile_training(batch: int = 64, window_steps: int = 200, n_experts: int = 
         thunks_in_program=len(op_names(hlo_text)),
     )
     return result
+
+
+def _profiled_window(batch: int, window_steps: int, n_experts: int):
+    """(the compiled window's HLO text, its profiler trace, seconds unprofiled, profiled)."""
+    import jax
+
+    from mjx_reach.tools.bench import _train_setup
+
+    trainer, params, experiment = _train_setup(n_experts, window_steps)
+    keys = jax.random.split(jax.random.key(0), batch)
+    carry = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))(keys, params, experiment)
+    window = jax.jit(
+        jax.vmap(lambda c: trainer.run_window(c, params, experiment)[0]), donate_argnums=0
+    )
+    window = window.lower(carry).compile()  # the program that runs: its names are the trace's
+    hlo_text = window.as_text()
+    for _ in range(2):  # two warm windows
+        carry = jax.block_until_ready(window(carry))
+    t0 = time.perf_counter()
+    carry = jax.block_until_ready(window(carry))
+    unprofiled = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="mjx-reach-profile-") as trace_dir:
+        with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+            t0 = time.perf_counter()
+            carry = jax.block_until_ready(window(carry))
+            profiled = time.perf_counter() - t0
+        files = glob.glob(f"{trace_dir}/**/*.trace.json.gz", recursive=True)
+        if not files:
+            raise RuntimeError(f"the profiler wrote no trace under {trace_dir}")
+        with gzip.open(files[0]) as f:
+            trace = json.load(f)
+    return hlo_text, trace, unprofiled, profiled
 
 
 def _substep_loops(hlo_text: str) -> list[str]:
