@@ -185,6 +185,8 @@ def test_the_committed_studies_file_lists_every_committed_study():
         "world_search_4e",
         "world_search_refine",
         "world_search_three",
+        "world_search_4e_rest",
+        "world_search_three_rest",
         "world_search_confirm",
         "world_search_confirm_three",
         "paper_like",

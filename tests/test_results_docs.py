@@ -21,18 +21,31 @@ def test_every_generated_block_matches_its_csvs():
 
 def test_every_table_is_in_the_readme_once():
     names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT)]
-    readme_only = {"world-search-readme"}
-    assert sorted(names) == sorted(set(docs_tables.TABLES) | set(docs_tables.PROSE) - readme_only)
+    elsewhere = {"world-search-readme", "bench-targets"}  # the top README, docs/bench
+    assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 
 
 def test_the_repository_readme_blocks_match_the_data():
     """The results section of the repository's README: its generated sentences are what
     the committed per-seed CSVs give."""
     top = DOCS.parents[1] / "README.md"
-    assert docs_tables.documents(DOCS) == [DOCS / "README.md", top]
+    bench = DOCS.parent / "bench" / "README.md"
+    assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, top]
     text = top.read_text()
     assert "<!-- generated: world-search-readme -->" in text
     assert not docs_tables.stale_blocks(DOCS, text)
+
+
+def test_the_bench_readme_states_the_committed_run():
+    """docs/bench/README.md's table of issue 27's targets is what docs/bench/bench.json
+    gives, and a target reads "met" only where the figure meets it."""
+    text = (DOCS.parent / "bench" / "README.md").read_text()
+    assert [m["name"] for m in docs_tables.BLOCK.finditer(text)] == ["bench-targets"]
+    assert not docs_tables.stale_blocks(DOCS, text)
+    table = docs_tables.bench_targets(DOCS)
+    compile_row = table[table["target (issue 27)"].str.startswith("cold compile")].iloc[0]
+    seconds = float(compile_row.iloc[1].split()[0])
+    assert compile_row.iloc[3] == ("met" if seconds <= 8.0 else "not met")
 
 
 def test_a_block_that_disagrees_is_found_and_rewritten():
