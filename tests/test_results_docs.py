@@ -21,7 +21,7 @@ def test_every_generated_block_matches_its_csvs():
 
 def test_every_table_is_in_the_readme_once():
     names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT)]
-    elsewhere = {"world-search-readme", "bench-targets"}  # the top README, docs/bench
+    elsewhere = {"world-search-readme", "bench-readme", "bench-targets"}  # README, docs/bench
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 
 
@@ -33,6 +33,7 @@ def test_the_repository_readme_blocks_match_the_data():
     assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, top]
     text = top.read_text()
     assert "<!-- generated: world-search-readme -->" in text
+    assert "<!-- generated: bench-readme -->" in text
     assert not docs_tables.stale_blocks(DOCS, text)
 
 

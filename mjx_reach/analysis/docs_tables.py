@@ -591,9 +591,37 @@ def bench_targets(docs: Path) -> pd.DataFrame:
     )
 
 
+def bench_readme(docs: Path) -> str:
+    """README's paragraph on speed, from the committed bench run (``docs/bench/bench.json``)."""
+    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+    s, b = result["summary"], result["breakdown"]
+    best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
+    best_one = max(result["training"], key=lambda r: r["one_device"])
+    linalg = result["linalg_before_after"]
+    speedups = [t["speedup"] for t in linalg]
+    return (
+        f"**Speed** ([`docs/bench/README.md`](docs/bench/README.md), `mjx-reach bench`, the run "
+        f"of {result['date']} on this {result['machine']['cpu_count']}-core CPU machine): the "
+        f"package's full training step reaches {s['best_replicate_steps_per_s']:,.0f} "
+        f"replicate-steps/s (batch {s['best_batch']}, all cores), "
+        f"**{s['speedup_over_peer']:.2f}x the strongest CPU peer** we could build (the same "
+        "model batched in NumPy float32, MuJoCo stepping the whole batch natively, one process "
+        f"per core: {s['best_peer_replicate_steps_per_s']:,.0f}), and "
+        f"{s['speedup_over_peer_one_core']:.2f}x it core for core ({best_one['one_device']:,.0f} "
+        f"against {best_peer_one['one_process']:,.0f}). At batch {b['batch']} on one device the "
+        f"agent alone is {b['agent_over_floor']:.2f}x the floor kernel (every weight and trace "
+        f"read and written once), and the whole step {b['step_over_parts']:.2f}x the sum of its "
+        "parts (world, perception, agent, the window's draws). MJX's 2 x 2 Cholesky "
+        "factorisations, written out in closed form (`mjx_reach/world/linalg.py`), make "
+        f"training {min(speedups):.2f}-{max(speedups):.2f}x faster (batches "
+        f"{', '.join(str(t['batch']) for t in linalg)}, alternating in the same run).\n"
+    )
+
+
 PROSE: dict[str, Callable[[Path], str]] = {
     "world-search-prose": world_search_prose,
     "world-search-readme": world_search_readme,
+    "bench-readme": bench_readme,
 }
 """Generated blocks of sentences (markdown), by name: their numbers come from code."""
 
