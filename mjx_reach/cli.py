@@ -332,16 +332,20 @@ def _bench(args: argparse.Namespace) -> int:
         return _profile(args)
     result = bench.run_bench(quick=args.quick, sweep=args.sweep, n_experts=args.experts)
     bench.check_result(result)
-    table = bench.format_table(result)
+    _print_and_write(result, bench.format_table(result), args.out, "bench")
+    return 0
+
+
+def _print_and_write(result: dict, table: str, out: str | None, stem: str) -> None:
+    """Print ``table``; with ``out``, write ``stem``.json (``result``) and ``stem``.txt."""
     print(table)
-    if args.out:
+    if out:
         from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_json
 
-        out = Path(args.out)
-        atomic_write_json(out / "bench.json", result)
-        atomic_write_bytes(out / "bench.txt", (table + "\n").encode())
-        print(f"-> {out / 'bench.json'}, {out / 'bench.txt'}")
-    return 0
+        directory = Path(out)
+        atomic_write_json(directory / f"{stem}.json", result)
+        atomic_write_bytes(directory / f"{stem}.txt", (table + "\n").encode())
+        print(f"-> {directory / f'{stem}.json'}, {directory / f'{stem}.txt'}")
 
 
 def _profile(args: argparse.Namespace) -> int:
@@ -351,15 +355,7 @@ def _profile(args: argparse.Namespace) -> int:
         return _fail(f"--batch: must be at least 1, got {args.batch}")
     window = 20 if args.quick else 200
     result = profile.profile_training(args.batch, window, args.experts)
-    table = profile.format_profile(result)
-    print(table)
-    if args.out:
-        from mjx_reach.core.atomic import atomic_write_bytes, atomic_write_json
-
-        out = Path(args.out)
-        atomic_write_json(out / "profile.json", result)
-        atomic_write_bytes(out / "profile.txt", (table + "\n").encode())
-        print(f"-> {out / 'profile.json'}, {out / 'profile.txt'}")
+    _print_and_write(result, profile.format_profile(result), args.out, "profile")
     return 0
 
 

@@ -96,32 +96,7 @@ def measure_training(
 def measure_floor(batch: int, n_experts: int, steps: int) -> float:
     """Replicate-steps/s of the floor kernel: per step, read and write every weight and
     trace of ``batch`` replicates once (``w += eta * s * e``, ``e = gamma lambda e + x``)."""
-    import jax
-    import jax.numpy as jnp
-
-    from mjx_reach.world.perception import ARM_UNITS, GAZE_UNITS
-
-    e, n, g = n_experts, ARM_UNITS, GAZE_UNITS
-    key = jax.random.key(0)
-    state = {
-        "actor_w": jnp.zeros((batch, e, 2, n)),
-        "critic_w": jnp.zeros((batch, e, n)),
-        "actor_e": jnp.zeros((batch, e, 2, n)),
-        "critic_e": jnp.zeros((batch, e, n)),
-        "gates": jnp.zeros((batch, 2, e, g)),
-    }
-    x = jax.random.uniform(key, (batch, n))
-
-    def body(state, t):
-        s = jnp.sin(t.astype(jnp.float32))
-        return {
-            "actor_w": state["actor_w"] + 0.1 * s * state["actor_e"],
-            "critic_w": state["critic_w"] + 0.1 * s * state["critic_e"],
-            "actor_e": 0.9 * state["actor_e"] + x[:, None, None, :],
-            "critic_e": 0.9 * state["critic_e"] + x[:, None, :],
-            "gates": state["gates"] * (1.0 + 0.01 * s),
-        }, None
-
+    body, state = _floor_runner(batch, n_experts)
     return batch * steps / _timed_scan(body, state, steps)
 
 
@@ -266,7 +241,8 @@ def measure_breakdown(
     # iterates until every replicate's joint-limit problem has converged, does far less
     # than in training (measured: docs/bench/README.md), so the parts would not add up to
     # the whole step.
-    recorded = _training_equilibrium_points(trainer, params, experiment, carry, window_steps)
+    window_trainer = _train_setup(n_experts, window_steps, world=trainer.world)[0]
+    recorded = _training_equilibrium_points(window_trainer, params, experiment, carry)
     replayed = jnp.resize(recorded, (steps, *recorded.shape[1:]))  # [steps, batch, 2]
 
     def world_step(state, t):
@@ -293,11 +269,7 @@ def measure_breakdown(
         obs = observe_vmapped(params, moved)
         return (moved, 0.5 * arm + obs.arm, 0.5 * gaze + obs.gaze), None
 
-    next_draws = jax.vmap(
-        lambda c: _train_setup(n_experts, window_steps, world=trainer.world)[0].next_draws(
-            c, params, experiment, window_steps
-        )
-    )
+    next_draws = jax.vmap(lambda c: window_trainer.next_draws(c, params, experiment, window_steps))
     result: dict = {"batch": batch, "steps": steps, "rounds": rounds}
     one_step = {  # name: (step(state, t) -> (state, out), state, control steps it covers)
         "world": (world_step, world0, 1),
@@ -378,7 +350,8 @@ def _window_runner(batch: int, n_experts: int, window_steps: int):
 
 
 def _floor_runner(batch: int, n_experts: int):
-    """(``step(state, t)``: one step of ``measure_floor``'s kernel, and its state)."""
+    """The floor kernel (``measure_floor``, the breakdown's ``floor``): (``step(state, t)``,
+    one read and write of every weight and trace of ``batch`` replicates, and its state)."""
     import jax
     import jax.numpy as jnp
 
@@ -425,15 +398,12 @@ def _interleaved(runs: dict, rounds: int) -> dict[str, list[float]]:
     return seconds
 
 
-def _training_equilibrium_points(trainer, params, experiment, carry, window_steps: int):
-    """The muscles' equilibrium points [window_steps, batch, 2] of one training window,
-    run from ``carry`` (a batch of fresh replicates) after two windows of warm-up."""
+def _training_equilibrium_points(window_trainer, params, experiment, carry):
+    """The muscles' equilibrium points [window_steps, batch, 2] of one training window of
+    ``window_trainer``, run from ``carry`` (a batch of fresh replicates) after two windows
+    of warm-up."""
     import jax
     import jax.numpy as jnp
-
-    window_trainer = _train_setup(
-        trainer.config.agent.n_experts, window_steps, world=trainer.world
-    )[0]
 
     def equilibrium_point(carry, draws, new_carry, transition):
         del carry, draws, new_carry
@@ -637,6 +607,19 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     return result
 
 
+def _alternating(worlds: dict, batch, devices, n_experts, window_steps, repeats, rounds):
+    """Training replicate-steps/s in each of ``worlds`` (name: World), measured in turn
+    ``rounds`` times so that the machine's drift hits all alike: (the best of each, every
+    round's rates)."""
+    rates: dict[str, list[float]] = {name: [] for name in worlds}
+    for _ in range(rounds):
+        for name, world in worlds.items():
+            rates[name].append(
+                measure_training(batch, devices, n_experts, window_steps, repeats, world)[0]
+            )
+    return {name: max(values) for name, values in rates.items()}, rates
+
+
 def measure_linalg_before_after(
     batch: int,
     devices,
@@ -654,13 +637,7 @@ def measure_linalg_before_after(
     from mjx_reach.world.env import World
 
     worlds = {"before_lapack": lapack_world, "after_closed_form": World()}
-    rates: dict[str, list[float]] = {name: [] for name in worlds}
-    for _ in range(rounds):
-        for name, world in worlds.items():
-            rates[name].append(
-                measure_training(batch, devices, n_experts, window_steps, repeats, world)[0]
-            )
-    best = {name: max(values) for name, values in rates.items()}
+    best, rates = _alternating(worlds, batch, devices, n_experts, window_steps, repeats, rounds)
     return {
         "batch": batch,
         "n_devices": len(devices),
@@ -786,13 +763,7 @@ def measure_solver_options(
         deviation = {
             name: mjx_deviation(worlds["packaged"], worlds[name]) for name in SOLVER_OPTIONS
         }
-        rates: dict[str, list[float]] = {name: [] for name in worlds}
-        for _ in range(rounds):
-            for name, world in worlds.items():
-                rates[name].append(
-                    measure_training(batch, devices, n_experts, window_steps, repeats, world)[0]
-                )
-    best = {name: max(values) for name, values in rates.items()}
+        best, rates = _alternating(worlds, batch, devices, n_experts, window_steps, repeats, rounds)
     return {
         "batch": batch,
         "packaged": best["packaged"],

@@ -41,7 +41,7 @@ PARTS = (
     "loop and metrics",
 )
 
-_INSTRUCTION = re.compile(r"^\s+(?:ROOT )?%([\w.\-]+) = .*?(?:op_name=\"([^\"]*)\")?")
+_INSTRUCTION = re.compile(r"^\s+(?:ROOT )?%([\w.\-]+) = ")
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
 
 
