@@ -164,35 +164,15 @@ def test_the_committed_studies_file_lists_every_committed_study():
     studies = rp.load_studies(REPO / "sweeps" / "studies.toml")
     names = set(studies.by_name)
     assert "smoke" not in names
-    assert {
-        "readings_search",
-        "readings_options",
-        "paper",
-        "paper_literal",
-        "gating_ablation",
-        "critic_mix",
-        "sequential",
-        "experts",
-        "rank_base",
-        "worlds",
-        "accommodation_first",
-        "accommodation",
-        "accommodation_sequence",
-        "accommodation_confirm_first",
-        "accommodation_confirm",
-        "gating_zoo",
-        "world_search",
-        "world_search_4e",
-        "world_search_refine",
-        "world_search_three",
-        "world_search_4e_rest",
-        "world_search_three_rest",
-        "world_search_confirm",
-        "world_search_confirm_three",
-        "paper_like",
-    } == names
+    # every sweep file is a committed study, but the demo and the plugin example: a new
+    # study's sweep cannot be left out of the reproduction unnoticed
+    not_studies = {"smoke", "plugin_example"}
+    sweep_files = {p.stem for p in (REPO / "sweeps").glob("*.toml")} - {"studies"}
+    assert names == sweep_files - not_studies
+    assert {"paper", "accommodation_control_run", "paper_like", "world_search"} <= names
     order = studies.order
     assert order.index("accommodation_first") < order.index("accommodation")
+    assert order.index("accommodation_first") < order.index("accommodation_control_run")
     assert order.index("accommodation_confirm_first") < order.index("accommodation_confirm")
     assert order.index("world_search_refine") < order.index("world_search_confirm")
     assert order.index("world_search_confirm_three") < order.index("paper_like")
