@@ -319,6 +319,19 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from mjx_reach.sweep import ResultsError
+    from mjx_reach.sweep.store import export_results
+
+    try:
+        rows = export_results(Path(args.dir), Path(args.out), tuple(args.curves))
+    except ResultsError as err:
+        return _fail(str(err))
+    shown = ", ".join(f"{name} {n}" for name, n in rows.items())
+    print(f"export -> {args.out} (rows: {shown})")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from mjx_reach.sweep import SpecError, load_spec
     from mjx_reach.tools import bench
@@ -526,6 +539,29 @@ def _add_report(sub) -> None:
         "--no-agents",
         action="store_true",
         help="skip the sections that re-run saved agents (contact sheets, policy field)",
+    )
+
+
+def _add_export(sub) -> None:
+    export = _command(
+        sub,
+        "export",
+        _export,
+        "copy a results directory's per-seed data (no agents, no checkpoints) for committing",
+        "mjx-reach export results/paper --out docs/results/paper_rerun/data/paper "
+        "--curves handle_touches actor_gate/",
+        "Writes the manifest, cells and every test (eval, knock-outs, generalisation,\n"
+        "trajectories) as Parquet: a results directory that `mjx-reach report` reads.\n"
+        "Curves only of the metrics named (prefixes), those some number of a report needs.",
+    )
+    export.add_argument("dir", help="results directory (a finished sweep)")
+    export.add_argument("--out", required=True, help="directory to write (created)")
+    export.add_argument(
+        "--curves",
+        nargs="*",
+        default=[],
+        metavar="PREFIX",
+        help="keep the curves whose metric starts with one of these (default: none)",
     )
 
 
@@ -761,6 +797,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sweep,
         _add_status,
         _add_report,
+        _add_export,
         _add_compare,
         _add_world_search,
         _add_train,

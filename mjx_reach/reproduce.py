@@ -9,17 +9,18 @@ comparisons and other analysis commands, and two seeds for the reproduce-check::
     python -m mjx_reach.reproduce run [--only NAME ...] [--allow-dirty] [--force-reports]
     python -m mjx_reach.reproduce check [--only NAME ...] [--skip-missing]
 
-``run`` runs every study in dependency order (sweep, report, comparisons, commands, then
-the docs tables), resuming what an earlier run left: a complete results directory is
-skipped (its report rewritten only where missing, or with ``--force-reports``), a partial
-one resumed. It refuses a working tree with uncommitted changes (the results would come
-from code no commit holds) unless ``--allow-dirty``, and records in
+``run`` runs every study in dependency order (sweep, the export of its per-seed rows,
+report, comparisons, commands, then the docs tables), resuming what an earlier run left:
+a complete results directory is skipped (its rows and report rewritten only where
+missing, or with ``--force-reports``), a partial one resumed. It refuses a working tree
+with uncommitted changes (the results would come from code no commit holds) unless
+``--allow-dirty``, and records in
 ``docs/results/REPRODUCTION.json`` what ran, where, at which commit and how long.
 
 ``check`` is the cheap test that the committed numbers still come out of the code: every
 study's ``check_seeds`` (two seeds, every other axis of its sweep) rerun into a scratch
 directory and compared, bit for bit, with the committed per-seed rows of those seeds
-(``docs/results/NAME/data/*.parquet``).
+(its ``rows`` directory, ``docs/results/REPORT/data/NAME/*.parquet`` by default).
 
 The sweeps run in this process, through the API ``mjx-reach sweep`` uses
 (:class:`mjx_reach.sweep.SweepRun` inside :func:`mjx_reach.core.interrupt.stop_on_signals`),
@@ -166,9 +167,14 @@ class Study(BaseModel):
     no_agents: bool = False
     """The report without the sections that re-run saved agents (``--no-agents``)."""
     rows: RelPath | None = None
-    """The report directory whose ``data/`` holds this study's committed per-seed rows
-    (default: ``report``): a stage without a report of its own commits them beside the
-    report that reads it."""
+    """Where this study's committed per-seed rows go (``mjx-reach export`` of its results:
+    manifest, cells, every test, the curves of ``curves``), a results directory that
+    ``mjx-reach report`` reads; default ``REPORT/data/NAME``. A stage without a report of
+    its own commits them beside the report that reads it."""
+    curves: list[Annotated[str, Field(min_length=1)]] = []
+    """The curve metrics (prefixes) its report's numbers read (the claims' early touches
+    and gates, the allocation over training), exported with the rows; none by default:
+    no curves beyond what some number needs."""
     after: list[Name] = []
     compare: list[Compare] = []
     commands: list[Command] = []
@@ -189,7 +195,9 @@ class Study(BaseModel):
 
     @property
     def rows_dir(self) -> str | None:
-        return self.rows or self.report
+        if self.rows is not None:
+            return self.rows
+        return None if self.report is None else str(PurePosixPath(self.report, "data", self.name))
 
 
 class Studies(BaseModel):
@@ -385,6 +393,9 @@ def plan(studies: Studies, only: Sequence[str] | None = None) -> list[Step]:
     for name in select(studies, only):
         s = by_name[name]
         steps.append(Step(name, "sweep", ("mjx-reach", "sweep", s.sweep, "--out", s.results)))
+        if s.rows_dir is not None:
+            argv = ("mjx-reach", "export", s.results, "--out", s.rows_dir)
+            steps.append(Step(name, "data", argv + (("--curves", *s.curves) if s.curves else ())))
         if s.report is not None:
             argv = ("mjx-reach", "report", s.results, "--out", s.report)
             steps.append(Step(name, "report", argv + (("--no-agents",) if s.no_agents else ())))
@@ -908,7 +919,12 @@ def _run_study(
 def _output_step(studies: Studies, s: Study, step: Step, ran: set[str], force: bool) -> None:
     """A report, comparison or command: written when its study ran in this invocation,
     when its output is missing, or with ``force``."""
-    if step.kind == "report":
+    if step.kind == "data":
+        from mjx_reach.sweep.store import MANIFEST, export_results
+
+        if force or s.name in ran or not (Path(s.rows_dir) / MANIFEST).exists():
+            export_results(Path(s.results), Path(s.rows_dir), tuple(s.curves))
+    elif step.kind == "report":
         from mjx_reach.analysis.report import build_report
 
         if force or s.name in ran or not (Path(s.report) / "report.md").exists():
@@ -948,14 +964,14 @@ def _docs_tables(docs: str, out: TextIO) -> None:
 
 
 # ==================================================================== check
-def committed_rows(report_dir: str | Path) -> dict[str, pd.DataFrame]:
-    """Every committed per-seed table of a report directory: ``data/NAME.parquet`` by
-    ``NAME`` (empty when it has none). Parquet, not the CSVs beside the reports: the
-    check is bitwise, and only Parquet keeps every float and dtype as written."""
+def committed_rows(rows_dir: str | Path) -> dict[str, pd.DataFrame]:
+    """Every committed per-seed table of a study (its ``rows`` directory, as ``mjx-reach
+    export`` wrote it): ``NAME.parquet`` by ``NAME`` (empty when it has none). Parquet,
+    not the CSVs beside the reports: the check is bitwise, and only Parquet keeps every
+    float and dtype as written."""
     import pandas as pd
 
-    data = Path(report_dir) / "data"
-    return {p.stem: pd.read_parquet(p) for p in sorted(data.glob("*.parquet"))}
+    return {p.stem: pd.read_parquet(p) for p in sorted(Path(rows_dir).glob("*.parquet"))}
 
 
 def derived_rows(
@@ -1186,7 +1202,7 @@ def check(
             if not committed[n]:
                 where = studies.by_name[n].rows_dir
                 line = f"study {n!r}: no committed data"
-                line += f" ({where}/data/*.parquet)" if where else " (no report directory)"
+                line += f" ({where}/*.parquet)" if where else " (no report directory)"
                 results[n] = "no committed data"
                 if skip_missing:
                     skipped.append(f"reproduce check: {line} (skipped)")

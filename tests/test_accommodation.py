@@ -54,6 +54,11 @@ MOVED = """
 ability = "phase"
 phases = [{ conditions = ["right"], seconds = 2.5 }, { conditions = ["left"], seconds = 2.5 }]
 """
+CONTROL = """
+[sequences.d000-run]
+ability = "run"
+phases = [{ conditions = ["right"], seconds = 2.5 }, { conditions = ["right"], seconds = 2.5 }]
+"""
 
 
 def run(tmp: Path, name: str, body: str, top: str = "") -> Path:
@@ -70,6 +75,7 @@ def stages(tmp_path_factory):
     top = f'init_from = "{first}"\ninit_experiment = "alone-right"'
     moved = run(tmp, "moved", MOVED, top)
     whole = run(tmp, "whole", MOVED)
+    run(tmp, "control", CONTROL, top)  # beside moved: its delta-0 control under "run"
     return first, moved, whole
 
 
@@ -221,6 +227,46 @@ def test_the_report_has_the_section(stages, tmp_path):
     for name in ("recruitment", "transfer", "verdicts", "seeds", "fractions", "by_class"):
         assert (tmp_path / "report" / f"accommodation_{name}.csv").exists()
     assert (tmp_path / "report" / "accommodation_recruitment.png").exists()
+    # the ability-run control beside it is found and is a row of the control's table
+    assert acc.find_controls(load_results(moved)) == [moved.parent / "control"]
+    assert "### The classes against the delta-0 control" in text
+    against = pd.read_csv(tmp_path / "report" / "accommodation_against_control.csv")
+    assert set(zip(against["delta (deg)"], against["ability"], strict=True)) == {
+        (180, "phase"),
+        (0, "run"),
+    }
+    assert (tmp_path / "report" / "accommodation_prior_against_control.csv").exists()
+    # neither the stage-1 directory nor the moved study itself is a control
+    assert acc.find_controls(load_results(moved.parent / "control")) == []
+
+
+def test_the_report_from_the_committed_rows_alone(stages, tmp_path):
+    """The stages exported (mjx-reach export: no agents, no checkpoints, no curves) into
+    one data directory, as sweeps/studies.toml commits them: the report built from them
+    finds its stage 1 and its control beside it (not the results they came from) and
+    writes the same tables as the report built from the results."""
+    from mjx_reach.analysis.report import build_report
+    from mjx_reach.sweep.store import export_results
+
+    first, moved, _ = stages
+    data = tmp_path / "data"
+    for directory in (first, moved, moved.parent / "control"):
+        export_results(directory, data / directory.name)
+    assert (
+        not any((data / "moved").glob("agents"))
+        and not (data / "moved" / "curves.parquet").exists()
+    )
+    study = acc.load_study(data / "moved")
+    assert Path(study.first.directory) == data / "first"
+    assert acc.find_controls(load_results(data / "moved")) == [data / "control"]
+    build_report(moved, tmp_path / "from_results", agents=False)
+    build_report(data / "moved", tmp_path / "from_rows", agents=False)
+    tables = sorted(p.name for p in (tmp_path / "from_results").glob("accommodation_*.csv"))
+    assert "accommodation_against_control.csv" in tables
+    for name in tables:
+        assert (tmp_path / "from_rows" / name).read_bytes() == (
+            tmp_path / "from_results" / name
+        ).read_bytes(), name
 
 
 # ------------------------------------------------------------------ hand-worked numbers

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import signal
 import subprocess
 import tomllib
@@ -202,6 +203,18 @@ def test_a_run_writes_results_reports_comparison_and_the_record(repo):
         assert rp.results_state(root / "results" / name) == "complete"
         assert (root / "docs" / "results" / name / "report.md").exists()
     assert (root / "docs" / "results" / "a_vs_b" / "comparison.md").exists()
+    # each study's per-seed rows (mjx-reach export), a results directory of their own
+    rows = root / "docs" / "results" / "a" / "data" / "a"
+    assert json.loads((rows / "manifest.json").read_text())["exported_from"]["directory"] == (
+        "results/a"
+    )
+    assert {p.name for p in rows.iterdir()} == {
+        "manifest.json",
+        "cells.parquet",
+        "eval.parquet",
+        "trajectories.parquet",
+    }  # no agents, checkpoints, shards or curves
+    assert [s.kind for s in rp.plan(repo.studies, ["a"])][:3] == ["sweep", "data", "report"]
     record = repo.first.record
     assert record["commit"] == git(root, "rev-parse", "HEAD")
     assert record["dirty"] is False and record["changed_files"] == []
@@ -289,8 +302,9 @@ def test_a_dirty_tree_is_refused_unless_allowed_and_then_recorded(repo):
 
 # ------------------------------------------------------------------ check
 def commit_rows(root: Path, name: str) -> None:
-    """The per-seed rows of a study as the repository would commit them."""
-    data = root / "docs" / "results" / name / "data"
+    """Every per-seed table of a study (the export's and the last tests), where the
+    studies file puts its rows."""
+    data = root / "docs" / "results" / name / "data" / name
     data.mkdir(parents=True, exist_ok=True)
     for table, frame in rp.derived_rows(root / "results" / name).items():
         frame.to_parquet(data / f"{table}.parquet", index=False)
@@ -298,9 +312,11 @@ def commit_rows(root: Path, name: str) -> None:
 
 def test_the_check_matches_its_own_run_and_names_the_first_difference(repo):
     root = repo.root
+    for name in ("a", "b"):
+        shutil.rmtree(root / "docs" / "results" / name / "data")
     no_data = checked(repo.studies, root)
     assert no_data.code == 1
-    assert "study 'a': no committed data (docs/results/a/data/*.parquet)" in no_data.err
+    assert "study 'a': no committed data (docs/results/a/data/a/*.parquet)" in no_data.err
     for name in ("a", "b"):
         commit_rows(root, name)
     passed = checked(repo.studies, root)
@@ -313,7 +329,7 @@ def test_the_check_matches_its_own_run_and_names_the_first_difference(repo):
     assert checked(abc, root).code == 1
     assert checked(abc, root, skip_missing=True).code == 0
     # one committed value altered: the first difference, in one line
-    path = root / "docs" / "results" / "b" / "data" / "eval_final.parquet"
+    path = root / "docs" / "results" / "b" / "data" / "b" / "eval_final.parquet"
     frame = pd.read_parquet(path)
     first = frame.sort_values(["cell_id", "window", "condition"]).index[0]
     old = float(frame.at[first, "success"])

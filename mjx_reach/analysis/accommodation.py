@@ -163,7 +163,10 @@ def find_first_stage(results: Results) -> Path | None:
     if not source:
         return None
     here = Path(results.directory).resolve()
-    for candidate in (Path(source), here.parent.parent / source, here.parent / Path(source).name):
+    candidates = [Path(source), here.parent.parent / source, here.parent / Path(source).name]
+    if "exported_from" in results.manifest:  # committed rows: stage 1's are beside them
+        candidates.insert(0, candidates.pop())
+    for candidate in candidates:
         if (candidate / "manifest.json").exists():
             return candidate
     return None
@@ -182,6 +185,40 @@ def study_of(moved: Results, first: str | Path | None = None) -> Study:
 def load_study(directory: str | Path, first: str | Path | None = None) -> Study:
     """:func:`study_of` the results in ``directory``."""
     return study_of(load_results(directory), first)
+
+
+def find_controls(results: Results) -> list[Path]:
+    """The second delta-0 controls of a moved study: the results directories beside it
+    (``results/`` from a sweep, ``data/`` from committed rows) whose sweep started from
+    the same stage-1 directory (the same ``init_from``) and whose every done cell is a
+    moved cell at delta 0 (``sweeps/accommodation_control_run.toml``)."""
+    spec = results.manifest.get("spec", {})
+    source = spec.get("init_from")
+    here = Path(results.directory).resolve()
+    if not source:
+        return []
+    out = []
+    for candidate in sorted(here.parent.iterdir()):
+        if candidate.resolve() == here or not (candidate / "manifest.json").exists():
+            continue
+        try:
+            other = load_results(candidate)
+        except ResultsError:
+            continue
+        if other.manifest.get("spec", {}).get("init_from") != source or other.done.empty:
+            continue
+        moved = moved_cells(other)
+        if len(moved) != len(other.done):
+            continue
+
+        def at_delta_0(row: pd.Series) -> bool:
+            angles = condition_angles(row)
+            new = parse_phases(row["phases"])[1][0][0]
+            return new in angles and angular_distance(angles[new], angles[OLD]) == 0.0
+
+        if all(at_delta_0(row) for _, row in moved.iterrows()):
+            out.append(candidate)
+    return out
 
 
 def load_control_rows(directory: str | Path, first: str | Path | None = None) -> pd.DataFrame:

@@ -551,12 +551,25 @@ def _capacity(report: _Report) -> None:
 def _paper_figures(report: _Report) -> None:
     results = report.results
     report.add("## Figures", "")
-    for name, title, build in (
-        ("fig3_cumulative_reward", "Fig. 3: cumulative reward", figures.cumulative_reward),
-        ("fig4_success", "Fig. 4: test success per condition", figures.success_bars),
-        ("fig5_trajectories", "Fig. 5: hand trajectories", figures.trajectories),
-        ("fig6_gates", "Fig. 6: gate activations over training", figures.gate_curves),
+    for name, title, build, curves in (
+        (
+            "fig3_cumulative_reward",
+            "Fig. 3: cumulative reward",
+            figures.cumulative_reward,
+            "reward_sum",
+        ),
+        ("fig4_success", "Fig. 4: test success per condition", figures.success_bars, None),
+        ("fig5_trajectories", "Fig. 5: hand trajectories", figures.trajectories, None),
+        (
+            "fig6_gates",
+            "Fig. 6: gate activations over training",
+            figures.gate_curves,
+            "actor_gate/",
+        ),
     ):
+        if curves is not None and not results.has_curves(curves):
+            report.add(f"({title}: not drawn, these rows hold no `{curves}` curves.)", "")
+            continue
         report.figure(name, title, build(results))
 
 
@@ -624,6 +637,15 @@ def build_report(directory: str | Path, out: str | Path | None = None, agents: b
         "Statistics are over seeds: IQM = interquartile mean, [95% bootstrap CI], n = seeds.",
         "",
     )
+    exported = results.manifest.get("exported_from")
+    if exported is not None:
+        kept = ", ".join(f"`{m}`" for m in exported.get("curve_metrics", [])) or "none"
+        report.add(
+            f"Built from committed per-seed rows (`mjx-reach export` of "
+            f"`{exported.get('directory')}`): no agents; curves kept: {kept}. What needs "
+            "other curves or the agents is left out.",
+            "",
+        )
     if done < total:
         missing = results.missing.groupby(["experiment", "model", "status"]).size()
         report.add("## Missing cells", "", "This report covers the finished cells only.", "")

@@ -180,10 +180,16 @@ class Results:
             ev = ev[ev["in_experiment"]]
         return ev.merge(self.done[CONFIG_COLUMNS], on="cell_id")
 
+    def has_curves(self, prefix: str) -> bool:
+        """Whether any curve's metric starts with ``prefix`` (committed rows keep few)."""
+        return "metric" in self.curves and bool(self.curves["metric"].str.startswith(prefix).any())
+
     def curve(self, metric: str) -> pd.DataFrame:
         """[window x cell] wide table of one metric, with the step as index (computed once
         per metric)."""
         if metric not in self._curves_by_metric:
+            if "metric" not in self.curves:  # committed rows without curves (an export)
+                return pd.DataFrame(index=pd.Index([], name="step"))
             c = self.curves[self.curves["metric"] == metric]
             c = c[c["cell_id"].isin(self.done["cell_id"])]
             self._curves_by_metric[metric] = c.pivot(

@@ -252,6 +252,36 @@ def accommodation(report) -> None:
     fig = acc.transfer_figure(rows)
     if fig is not None:
         report.figure("accommodation_transfer", "Transfer and forgetting against delta", fig)
+    controls = acc.find_controls(results)
+    control = None
+    if controls:
+        control = pd.concat([acc.load_control_rows(c) for c in controls], ignore_index=True)
+    against = acc.class_against_control(rows, control)
+    if not against.empty:
+        named = ", ".join(f"`{c}`" for c in controls) or "none beside this directory"
+        report.add(
+            "### The classes against the delta-0 control",
+            "",
+            "Per model: the classes at each delta against delta 0 trained with the moves' "
+            "ability (the control: the handle did not move, the exploration restarted as "
+            "at every move). Fisher's exact p per class (that class or not, this row or the "
+            "control), the permutation p of the whole class distribution against the "
+            "control's, and the permutation p of the class against delta over every delta "
+            "of the model (9999 permutations, seed 0). A second control, delta 0 with the "
+            f"ability not restarted (`ability = run`; directories: {named}), is a row of "
+            "the table, tested against the same control: it tells the exploration's "
+            "restart from drift. A p above 0.05 is no evidence of no effect.",
+            "",
+        )
+        report.table(against, "accommodation_against_control.csv")
+        prior = acc.class_against_control(rows, control, column="prior_class")
+        if not prior.empty:
+            report.add(
+                "The same, with the new top read against the moved handle's own ranking "
+                "at the switch (prior top, prior runner-up, other):",
+                "",
+            )
+            report.table(prior, "accommodation_prior_against_control.csv")
     verdicts = acc.verdicts(rows)
     if not verdicts.empty:
         report.add("### The framing's claims, per model", "")

@@ -64,8 +64,11 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
-def atomic_write_parquet(path: str | Path, frame: pd.DataFrame) -> None:
-    """A table as Parquet, through :func:`atomic_write_bytes` (so flushed like the rest)."""
+def atomic_write_parquet(
+    path: str | Path, frame: pd.DataFrame, compression: str = "snappy"
+) -> None:
+    """A table as Parquet, through :func:`atomic_write_bytes` (so flushed like the rest);
+    ``compression``: pyarrow's codec (``"zstd"`` for the smaller committed copies)."""
     buffer = io.BytesIO()
-    frame.to_parquet(buffer, index=False)
+    frame.to_parquet(buffer, index=False, compression=compression)
     atomic_write_bytes(path, buffer.getvalue())

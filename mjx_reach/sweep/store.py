@@ -286,6 +286,8 @@ def export_results(
     table written."""
     directory, out = Path(directory), Path(out)
     manifest = read_manifest(directory)
+    if out.resolve() == directory.resolve():
+        raise ResultsError(f"{out}: the export would overwrite the results it copies")
     if is_locked(directory):
         raise ResultsError(f"{directory}: a sweep is writing here; export when it has finished")
     out.mkdir(parents=True, exist_ok=True)
@@ -303,7 +305,11 @@ def export_results(
             frame = frame[keep] if curve_metrics else frame.iloc[:0]
             if frame.empty:
                 continue
-        atomic_write_parquet(out / f"{name}.parquet", frame.reset_index(drop=True))
+        # zstd: the committed copies are what a repository keeps (a third smaller than
+        # snappy on the curves); the values and dtypes are the same
+        atomic_write_parquet(
+            out / f"{name}.parquet", frame.reset_index(drop=True), compression="zstd"
+        )
         rows[name] = len(frame)
     if cells is not None:
         manifest["cell_ids"] = [c for c in manifest.get("cell_ids", []) if c in cells]
