@@ -30,10 +30,11 @@ def test_the_repository_readme_blocks_match_the_data():
     the committed per-seed CSVs give."""
     top = DOCS.parents[1] / "README.md"
     bench = DOCS.parent / "bench" / "README.md"
-    assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, top]
+    article = DOCS.parent / "article.md"
+    assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, article, top]
     text = top.read_text()
-    assert "<!-- generated: world-search-readme -->" in text
-    assert "<!-- generated: bench-readme -->" in text
+    for name in ("article-abstract", "article-verdicts", "world-search-readme", "bench-readme"):
+        assert f"<!-- generated: {name} -->" in text
     assert not docs_tables.stale_blocks(DOCS, text)
 
 

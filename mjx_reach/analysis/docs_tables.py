@@ -655,19 +655,28 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
 """Every generated table block of docs/results/README.md, by name."""
 
 
+def _all_blocks() -> tuple[dict, dict]:
+    """Every block by name: these and the article's (:mod:`mjx_reach.analysis.article`)."""
+    from mjx_reach.analysis import article
+
+    return {**PROSE, **article.PROSE}, {**TABLES, **article.TABLES}
+
+
 def render(docs: Path, name: str) -> str:
-    if name in PROSE:
-        return PROSE[name](Path(docs))
-    return markdown_table(TABLES[name](Path(docs))) + "\n"
+    prose, tables = _all_blocks()
+    if name in prose:
+        return prose[name](Path(docs))
+    return markdown_table(tables[name](Path(docs))) + "\n"
 
 
 def rewrite(docs: Path, text: str) -> str:
     """``text`` with every generated block rebuilt from the CSVs under ``docs``."""
+    prose, tables = _all_blocks()
 
     def block(match: re.Match) -> str:
         name = match["name"]
-        if name not in TABLES and name not in PROSE:
-            known = sorted([*TABLES, *PROSE])
+        if name not in tables and name not in prose:
+            known = sorted([*tables, *prose])
             raise KeyError(f"unknown generated block {name!r}; known: {known}")
         return match.group(1) + render(docs, name) + match.group(4)
 
@@ -702,13 +711,19 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if stale_any else 0
 
 
+ARTICLE = "article.md"
+"""The article, beside the docs directory (``docs/article.md``)."""
+
+
 def documents(docs: Path) -> list[Path]:
     """The files whose generated blocks come from ``docs``: its README.md, the bench's
-    README.md beside it (``docs/bench/``) and, beside the docs directory's parent, the
-    repository's README.md (its results section)."""
+    README.md and the article beside it (``docs/bench/``, ``docs/article.md``) and,
+    beside the docs directory's parent, the repository's README.md (its results
+    section)."""
     top = Path(docs).resolve().parents[1] / README
     bench = Path(docs).parent / BENCH / README
-    return [Path(docs) / README, *(p for p in (bench, top) if p.exists())]
+    article = Path(docs).parent / ARTICLE
+    return [Path(docs) / README, *(p for p in (bench, article, top) if p.exists())]
 
 
 if __name__ == "__main__":

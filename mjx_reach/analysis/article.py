@@ -1,0 +1,326 @@
+"""The article (``docs/article.md``, ReScience C's shape, issue 30): its generated blocks.
+
+The article is prose around blocks ``<!-- generated: NAME -->`` ... ``<!-- end -->`` that
+:mod:`mjx_reach.analysis.docs_tables` rewrites, as it does the README's: the blocks named
+here (:data:`PROSE`, :data:`TABLES`) and any of docs_tables' own tables. Every number of
+the article is inside a block, computed from the committed CSVs and per-seed data under
+``docs/results/`` (``tests/test_article.py`` fails on a digit in the prose outside them,
+beyond figure, table, equation, section and issue numbers).
+
+**The verdict rule**, stated once (:data:`VERDICT_RULE`): each of the paper's results is
+judged by the claims of the paper's study (``paper/claims.csv``) that belong to it: a claim
+whose ``paper`` column cites ``(Fig. N`` belongs to Fig. N, every other one to Table 1
+(whose numbers Fig. 4 draws as bars, so the two are judged together). Only claims that
+can fail count (verdict ``holds`` or ``does NOT hold``; the supplementary rows, ``n/a``,
+are shown, not counted). [Re]: every counted claim holds; [¬Re]: none does; [~Re]: some
+do. A result without a claim that can fail is not judged.
+
+**The representative seed** (the paper shows one run; :func:`representative_seed`): among
+the paper study's 4-expert two-handle seeds, the one whose final success on the two
+handles is nearest the median over seeds (the sum of the absolute differences; ties: the
+lowest seed), read from the committed per-seed rows.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pandas as pd
+
+from mjx_reach.analysis import stats
+
+PAPER_STUDY = "paper"
+"""The paper's own study in ``sweeps/studies.toml`` (Table 1 at 32 seeds under the
+package's default model); the article reads its report directory and per-seed rows."""
+COUNTED = ("holds", "does NOT hold")
+"""A claim's verdicts that count: it could fail."""
+RE, PARTLY, NOT_RE, NOT_JUDGED = "[Re]", "[~Re]", "[¬Re]", "not judged"
+VERDICT_RULE = (
+    "A result of the paper is judged by the claims of our paper study that belong to it "
+    "(a claim citing a figure belongs to that figure; every other one to Table 1, whose "
+    "numbers Fig. 4 draws). Only claims that could fail count. **[Re]**: every one holds "
+    "across seeds; **[¬Re]**: none does; **[~Re]**: some do; a result with no claim that "
+    "could fail is *not judged*."
+)
+SEPARATION_CLAIM = "two handles, 4 experts: different actor experts for the two handles"
+"""The claim the abstract quotes: eq. 10's separation of two handles' actor experts."""
+RESULTS = ("Table 1 and Fig. 4", "Fig. 3", "Fig. 5", "Fig. 6")
+"""The paper's results in the article's order (Fig. 4 draws Table 1)."""
+
+
+def result_of(paper_text: str) -> str:
+    """The paper's result a claim belongs to, from its ``paper`` column."""
+    for figure in ("Fig. 3", "Fig. 5", "Fig. 6"):
+        if f"({figure}" in paper_text:
+            return figure
+    return RESULTS[0]
+
+
+def verdict(claim_verdicts: list[str]) -> str:
+    """:data:`VERDICT_RULE` over one result's claims."""
+    counted = [v for v in claim_verdicts if v in COUNTED]
+    if not counted:
+        return NOT_JUDGED
+    held = sum(v == "holds" for v in counted)
+    return RE if held == len(counted) else NOT_RE if held == 0 else PARTLY
+
+
+def _studies_file(docs: Path) -> Path:
+    return Path(docs).resolve().parents[1] / "sweeps" / "studies.toml"
+
+
+def paper_report(docs: Path) -> Path:
+    """The report directory of :data:`PAPER_STUDY`, as ``sweeps/studies.toml`` names it."""
+    raw = tomllib.loads(_studies_file(docs).read_text())
+    (study,) = [s for s in raw["study"] if s["name"] == PAPER_STUDY]
+    return Path(docs).resolve().parents[1] / study["report"]
+
+
+def paper_rows(docs: Path) -> Path:
+    """Where the paper study's per-seed rows are committed (``rows``, else REPORT/data/NAME)."""
+    raw = tomllib.loads(_studies_file(docs).read_text())
+    (study,) = [s for s in raw["study"] if s["name"] == PAPER_STUDY]
+    root = Path(docs).resolve().parents[1]
+    return root / study.get("rows", f"{study['report']}/data/{PAPER_STUDY}")
+
+
+def claims(docs: Path) -> pd.DataFrame:
+    """The paper study's claims, each with the result it belongs to."""
+    frame = pd.read_csv(paper_report(docs) / "claims.csv", keep_default_na=False)
+    return frame.assign(result=frame["paper"].map(result_of))
+
+
+def verdict_table(docs: Path) -> pd.DataFrame:
+    """Per result of the paper: its claims held of those that could fail, and the verdict."""
+    frame = claims(docs)
+    rows = []
+    for result in RESULTS:
+        mine = frame[frame["result"] == result]
+        counted = mine[mine["verdict"].isin(COUNTED)]
+        rows.append(
+            {
+                "the paper's result": result,
+                "claims that could fail": len(counted),
+                "of them hold": int((counted["verdict"] == "holds").sum()),
+                "shown, not counted": int(len(mine) - len(counted)),
+                "verdict": verdict(list(mine["verdict"])),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def claims_by_result(docs: Path) -> pd.DataFrame:
+    """Every claim of the paper study, grouped by the result it belongs to: the paper's
+    value, ours across seeds, and its verdict."""
+    frame = claims(docs)
+    order = {r: i for i, r in enumerate(RESULTS)}
+    frame = frame.assign(_order=frame["result"].map(order)).sort_values("_order", kind="stable")
+    return frame[["result", "claim", "paper", "ours", "verdict"]].rename(
+        columns={"result": "the paper's result", "paper": "the paper (one seed)", "ours": "ours"}
+    )
+
+
+def _count_words(k: int, n: int, what: str) -> str:
+    """``k`` of ``n`` in words that say no more than the count: "all", "none" only at n/n
+    and 0/n."""
+    if n == 0:
+        return f"no {what}"
+    if k == n:
+        return f"all {n} {what}"
+    if k == 0:
+        return f"none of the {n} {what}"
+    return f"{k} of the {n} {what}"
+
+
+def abstract(docs: Path) -> str:
+    """The abstract's verdict sentences."""
+    table = verdict_table(docs)
+    judged = table[table["verdict"] != NOT_JUDGED]
+    parts = []
+    for label in (RE, PARTLY, NOT_RE):
+        names = judged.loc[judged["verdict"] == label, "the paper's result"].tolist()
+        if names:
+            parts.append(f"{label} {', '.join(names)}")
+    lines = [
+        f"Of the paper's {len(table)} results we judge {len(judged)}: " + "; ".join(parts) + "."
+    ]
+    frame = claims(docs)
+    counted = frame[frame["verdict"].isin(COUNTED)]
+    held = int((counted["verdict"] == "holds").sum())
+    n_seeds = int(pd.to_numeric(frame["n"], errors="coerce").max())
+    lines.append(
+        f"Across {n_seeds} seeds, {_count_words(held, len(counted), 'claims that could fail')} "
+        "hold."
+    )
+    apart = frame[frame["claim"] == SEPARATION_CLAIM]
+    for _, row in apart.iterrows():
+        k, n = int(row["k"]), int(row["n"])
+        p = stats.proportion_of(k, n)
+        lines.append(
+            f"Under the paper's eq. 10 the two handles' actor experts end apart in {k}/{n} "
+            f"seeds ({100 * p.fraction:.0f} % [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])."
+        )
+    pattern = frame[frame["claim"].str.startswith("the paper's Table 1 pattern in a single seed")]
+    for _, row in pattern.iterrows():
+        k, n = int(row["k"]), int(row["n"])
+        p = stats.proportion_of(k, n)
+        lines.append(
+            f"The paper reports one seed; the whole of its Table 1 appears in a single seed in "
+            f"{k}/{n} of ours ({100 * p.fraction:.0f} % [{100 * p.ci_low:.0f}, "
+            f"{100 * p.ci_high:.0f}], Wilson)."
+        )
+    return " ".join(lines) + "\n"
+
+
+def representative_seed(eval_final: pd.DataFrame, cells: pd.DataFrame) -> int | None:
+    """The representative seed (the module's rule): the 4-expert two-handle seed of
+    ``cells`` whose final success per handle is nearest the median over seeds."""
+    four = cells[(cells["experiment"] == "two") & (cells["n_experts"] == 4)]
+    four = four[four.get("gating", "rank") == "rank"] if "gating" in four else four
+    ev = eval_final[eval_final["cell_id"].isin(four["cell_id"])]
+    ev = ev[ev["in_experiment"]] if "in_experiment" in ev else ev
+    if ev.empty:
+        return None
+    wide = ev.merge(four[["cell_id", "seed"]], on="cell_id").pivot_table(
+        index="seed", columns="condition", values="success"
+    )
+    distance = (wide - wide.median()).abs().sum(axis=1)
+    return int(distance.sort_index().idxmin())
+
+
+def representative(docs: Path) -> str:
+    """The representative seed of the paper study (the module's rule), from its committed
+    per-seed rows, with its success beside the median over seeds."""
+    from mjx_reach.analysis.results import last_tests
+
+    data = paper_rows(docs)
+    if not (data / "eval.parquet").exists():
+        where = data.relative_to(Path(docs).resolve().parents[1])
+        return (
+            f"(No committed per-seed rows of the paper study yet, `{where}`: the "
+            "representative seed comes with the regeneration.)\n"
+        )
+    cells = pd.read_parquet(data / "cells.parquet")
+    ev = last_tests(pd.read_parquet(data / "eval.parquet"))
+    seed = representative_seed(ev, cells)
+    if seed is None:
+        return "(The paper study has no 4-expert two-handle cell.)\n"
+    four = cells[(cells["experiment"] == "two") & (cells["n_experts"] == 4)]
+    mine = ev.merge(four[["cell_id", "seed"]], on="cell_id")
+    mine = mine[mine["in_experiment"]]
+    median = mine.groupby("condition")["success"].median()
+    own = mine[mine["seed"] == seed].set_index("condition")["success"]
+    parts = ", ".join(
+        f"{c} {100 * own[c]:.1f} % (median {100 * median[c]:.1f} %)" for c in sorted(own.index)
+    )
+    return f"Seed {seed}: {parts}.\n"
+
+
+def seeds_table(studies_file: Path) -> pd.DataFrame:
+    """Which seeds each committed study ran, from the sweep files the studies file lists,
+    with the study each one confirms where it is a confirmation."""
+    raw = tomllib.loads(Path(studies_file).read_text())
+    root = Path(studies_file).resolve().parents[1]
+    rows = []
+    for study in raw["study"]:
+        sweep = tomllib.loads((root / study["sweep"]).read_text())
+        seeds = sweep.get("seeds", [])
+        seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+        rows.append(
+            {
+                "study": study["name"],
+                "seeds": _ranges(seeds),
+                "n": len(seeds),
+                "role": ROLES.get(study["name"], "study"),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+ROLES = {
+    "readings_search": "search (the readings)",
+    "readings_options": "search (the options)",
+    "paper": "confirmation of the readings chosen, on fresh seeds",
+    "world_search": "search (the worlds)",
+    "world_search_4e": "search (the worlds)",
+    "world_search_refine": "search (the worlds)",
+    "world_search_three": "search (the worlds)",
+    "world_search_4e_rest": "search (the worlds)",
+    "world_search_three_rest": "search (the worlds)",
+    "world_search_confirm": "confirmation of the best world, on fresh seeds",
+    "world_search_confirm_three": "confirmation of the best world, on fresh seeds",
+    "paper_like": "Table 1 in the best world, on the confirmation's seeds",
+    "accommodation_confirm_first": "confirmation of new skills from old, on fresh seeds",
+    "accommodation_confirm": "confirmation of new skills from old, on fresh seeds",
+}
+"""What a study's seeds are for, where it is a search or a confirmation."""
+
+
+def _ranges(seeds: list[int]) -> str:
+    """``[0, 1, 2, 5]`` as ``0-2, 5``."""
+    out, run = [], []
+    for s in sorted(seeds):
+        if run and s == run[-1] + 1:
+            run.append(s)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+        run = [s]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else f"{run[0]}")
+    return ", ".join(out)
+
+
+def seeds(docs: Path) -> pd.DataFrame:
+    return seeds_table(_studies_file(docs))
+
+
+def reproduction(docs: Path) -> str:
+    """How the committed results were made: the record ``make reproduce`` writes
+    (``REPRODUCTION.json``), or that it has not run at one commit yet."""
+    path = Path(docs) / "REPRODUCTION.json"
+    if not path.exists():
+        return (
+            "The committed results have not yet been regenerated at one commit: "
+            "`docs/results/README.md` names the commit of each study.\n"
+        )
+    record = json.loads(path.read_text())
+    studies = record.get("studies", {})
+    rows = [
+        {
+            "study": name,
+            "state": entry.get("state"),
+            "wall (min)": f"{entry.get('wall_seconds', 0) / 60:.1f}",
+            "results' code": entry.get("results_code") or "-",
+        }
+        for name, entry in studies.items()
+    ]
+    from mjx_reach.analysis.format import markdown_table
+
+    head = (
+        f"Commit `{record.get('commit')}`"
+        + (" (with uncommitted changes, listed in the record)" if record.get("dirty") else "")
+        + f"; status {record.get('status')}; command `{record.get('command')}`.\n\n"
+    )
+    return head + markdown_table(pd.DataFrame(rows)) + "\n"
+
+
+def verdict_rule(docs: Path) -> str:
+    return VERDICT_RULE + "\n"
+
+
+PROSE = {
+    "article-abstract": abstract,
+    "article-verdict-rule": verdict_rule,
+    "article-representative": representative,
+    "article-reproduction": reproduction,
+}
+"""The article's blocks of sentences, by name."""
+TABLES = {
+    "article-verdicts": verdict_table,
+    "article-claims": claims_by_result,
+    "article-seeds": seeds,
+}
+"""The article's tables, by name."""

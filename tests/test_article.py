@@ -1,0 +1,147 @@
+"""Issue 30: the article (docs/article.md) and README's results section. Every number is
+in a generated block that matches the committed data; none is typed outside one; the
+verdict rule, the representative seed and the words for counts, worked by hand."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from mjx_reach.analysis import article, docs_tables
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs" / "results"
+ARTICLE = ROOT / "docs" / "article.md"
+
+ALLOWED = re.compile(
+    r"Figs?\. \d(-\d)?|Table \d|eqs?\. \d+|section \d+[a-z]?|issue \d+|\(2010\)|2-DOF"
+    r"|ReScience C|`[^`]*`|\]\([^)]*\)"
+)
+"""What may carry a digit outside a generated block: the paper's figure, table and
+equation numbers, a section or issue number, the paper's year, code and file names."""
+
+
+def prose_outside_blocks(text: str) -> str:
+    return ALLOWED.sub("", docs_tables.BLOCK.sub("", text))
+
+
+def readme_results() -> str:
+    readme = (ROOT / "README.md").read_text()
+    return readme[readme.index("## Results so far") : readme.index("## The package")]
+
+
+@pytest.mark.parametrize("name", ["article", "readme"])
+def test_no_number_is_typed_outside_a_generated_block(name):
+    text = ARTICLE.read_text() if name == "article" else readme_results()
+    digits = re.findall(r"[^\n]*\d[^\n]*", prose_outside_blocks(text))
+    assert not digits, digits[:3]
+
+
+def test_the_article_is_what_the_data_give():
+    text = ARTICLE.read_text()
+    assert not docs_tables.stale_blocks(DOCS, text), "run python -m mjx_reach.analysis.docs_tables"
+    names = {m["name"] for m in docs_tables.BLOCK.finditer(text)}
+    assert set(article.PROSE) | set(article.TABLES) <= names
+    for heading in ("## Abstract", "## The model and the world", "## Reproducing it"):
+        assert heading in text
+
+
+def test_the_typed_number_check_can_fail():
+    assert prose_outside_blocks("held in most seeds (12 of 16)").strip()
+    assert not re.search(r"\d", prose_outside_blocks("eq. 10 and Fig. 6 in `sweeps/x2.toml`"))
+
+
+@pytest.mark.parametrize(
+    "verdicts, expected",
+    [
+        (["holds", "holds", "n/a"], article.RE),
+        (["holds", "does NOT hold"], article.PARTLY),
+        (["does NOT hold", "n/a"], article.NOT_RE),
+        (["n/a"], article.NOT_JUDGED),
+        ([], article.NOT_JUDGED),
+    ],
+)
+def test_the_verdict_rule(verdicts, expected):
+    assert article.verdict(verdicts) == expected
+
+
+def test_a_claim_belongs_to_the_figure_it_cites_else_to_table_1():
+    assert article.result_of("faster early (Fig. 3)") == "Fig. 3"
+    assert article.result_of("yes (Fig. 6, one seed)") == "Fig. 6"
+    assert article.result_of("90.62% left, 98.44% right") == "Table 1 and Fig. 4"
+
+
+def test_counts_in_words_say_all_and_none_only_at_n_of_n_and_zero():
+    assert article._count_words(16, 16, "seeds") == "all 16 seeds"
+    assert article._count_words(0, 16, "seeds") == "none of the 16 seeds"
+    assert article._count_words(15, 16, "seeds") == "15 of the 16 seeds"
+    assert article._ranges([3, 0, 1, 2, 7, 9, 10]) == "0-3, 7, 9-10"
+
+
+def test_the_representative_seed_is_nearest_the_median():
+    """Three 4E seeds (a 1E cell beside them is ignored): medians left 0.8, right 0.6;
+    distances 0.1 + 0.0, 0.0 + 0.4, 0.6 + 0.5: seed 0."""
+    cells = pd.DataFrame(
+        {
+            "cell_id": ["a", "b", "c", "d"],
+            "seed": [0, 1, 2, 0],
+            "experiment": ["two", "two", "two", "two"],
+            "n_experts": [4, 4, 4, 1],
+            "gating": ["rank"] * 4,
+        }
+    )
+    rows = []
+    for cell, left, right in (("a", 0.9, 0.6), ("b", 0.8, 1.0), ("c", 0.2, 0.1), ("d", 0.8, 0.6)):
+        for condition, success in (("left", left), ("right", right)):
+            rows.append(
+                {"cell_id": cell, "condition": condition, "success": success, "in_experiment": True}
+            )
+    ev = pd.DataFrame(rows)
+    assert article.representative_seed(ev, cells) == 0
+    assert article.representative_seed(ev[ev["cell_id"] == "d"], cells) is None
+
+
+def _tiny_docs(tmp_path: Path, claims: pd.DataFrame) -> Path:
+    (tmp_path / "sweeps").mkdir()
+    (tmp_path / "sweeps" / "studies.toml").write_text(
+        '[[study]]\nname = "paper"\nsweep = "sweeps/p.toml"\nresults = "results/p"\n'
+        'report = "docs/results/p"\ncheck_seeds = [0]\n'
+    )
+    (tmp_path / "docs" / "results" / "p").mkdir(parents=True)
+    claims.to_csv(tmp_path / "docs" / "results" / "p" / "claims.csv", index=False)
+    return tmp_path / "docs" / "results"
+
+
+def test_the_abstract_counts_what_the_claims_say(tmp_path):
+    claims = pd.DataFrame(
+        {
+            "claim": [
+                "one handle: the 1-expert model learns faster early",
+                article.SEPARATION_CLAIM,
+                "two handles, 4 experts: left >= 85%",
+                "the paper's Table 1 pattern in a single seed",
+            ],
+            "paper": ["faster early (Fig. 3)", "different (Fig. 6)", "90.62%", "one seed"],
+            "ours": ["-", "15/32 seeds", "86%", "4/32 seeds"],
+            "verdict": ["holds", "does NOT hold", "holds", "n/a"],
+            "k": [-1, 15, 21, 4],
+            "n": [32, 32, 32, 32],
+        }
+    )
+    docs = _tiny_docs(tmp_path, claims)
+    table = article.verdict_table(docs).set_index("the paper's result")
+    assert table.loc["Fig. 3", "verdict"] == article.RE
+    assert table.loc["Fig. 6", "verdict"] == article.NOT_RE
+    assert table.loc["Table 1 and Fig. 4", "verdict"] == article.RE
+    assert table.loc["Table 1 and Fig. 4", "shown, not counted"] == 1
+    text = article.abstract(docs)
+    assert text.startswith("Of the paper's 4 results we judge 3: [Re] Table 1 and Fig. 4, Fig. 3")
+    assert "[¬Re] Fig. 6." in text
+    assert "Across 32 seeds, 2 of the 3 claims that could fail hold." in text
+    assert "end apart in 15/32 seeds (47 % [31, 64])" in text
+    assert "in 4/32 of ours (12 % [5, 28], Wilson)" in text
+    assert "No committed per-seed rows" in article.representative(docs)
+    assert "not yet been regenerated" in article.reproduction(docs)
