@@ -18,10 +18,13 @@ ARTICLE = ROOT / "docs" / "article.md"
 
 ALLOWED = re.compile(
     r"Figs?\. \d(-\d)?|Table \d|eqs?\. \d+|section \d+[a-z]?|issue \d+|\(2010\)|2-DOF"
-    r"|ReScience C|`[^`]*`|\]\([^)]*\)"
+    r"|ReScience C|`[^`]*`|\]\([^)]*\)|^#+ \d+\.|float(32|64)"
+    r"|\[95% (percentile bootstrap CI|Wilson interval)\]",
+    re.M,
 )
 """What may carry a digit outside a generated block: the paper's figure, table and
-equation numbers, a section or issue number, the paper's year, code and file names."""
+equation numbers, a section or issue number (a heading's too), the paper's year, code
+and file names, the float widths and the stated level of the intervals."""
 
 
 def prose_outside_blocks(text: str) -> str:
@@ -33,9 +36,13 @@ def readme_results() -> str:
     return readme[readme.index("## Results so far") : readme.index("## The package")]
 
 
-@pytest.mark.parametrize("name", ["article", "readme"])
+@pytest.mark.parametrize("name", ["article", "readme", "results-readme"])
 def test_no_number_is_typed_outside_a_generated_block(name):
-    text = ARTICLE.read_text() if name == "article" else readme_results()
+    text = {
+        "article": ARTICLE.read_text,
+        "readme": readme_results,
+        "results-readme": (DOCS / "README.md").read_text,
+    }[name]()
     digits = re.findall(r"[^\n]*\d[^\n]*", prose_outside_blocks(text))
     assert not digits, digits[:3]
 

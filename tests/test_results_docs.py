@@ -20,7 +20,8 @@ def test_every_generated_block_matches_its_csvs():
 
 
 def test_every_table_is_in_the_readme_once():
-    names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT)]
+    own = set(docs_tables.TABLES) | set(docs_tables.PROSE)
+    names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT) if m["name"] in own]
     elsewhere = {"world-search-readme", "bench-readme", "bench-targets"}  # README, docs/bench
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 
@@ -68,15 +69,11 @@ def test_unknown_block_is_an_error():
 
 
 def test_corrected_numbers():
-    """The search seeds' Fisher p is the committed table's (0.299, not 0.28); the 1-expert
-    model's second handle in sequential training is 0.3 % on average in one order, not 0
-    % in every seed."""
-    search = pd.read_csv(DOCS / "readings_search" / "separation.csv")
-    row = search[(search["experiment"] == "two") & (search["model"] == "4E rank calibrated")]
-    p = float(row["Fisher's exact p (start vs end)"].iloc[0])
+    """The numbers issue 22 corrected stay out of the prose (which now has none outside the
+    generated blocks, tests/test_article.py): the 1-expert model's second handle in
+    sequential training is 0.3 % on average in one order, not 0 % in every seed."""
     flat = re.sub(r"\s+", " ", TEXT)
-    assert f"p = {p:.3f}" in flat and "p = 0.28" not in flat
-    assert "0 % in every seed" not in flat
+    assert "p = 0.28" not in flat and "0 % in every seed" not in flat
     matrix = pd.read_csv(DOCS / "sequential" / "phase_matrix.csv")
     second = matrix[(matrix["model"] == "1E rank") & matrix["after phase"].str.startswith("2 ")]
     assert sorted(second[["left", "right"]].min(axis=1)) == [0.0, 0.3]

@@ -311,6 +311,52 @@ def verdict_rule(docs: Path) -> str:
     return VERDICT_RULE + "\n"
 
 
+def _code_of(root: Path, study: dict) -> str:
+    """The commit a study's committed results ran at: its per-seed rows' manifest, else
+    its report's ``- code:`` line; ``-`` where neither is committed."""
+    rows = study.get("rows") or (
+        f"{study['report']}/data/{study['name']}" if study.get("report") else None
+    )
+    if rows and (root / rows / "manifest.json").exists():
+        manifest = json.loads((root / rows / "manifest.json").read_text())
+        code = manifest.get("environment", {}).get("code") or {}
+        commit = str(code.get("commit") or "")[:7]
+        return commit + (" (dirty)" if code.get("dirty") else "") if commit else "-"
+    report = root / study["report"] / "report.md" if study.get("report") else None
+    if report is not None and report.exists():
+        for line in report.read_text().splitlines():
+            if line.startswith("- code: "):
+                return line.removeprefix("- code: ").removeprefix("commit ")[:7]
+    return "-"
+
+
+def studies_index(docs: Path) -> pd.DataFrame:
+    """Every committed study (``sweeps/studies.toml``): its sweep, report, seeds, the
+    commit its committed results ran at, and whether its per-seed rows are committed."""
+    studies_file = _studies_file(docs)
+    root = studies_file.parents[1]
+    raw = tomllib.loads(studies_file.read_text())
+    seeds = seeds_table(studies_file).set_index("study")
+    rows = []
+    for study in raw["study"]:
+        rows_dir = study.get("rows") or (
+            f"{study['report']}/data/{study['name']}" if study.get("report") else None
+        )
+        rows.append(
+            {
+                "study": study["name"],
+                "sweep": f"`{Path(study['sweep']).name}`",
+                "report": f"`{Path(study['report']).name}/`" if study.get("report") else "-",
+                "seeds": seeds.loc[study["name"], "seeds"],
+                "results' commit": _code_of(root, study),
+                "per-seed rows": "yes"
+                if rows_dir and (root / rows_dir / "cells.parquet").exists()
+                else "not yet",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 PROSE = {
     "article-abstract": abstract,
     "article-verdict-rule": verdict_rule,

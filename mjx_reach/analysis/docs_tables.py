@@ -626,7 +626,16 @@ PROSE: dict[str, Callable[[Path], str]] = {
 """Generated blocks of sentences (markdown), by name: their numbers come from code."""
 
 
+def studies_index(docs: Path) -> pd.DataFrame:
+    """Every committed study and the commit its results ran at (``sweeps/studies.toml``;
+    :func:`mjx_reach.analysis.article.studies_index`)."""
+    from mjx_reach.analysis import article
+
+    return article.studies_index(docs)
+
+
 TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
+    "studies-index": studies_index,
     "readings-search": readings_search,
     "readings-options": readings_options,
     "table1": table1,
