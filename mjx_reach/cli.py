@@ -320,13 +320,16 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    from mjx_reach.analysis import curve_numbers
     from mjx_reach.sweep import ResultsError
     from mjx_reach.sweep.store import export_results
 
     try:
         rows = export_results(Path(args.dir), Path(args.out), tuple(args.curves))
+        numbers = curve_numbers.write(Path(args.dir), Path(args.out))
     except ResultsError as err:
         return _fail(str(err))
+    rows.update({f"curve_numbers/{name}": n for name, n in numbers.items()})
     shown = ", ".join(f"{name} {n}" for name, n in rows.items())
     print(f"export -> {args.out} (rows: {shown})")
     return 0
@@ -548,11 +551,11 @@ def _add_export(sub) -> None:
         "export",
         _export,
         "copy a results directory's per-seed data (no agents, no checkpoints) for committing",
-        "mjx-reach export results/paper --out docs/results/paper_rerun/data/paper "
-        "--curves handle_touches actor_gate/",
+        "mjx-reach export results/paper --out docs/results/paper/data/paper",
         "Writes the manifest, cells and every test (eval, knock-outs, generalisation,\n"
-        "trajectories) as Parquet: a results directory that `mjx-reach report` reads.\n"
-        "Curves only of the metrics named (prefixes), those some number of a report needs.",
+        "trajectories) as Parquet, and under curve_numbers/ the numbers the reports read\n"
+        "off the curves, per cell: a results directory that `mjx-reach report` reads and\n"
+        "whose tables it reproduces. Curves only of the metrics named (prefixes).",
     )
     export.add_argument("dir", help="results directory (a finished sweep)")
     export.add_argument("--out", required=True, help="directory to write (created)")

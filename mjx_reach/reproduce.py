@@ -172,9 +172,9 @@ class Study(BaseModel):
     ``mjx-reach report`` reads; default ``REPORT/data/NAME``. A stage without a report of
     its own commits them beside the report that reads it."""
     curves: list[Annotated[str, Field(min_length=1)]] = []
-    """The curve metrics (prefixes) its report's numbers read (the claims' early touches
-    and gates, the allocation over training), exported with the rows; none by default:
-    no curves beyond what some number needs."""
+    """Curve metrics (prefixes) to commit with the rows; none by default. The numbers the
+    reports read off the curves are committed instead, per cell
+    (:mod:`mjx_reach.analysis.curve_numbers`): no curves beyond what some number needs."""
     after: list[Name] = []
     compare: list[Compare] = []
     commands: list[Command] = []
@@ -923,7 +923,10 @@ def _output_step(studies: Studies, s: Study, step: Step, ran: set[str], force: b
         from mjx_reach.sweep.store import MANIFEST, export_results
 
         if force or s.name in ran or not (Path(s.rows_dir) / MANIFEST).exists():
+            from mjx_reach.analysis import curve_numbers
+
             export_results(Path(s.results), Path(s.rows_dir), tuple(s.curves))
+            curve_numbers.write(Path(s.results), Path(s.rows_dir))
     elif step.kind == "report":
         from mjx_reach.analysis.report import build_report
 

@@ -448,3 +448,38 @@ def test_a_saved_figure_is_the_same_bytes_every_time(tmp_path):
 
             time.sleep(1.1)  # a creation date would differ by now
     assert digests[0] == digests[1]
+
+
+@pytest.mark.parametrize(
+    "fixture, expected",
+    [
+        ("smoke_results", {"claims.csv", "allocation_timeline.csv", "table1.csv"}),
+        ("study_results", {"readings.csv", "knockouts.csv", "continual.csv"}),
+    ],
+)
+def test_the_report_from_its_committed_rows_writes_the_same_tables(
+    fixture, expected, request, tmp_path
+):
+    """Issue 30: the committed per-seed rows (mjx-reach export: no agents, no curves, and
+    the numbers read off the curves under curve_numbers/) rebuild every table of the
+    report, to the byte; the figures drawn from curves are left out, with a line."""
+    results = request.getfixturevalue(fixture)
+    rows = tmp_path / "rows"
+    assert cli_main(["export", str(results), "--out", str(rows)]) == 0
+    assert not (rows / "curves.parquet").exists() and not (rows / "agents").exists()
+    numbers = {p.stem for p in (rows / "curve_numbers").glob("*.parquet")}
+    assert {"learning_speed", "early_touches", "stability", "early_allocation"} <= numbers
+    build_report(results, tmp_path / "from_results", agents=False)
+    text = build_report(rows, tmp_path / "from_rows", agents=False).read_text()
+    assert "Built from committed per-seed rows" in text
+    assert "not drawn, these rows hold no `reward_sum` curves" in text
+    tables = sorted(p.name for p in (tmp_path / "from_results").glob("*.csv"))
+    assert expected <= set(tables)
+    for name in tables:
+        mine = (tmp_path / "from_rows" / name).read_bytes()
+        assert mine == (tmp_path / "from_results" / name).read_bytes(), name
+    if fixture == "smoke_results":  # without curve_numbers/ the claims cannot be rebuilt
+        shutil.rmtree(rows / "curve_numbers")
+        build_report(rows, tmp_path / "bare", agents=False)
+        claims = (tmp_path / "bare" / "claims.csv").read_bytes()
+        assert claims != (tmp_path / "from_results" / "claims.csv").read_bytes()

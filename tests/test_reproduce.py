@@ -213,7 +213,9 @@ def test_a_run_writes_results_reports_comparison_and_the_record(repo):
         "cells.parquet",
         "eval.parquet",
         "trajectories.parquet",
+        "curve_numbers",  # the numbers the report reads off the curves, per cell
     }  # no agents, checkpoints, shards or curves
+    assert (rows / "curve_numbers" / "stability.parquet").exists()
     assert [s.kind for s in rp.plan(repo.studies, ["a"])][:3] == ["sweep", "data", "report"]
     record = repo.first.record
     assert record["commit"] == git(root, "rev-parse", "HEAD")

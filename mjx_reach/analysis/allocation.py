@@ -155,6 +155,14 @@ def allocation_stability(
     ``top_gate`` = the mean over those windows of the largest mean gate. Under rank gating
     a window's largest gate is 0.834 (b = 6, E = 4) only if one expert led the whole
     window; it falls below that where the lead changed hands inside the window."""
+    columns = ["cell_id", "condition", "network", "windows", "stable", "top_gate"]
+    pre = results.precomputed("stability")
+    if pre is not None and fraction == STABLE_FRACTION:
+        keyed = pre[pre["network"] == net].set_index(["cell_id", "condition"])
+        keys = [(c, k) for c in cell_ids for k in conditions if (c, k) in keyed.index]
+        return keyed.loc[keys].reset_index()[columns] if keys else pd.DataFrame(columns=columns)
+    if not results.has_curves(f"{net}_gate/"):
+        return pd.DataFrame(columns=columns)
     rows = []
     for cell_id in cell_ids:
         for condition in conditions:
@@ -174,9 +182,7 @@ def allocation_stability(
                     "top_gate": float(np.nanmean(np.nanmax(gates[:, -n:], axis=0))),
                 }
             )
-    return pd.DataFrame(
-        rows, columns=["cell_id", "condition", "network", "windows", "stable", "top_gate"]
-    )
+    return pd.DataFrame(rows, columns=columns)
 
 
 def ranked_gate_curves(
@@ -313,6 +319,13 @@ def allocation_timeline(results: Results, experiment: str = "two") -> pd.DataFra
     by window (mean gates over the window's steps of that handle), how many windows the
     handles share a top expert, the first window where they do, the last window where the
     allocation changed, and whether the final test keeps them apart."""
+    pre = results.precomputed("timeline")
+    if pre is not None:
+        return (
+            pre[pre["experiment"] == experiment].drop(columns="experiment").reset_index(drop=True)
+        )
+    if not results.has_curves("actor_gate/"):  # rows without the curves or their numbers
+        return pd.DataFrame()
     cells = results.done[
         (results.done["experiment"] == experiment) & (results.done["n_experts"] > 1)
     ]

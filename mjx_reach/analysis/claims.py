@@ -141,7 +141,14 @@ def _per_seed(key, claim, measure, mask: pd.Series, paper: str, threshold=True) 
 
 def early_handle_touches(results: Results, cell_ids, fraction: float = EARLY_FRACTION):
     """Per cell: handle touches in the first ``fraction`` of training."""
-    touches = results.curve("handle_touches")[list(cell_ids)]
+    pre = results.precomputed("early_touches")
+    if pre is not None and fraction == EARLY_FRACTION:
+        values = pre.set_index("cell_id")["value"]
+        return pd.Series({c: values[c] for c in cell_ids})
+    touches = results.curve("handle_touches")
+    if touches.empty:  # rows without the curves or their numbers: not known
+        return pd.Series(np.nan, index=list(cell_ids), dtype=float)
+    touches = touches[list(cell_ids)]
     out = {}
     for cell_id in touches.columns:
         own = touches[cell_id].dropna()  # the cell's own windows (others may run longer)
@@ -150,6 +157,9 @@ def early_handle_touches(results: Results, cell_ids, fraction: float = EARLY_FRA
 
 
 def _has_gate_curves(results: Results, condition: str, net: str) -> bool:
+    pre = results.precomputed("stability")
+    if pre is not None:  # committed rows: the numbers read off the gate curves
+        return bool(((pre["condition"] == condition) & (pre["network"] == net)).any())
     curves = results.curves
     return "metric" in curves and bool((curves["metric"] == f"{net}_gate/{condition}/0").any())
 
@@ -157,6 +167,12 @@ def _has_gate_curves(results: Results, condition: str, net: str) -> bool:
 def early_actor_allocation(results: Results, cell_ids, conditions, fraction=EARLY_PHASE_FRACTION):
     """Per cell: the top actor expert of each condition, from the mean actor gates over the
     first ``fraction`` of training (the early phase of Fig. 6). [cells x conditions]"""
+    pre = results.precomputed("early_allocation")
+    if pre is not None and fraction == EARLY_PHASE_FRACTION:
+        top = pre.set_index(["cell_id", "condition"])["top"]
+        return pd.DataFrame.from_dict(
+            {c: {k: int(top[(c, k)]) for k in conditions} for c in cell_ids}, orient="index"
+        )
     rows = {}
     for cell_id in cell_ids:
         row = {}

@@ -284,9 +284,15 @@ def save(fig, directory, name: str) -> list[str]:
     return names
 
 
+LEARNING_SPEED = "seconds_to_half_final_touch_rate"
+
+
 def learning_speed(results: Results, fraction: float = 0.5) -> pd.Series:
     """Per cell: simulated seconds until the per-window handle-touch count first reaches
     ``fraction`` of its mean over the last tenth of training (NaN if never)."""
+    pre = results.precomputed("learning_speed")
+    if pre is not None and fraction == 0.5:
+        return pd.Series(pre["value"].to_numpy(), index=list(pre["cell_id"]), name=LEARNING_SPEED)
     touches = results.curve("handle_touches")
     out = {}
     for cell_id in touches.columns:
@@ -295,4 +301,4 @@ def learning_speed(results: Results, fraction: float = 0.5) -> pd.Series:
         reached = np.flatnonzero(own.to_numpy() >= target)
         ok = target > 0 and reached.size
         out[cell_id] = own.index[reached[0]] * results.control_period if ok else np.nan
-    return pd.Series(out, name="seconds_to_half_final_touch_rate")
+    return pd.Series(out, name=LEARNING_SPEED)

@@ -121,6 +121,9 @@ class Results:
     evals: pd.DataFrame
     trajectories: pd.DataFrame
     knockouts: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+    curve_numbers: dict = dataclasses.field(default_factory=dict)
+    """Committed rows without curves: the numbers the reports read off the curves, per
+    cell (``curve_numbers/NAME.parquet``, :mod:`mjx_reach.analysis.curve_numbers`)."""
     _curves_by_metric: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -169,6 +172,7 @@ class Results:
             evals=only(self.evals),
             trajectories=only(self.trajectories),
             knockouts=only(self.knockouts),
+            curve_numbers={k: only(v) for k, v in self.curve_numbers.items()},
         )
 
     def final_eval(self, in_experiment: bool = True) -> pd.DataFrame:
@@ -179,6 +183,16 @@ class Results:
         if in_experiment:
             ev = ev[ev["in_experiment"]]
         return ev.merge(self.done[CONFIG_COLUMNS], on="cell_id")
+
+    def precomputed(self, name: str) -> pd.DataFrame | None:
+        """The committed table ``name`` of :mod:`mjx_reach.analysis.curve_numbers`, where
+        these results hold no curves to compute it from (None otherwise)."""
+        if "metric" in self.curves and len(self.curves):
+            return None
+        table = self.curve_numbers.get(name)
+        if table is None:
+            return None
+        return table[table["cell_id"].isin(set(self.done["cell_id"]))]
 
     def has_curves(self, prefix: str) -> bool:
         """Whether any curve's metric starts with ``prefix`` (committed rows keep few)."""
@@ -210,6 +224,10 @@ def _error(message: str) -> Exception:
     return ResultsError(message)
 
 
+CURVE_NUMBERS = "curve_numbers"
+"""The subdirectory of committed rows that holds :mod:`mjx_reach.analysis.curve_numbers`."""
+
+
 def load_results(directory: str | Path) -> Results:
     """Read a results directory; ``ResultsError`` if missing or foreign."""
     directory = Path(directory)
@@ -231,6 +249,10 @@ def load_results(directory: str | Path) -> Results:
         evals=finished("eval"),
         trajectories=read_table(directory, "trajectories"),
         knockouts=finished("knockouts"),
+        curve_numbers={
+            p.stem: pd.read_parquet(p)
+            for p in sorted((directory / CURVE_NUMBERS).glob("*.parquet"))
+        },
     )
 
 
