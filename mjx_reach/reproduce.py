@@ -56,7 +56,7 @@ from collections.abc import Callable, Sequence
 from graphlib import CycleError, TopologicalSorter
 from importlib import metadata
 from pathlib import Path, PurePosixPath
-from typing import TYPE_CHECKING, Annotated, Any, TextIO
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TextIO
 
 from pydantic import (
     AfterValidator,
@@ -180,6 +180,14 @@ class Study(BaseModel):
     commands: list[Command] = []
     check_seeds: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1, max_length=2)]
     """The seeds the reproduce-check reruns: two (one where the sweep has only one)."""
+    check_only: dict[
+        Literal["variants", "models", "sequences"],
+        Annotated[list[Annotated[str, Field(min_length=1)]], Field(min_length=1)],
+    ] = {}
+    """For a study whose seeds are many cells each, the names of its named axes the check
+    keeps (``{ variants = ["calibrated"] }``), so that the whole check stays within its
+    time; every other axis whole. A study started from another's agents keeps only cells
+    whose source the other's check ran."""
 
     @field_validator("compare", mode="before")
     @classmethod
@@ -1131,10 +1139,11 @@ def first_difference(
 def check_spec(
     studies: Studies, study: Study, spec: SweepSpec, scratch: str = CHECK_SCRATCH
 ) -> tuple[SweepSpec, dict[str, str]]:
-    """The sweep of a study's check: its spec with only ``check_seeds`` (every other axis
-    whole), its ``init_from`` moved from a study's results to that study's check run in
-    ``scratch``; and ``{rerun cell id: committed cell id}``, since a cell's id includes
-    where it starts from (the same cells, in the same order, otherwise)."""
+    """The sweep of a study's check: its spec with only ``check_seeds`` (and of its named
+    axes only ``check_only``'s names; every other axis whole), its ``init_from`` moved from
+    a study's results to that study's check run in ``scratch``; and ``{rerun cell id:
+    committed cell id}``, since a cell's id includes where it starts from (the same cells,
+    in the same order, otherwise)."""
     seeds = list(study.check_seeds)
     missing = [x for x in seeds if x not in spec.seed_list]
     if missing:
@@ -1142,7 +1151,17 @@ def check_spec(
             f"{studies.source}: study {study.name!r}: field 'check_seeds': seed {missing[0]} "
             f"is not one of {study.sweep}'s seeds"
         )
-    committed = spec.model_copy(update={"seeds": seeds})
+    update: dict[str, Any] = {"seeds": seeds}
+    for axis, names in study.check_only.items():
+        have = getattr(spec, axis)
+        unknown = [n for n in names if n not in have]
+        if unknown:
+            raise StudiesError(
+                f"{studies.source}: study {study.name!r}: field 'check_only.{axis}': "
+                f"{unknown[0]!r} is not one of {study.sweep}'s {axis}"
+            )
+        update[axis] = {n: v for n, v in have.items() if n in names}
+    committed = spec.model_copy(update=update)
     rerun = committed
     source = _init_study(studies, spec)
     if source is not None:

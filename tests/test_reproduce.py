@@ -358,3 +358,28 @@ def test_first_difference_names_missing_rows_columns_and_dtypes():
     assert typed is not None and typed.column == "success"
     only = rp.first_difference("eval", a, a.assign(success=[0.5, 0.25]), cell_ids={"x"})
     assert only is None  # rows of other cells are not the check's
+
+
+def test_check_only_keeps_the_named_cells_of_two_seeds_and_names_an_unknown_one():
+    """A study's check_only keeps those names of a named axis (the committed worlds study:
+    two of its geometries), every other axis whole; an unknown name is one line naming the
+    study and the field."""
+    from mjx_reach.sweep import load_spec
+
+    studies = rp.load_studies(REPO / "sweeps" / "studies.toml")
+    worlds = studies.by_name["worlds"]
+    spec = load_spec(REPO / worlds.sweep)
+    kept = worlds.model_copy(update={"check_only": {"variants": ["d40mm", "cup_far"]}})
+    rerun, ids = rp.check_spec(studies, kept, spec)
+    assert {c.variant for c in rerun.cells()} == {"d40mm", "cup_far"}
+    assert {c.seed for c in rerun.cells()} == set(worlds.check_seeds)
+    every = {c.cell_id: c for c in spec.cells()}
+    assert len(ids) == len(spec.cells()) * 2 // 6 // 8  # 2 of 6 geometries, 2 of 16 seeds
+    assert all(every[b].variant in {"d40mm", "cup_far"} for b in ids.values())
+    wrong = worlds.model_copy(update={"check_only": {"variants": ["d45mm"]}})
+    with pytest.raises(rp.StudiesError, match=r"study 'worlds': field 'check_only.variants'"):
+        rp.check_spec(studies, wrong, spec)
+    # the committed file's choices name what its sweeps have
+    for s in studies.study:
+        if s.check_only:
+            rp.check_spec(studies, s, load_spec(REPO / s.sweep))
