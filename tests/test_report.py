@@ -483,3 +483,26 @@ def test_the_report_from_its_committed_rows_writes_the_same_tables(
         build_report(rows, tmp_path / "bare", agents=False)
         claims = (tmp_path / "bare" / "claims.csv").read_bytes()
         assert claims != (tmp_path / "from_results" / "claims.csv").read_bytes()
+
+
+def test_every_figure_says_what_statistic_it_draws(smoke_results):
+    """Issue 30: a figure's axes say whether they draw an IQM, a mean, a median or a count
+    of seeds (one seed's curves say which seed)."""
+    import matplotlib.pyplot as plt
+
+    from mjx_reach.analysis import figures
+    from mjx_reach.analysis.results import load_results
+
+    results = load_results(smoke_results)
+    words = ("IQM", "mean", "median", "seeds", "fraction", "seed ")
+    for build in (figures.cumulative_reward, figures.success_bars, figures.gate_curves):
+        fig = build(results)
+        labels = [
+            " ".join(
+                [ax.get_ylabel(), ax.get_title(), fig._suptitle.get_text() if fig._suptitle else ""]
+            )
+            for ax in fig.axes
+            if ax.has_data()
+        ]
+        assert labels and all(any(w in text for w in words) for text in labels), (build, labels)
+        plt.close(fig)

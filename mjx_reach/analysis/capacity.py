@@ -118,8 +118,8 @@ def capacity_figure(results: Results):
                     label=f"b = {line:g}" if line_axis == "rank_base" else f"E = {line:g}",
                 )
         axes[0, j].set_title(f"{experiment}", fontsize=9)
-        axes[0, j].set_ylabel("worst handle's success (%)")
-        axes[1, j].set_ylabel("actor experts in use")
+        axes[0, j].set_ylabel("worst handle's success (%), IQM, 95% CI")
+        axes[1, j].set_ylabel("actor experts in use, IQM, 95% CI")
         for ax in axes[:, j]:
             if x_axis == "n_experts":
                 ax.set_xlabel("experts E")

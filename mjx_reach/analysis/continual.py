@@ -247,7 +247,7 @@ def forgetting_figure(results: Results):
             x += 1
         ax.axhline(0, color="black", linewidth=0.6)
         ax.set_xticks(ticks, labels, fontsize=6)
-        ax.set_ylabel("forgetting (points of success)")
+        ax.set_ylabel("forgetting (points of success), IQM, 95% CI")
         ax.set_title(sequence, fontsize=9)
     fig.tight_layout()
     return fig

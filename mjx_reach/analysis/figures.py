@@ -89,7 +89,7 @@ def cumulative_reward(results: Results, experiments=None):
             ax.fill_between(seconds, low, high, color=colour, alpha=0.2, linewidth=0)
         ax.set_title(f"{experiment}: {sub['conditions'].iloc[0].replace('+', ', ')}")
         ax.set_xlabel("simulated time (s)")
-        ax.set_ylabel("cumulative reward")
+        ax.set_ylabel("cumulative reward: mean over seeds, 95% CI")
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
@@ -251,7 +251,9 @@ def gate_curves(
                     linewidth=0.8,
                     label="seeds sharing a top expert",
                 )
-            ax.set_title(f"{net} gates by rank, {condition} ({len(ids)} seeds)", fontsize=8)
+            ax.set_title(
+                f"{net} gates by rank, {condition}: mean over {len(ids)} seeds", fontsize=8
+            )
     for ax in axes.ravel():
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("simulated time (s)", fontsize=7)

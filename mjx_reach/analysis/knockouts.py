@@ -97,7 +97,7 @@ def knockout_figure(results: Results, network: str = "actor"):
             x += 1.2
         ax.set_xticks(ticks, labels, fontsize=6)
         ax.set_ylim(0, 105)
-        ax.set_ylabel("test success (%)")
+        ax.set_ylabel("test success (%), IQM, 95% CI")
         ax.set_title(
             f"{experiment}: intact (grey) / top {network} expert removed (red)", fontsize=8
         )

@@ -169,7 +169,7 @@ def sensitivity_figure(
             )
         ax.set_title(f"{experiment}: {condition}", fontsize=9)
         ax.set_xlabel(parameter)
-        ax.set_ylabel("test success (%)")
+        ax.set_ylabel("test success (%), IQM, 95% CI")
         ax.set_ylim(-2, 102)
         ax.legend(fontsize=6)
     fig.suptitle(f"{n_experts} experts, rank gating: success against {parameter}", fontsize=9)
