@@ -148,7 +148,11 @@ def test_the_abstract_counts_what_the_claims_say(tmp_path):
     assert text.startswith("Of the paper's 4 results we judge 3: [Re] Table 1 and Fig. 4, Fig. 3")
     assert "[¬Re] Fig. 6." in text
     assert "Across 32 seeds, 2 of the 3 claims that could fail hold." in text
-    assert "end apart in 15/32 seeds (47 % [31, 64])" in text
-    assert "in 4/32 of ours (12 % [5, 28], Wilson)" in text
+    assert "end apart in 15/32 (47 %, [31, 64]) seeds." in text
+    assert (
+        "in a single seed of ours (Wilson intervals) the whole of its Table 1 appears in 4/32"
+        in text
+    )
+    assert "lenient" not in text  # that claim is not in this table
     assert "No committed per-seed rows" in article.representative(docs)
     assert "not yet been regenerated" in article.reproduction(docs)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from mjx_reach.analysis import stats
+from mjx_reach.analysis.format import k_of_n
 
 PAPER_STUDY = "paper"
 """The paper's own study in ``sweeps/studies.toml`` (Table 1 at 32 seeds under the
@@ -46,6 +46,14 @@ VERDICT_RULE = (
 )
 SEPARATION_CLAIM = "two handles, 4 experts: different actor experts for the two handles"
 """The claim the abstract quotes: eq. 10's separation of two handles' actor experts."""
+TABLE1_IN_ONE_SEED = (
+    ("the paper's Table 1 pattern in a single seed", "the whole of its Table 1 appears"),
+    ("the same with the lenient 1-expert rule", "with the lenient one-expert rule"),
+    ("two handles, 1 expert: one learned, the other not", "its one-expert half"),
+    ("every 4-expert cell >= 85%", "its four-expert half"),
+)
+"""The claims (``claims.table1_in_one_seed``) the abstract gives the single-seed
+probability of Table 1 with, in the paper's rule, the lenient one and each half."""
 RESULTS = ("Table 1 and Fig. 4", "Fig. 3", "Fig. 5", "Fig. 6")
 """The paper's results in the article's order (Fig. 4 draws Table 1)."""
 
@@ -156,20 +164,21 @@ def abstract(docs: Path) -> str:
     )
     apart = frame[frame["claim"] == SEPARATION_CLAIM]
     for _, row in apart.iterrows():
-        k, n = int(row["k"]), int(row["n"])
-        p = stats.proportion_of(k, n)
         lines.append(
-            f"Under the paper's eq. 10 the two handles' actor experts end apart in {k}/{n} "
-            f"seeds ({100 * p.fraction:.0f} % [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])."
+            "Under the paper's eq. 10 the two handles' actor experts end apart in "
+            f"{k_of_n(int(row['k']), int(row['n']))} seeds."
         )
-    pattern = frame[frame["claim"].str.startswith("the paper's Table 1 pattern in a single seed")]
-    for _, row in pattern.iterrows():
-        k, n = int(row["k"]), int(row["n"])
-        p = stats.proportion_of(k, n)
+    found = frame.set_index("claim")
+    parts = [
+        f"{words} in {k_of_n(int(found.loc[claim, 'k']), int(found.loc[claim, 'n']))}"
+        for claim, words in TABLE1_IN_ONE_SEED
+        if claim in found.index
+    ]
+    if parts:
         lines.append(
-            f"The paper reports one seed; the whole of its Table 1 appears in a single seed in "
-            f"{k}/{n} of ours ({100 * p.fraction:.0f} % [{100 * p.ci_low:.0f}, "
-            f"{100 * p.ci_high:.0f}], Wilson)."
+            "The paper reports one seed; in a single seed of ours (Wilson intervals) "
+            + "; ".join(parts)
+            + "."
         )
     return " ".join(lines) + "\n"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from mjx_reach.analysis.stats import Aggregate, Tolerance, proportion
+from mjx_reach.analysis.stats import Aggregate, Tolerance, proportion, proportion_of
 
 
 def iqm_ci(
@@ -56,3 +56,9 @@ def markdown_table(frame: pd.DataFrame) -> str:
     for _, row in frame.iterrows():
         lines.append("| " + " | ".join(str(v) for v in row.to_list()) + " |")
     return "\n".join(lines)
+
+
+def k_of_n(k: int, n: int) -> str:
+    """``"5/16 (31 %, [14, 56])"``: k of n with its Wilson interval in per cent."""
+    p = proportion_of(k, n)
+    return f"{k}/{n} ({100 * p.fraction:.0f} %, [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])"

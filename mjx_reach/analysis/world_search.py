@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
+from mjx_reach.analysis.format import k_of_n  # noqa: E402, F401 (ws.k_of_n, the tables' form)
 from mjx_reach.analysis.paper import PAPER_FAILED, PAPER_LEARNED, SUCCESS_MULTI  # noqa: E402
 from mjx_reach.analysis.results import Results, cell_geometry, condition_angles  # noqa: E402
 
@@ -227,12 +228,6 @@ def ranked(table: pd.DataFrame) -> pd.DataFrame:
     return t.sort_values(
         ["_f", "whole_pattern_low", "one_expert_pattern"], ascending=False, kind="stable"
     ).drop(columns="_f")
-
-
-def k_of_n(k: int, n: int) -> str:
-    """``"5/16 (31 %, [14, 56])"``: k of n with its Wilson interval in per cent."""
-    p = stats.proportion_of(k, n)
-    return f"{k}/{n} ({100 * p.fraction:.0f} %, [{100 * p.ci_low:.0f}, {100 * p.ci_high:.0f}])"
 
 
 def display_table(table: pd.DataFrame) -> pd.DataFrame:
