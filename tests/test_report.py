@@ -498,9 +498,7 @@ def test_every_figure_says_what_statistic_it_draws(smoke_results):
     for build in (figures.cumulative_reward, figures.success_bars, figures.gate_curves):
         fig = build(results)
         labels = [
-            " ".join(
-                [ax.get_ylabel(), ax.get_title(), fig._suptitle.get_text() if fig._suptitle else ""]
-            )
+            " ".join([ax.get_ylabel(), ax.get_title(), fig.get_suptitle()])
             for ax in fig.axes
             if ax.has_data()
         ]

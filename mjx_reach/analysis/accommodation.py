@@ -109,6 +109,7 @@ from mjx_reach.analysis.results import (  # noqa: E402
     condition_angles,
     load_results,
 )
+from mjx_reach.sweep.store import read_manifest  # noqa: E402
 
 OLD = "right"
 """The first skill's handle."""
@@ -201,11 +202,13 @@ def find_controls(results: Results) -> list[Path]:
     for candidate in sorted(here.parent.iterdir()):
         if candidate.resolve() == here or not (candidate / "manifest.json").exists():
             continue
-        try:
+        try:  # the manifest first: most siblings are other studies, not worth loading
+            if read_manifest(candidate).get("spec", {}).get("init_from") != source:
+                continue
             other = load_results(candidate)
         except ResultsError:
             continue
-        if other.manifest.get("spec", {}).get("init_from") != source or other.done.empty:
+        if other.done.empty:
             continue
         moved = moved_cells(other)
         if len(moved) != len(other.done):

@@ -79,19 +79,30 @@ def _studies_file(docs: Path) -> Path:
     return Path(docs).resolve().parents[1] / "sweeps" / "studies.toml"
 
 
+def _study(docs: Path, name: str) -> dict:
+    """A study's entry of ``sweeps/studies.toml``."""
+    (study,) = [
+        s for s in tomllib.loads(_studies_file(docs).read_text())["study"] if s["name"] == name
+    ]
+    return study
+
+
+def _rows_dir(study: dict) -> str | None:
+    """Where a study's per-seed rows are committed, relative to the root: ``rows``, else
+    ``REPORT/data/NAME`` (``mjx_reach.reproduce.Study.rows_dir``, above this layer)."""
+    if study.get("rows"):
+        return study["rows"]
+    return f"{study['report']}/data/{study['name']}" if study.get("report") else None
+
+
 def paper_report(docs: Path) -> Path:
     """The report directory of :data:`PAPER_STUDY`, as ``sweeps/studies.toml`` names it."""
-    raw = tomllib.loads(_studies_file(docs).read_text())
-    (study,) = [s for s in raw["study"] if s["name"] == PAPER_STUDY]
-    return Path(docs).resolve().parents[1] / study["report"]
+    return Path(docs).resolve().parents[1] / _study(docs, PAPER_STUDY)["report"]
 
 
 def paper_rows(docs: Path) -> Path:
-    """Where the paper study's per-seed rows are committed (``rows``, else REPORT/data/NAME)."""
-    raw = tomllib.loads(_studies_file(docs).read_text())
-    (study,) = [s for s in raw["study"] if s["name"] == PAPER_STUDY]
-    root = Path(docs).resolve().parents[1]
-    return root / study.get("rows", f"{study['report']}/data/{PAPER_STUDY}")
+    """Where the paper study's per-seed rows are committed."""
+    return Path(docs).resolve().parents[1] / _rows_dir(_study(docs, PAPER_STUDY))
 
 
 def claims(docs: Path) -> pd.DataFrame:
@@ -183,18 +194,26 @@ def abstract(docs: Path) -> str:
     return " ".join(lines) + "\n"
 
 
+def _two_handle_success(eval_final: pd.DataFrame, cells: pd.DataFrame) -> pd.DataFrame:
+    """[seed x condition] final success of the 4-expert rank cells of the two-handle
+    experiment (their trained handles)."""
+    four = cells[(cells["experiment"] == "two") & (cells["n_experts"] == 4)]
+    if "gating" in four:
+        four = four[four["gating"] == "rank"]
+    ev = eval_final[eval_final["cell_id"].isin(four["cell_id"])]
+    if "in_experiment" in ev:
+        ev = ev[ev["in_experiment"]]
+    return ev.merge(four[["cell_id", "seed"]], on="cell_id").pivot_table(
+        index="seed", columns="condition", values="success"
+    )
+
+
 def representative_seed(eval_final: pd.DataFrame, cells: pd.DataFrame) -> int | None:
     """The representative seed (the module's rule): the 4-expert two-handle seed of
     ``cells`` whose final success per handle is nearest the median over seeds."""
-    four = cells[(cells["experiment"] == "two") & (cells["n_experts"] == 4)]
-    four = four[four.get("gating", "rank") == "rank"] if "gating" in four else four
-    ev = eval_final[eval_final["cell_id"].isin(four["cell_id"])]
-    ev = ev[ev["in_experiment"]] if "in_experiment" in ev else ev
-    if ev.empty:
+    wide = _two_handle_success(eval_final, cells)
+    if wide.empty:
         return None
-    wide = ev.merge(four[["cell_id", "seed"]], on="cell_id").pivot_table(
-        index="seed", columns="condition", values="success"
-    )
     distance = (wide - wide.median()).abs().sum(axis=1)
     return int(distance.sort_index().idxmin())
 
@@ -216,11 +235,8 @@ def representative(docs: Path) -> str:
     seed = representative_seed(ev, cells)
     if seed is None:
         return "(The paper study has no 4-expert two-handle cell.)\n"
-    four = cells[(cells["experiment"] == "two") & (cells["n_experts"] == 4)]
-    mine = ev.merge(four[["cell_id", "seed"]], on="cell_id")
-    mine = mine[mine["in_experiment"]]
-    median = mine.groupby("condition")["success"].median()
-    own = mine[mine["seed"] == seed].set_index("condition")["success"]
+    wide = _two_handle_success(ev, cells)
+    median, own = wide.median(), wide.loc[seed]
     parts = ", ".join(
         f"{c} {100 * own[c]:.1f} % (median {100 * median[c]:.1f} %)" for c in sorted(own.index)
     )
@@ -230,13 +246,13 @@ def representative(docs: Path) -> str:
 def seeds_table(studies_file: Path) -> pd.DataFrame:
     """Which seeds each committed study ran, from the sweep files the studies file lists,
     with the study each one confirms where it is a confirmation."""
+    from mjx_reach.sweep.spec import load_spec
+
     raw = tomllib.loads(Path(studies_file).read_text())
     root = Path(studies_file).resolve().parents[1]
     rows = []
     for study in raw["study"]:
-        sweep = tomllib.loads((root / study["sweep"]).read_text())
-        seeds = sweep.get("seeds", [])
-        seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+        seeds = load_spec(root / study["sweep"]).seed_list
         rows.append(
             {
                 "study": study["name"],
@@ -323,9 +339,7 @@ def verdict_rule(docs: Path) -> str:
 def _code_of(root: Path, study: dict) -> str:
     """The commit a study's committed results ran at: its per-seed rows' manifest, else
     its report's ``- code:`` line; ``-`` where neither is committed."""
-    rows = study.get("rows") or (
-        f"{study['report']}/data/{study['name']}" if study.get("report") else None
-    )
+    rows = _rows_dir(study)
     if rows and (root / rows / "manifest.json").exists():
         manifest = json.loads((root / rows / "manifest.json").read_text())
         code = manifest.get("environment", {}).get("code") or {}
@@ -348,9 +362,7 @@ def studies_index(docs: Path) -> pd.DataFrame:
     seeds = seeds_table(studies_file).set_index("study")
     rows = []
     for study in raw["study"]:
-        rows_dir = study.get("rows") or (
-            f"{study['report']}/data/{study['name']}" if study.get("report") else None
-        )
+        rows_dir = _rows_dir(study)
         rows.append(
             {
                 "study": study["name"],
