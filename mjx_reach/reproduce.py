@@ -46,6 +46,7 @@ import heapq
 import json
 import os
 import platform
+import re
 import shlex
 import shutil
 import subprocess
@@ -81,6 +82,9 @@ PROG = "python -m mjx_reach.reproduce"
 COMMAND_PROGRAMS = ("mjx-reach", "python")
 """What a ``commands`` entry may run: the package's command line or this Python."""
 CHECK_SCRATCH = "results/_check"
+FROM_ROWS = "from committed rows"
+"""A study's state when an earlier sitting (another machine, whose ``results/`` is gone)
+ran its sweep and committed its rows: nothing is run, its reports are written from them."""
 """Where ``check`` reruns the check seeds (under ``results/``, which git ignores)."""
 VOLATILE_COLUMNS = (
     "batch_id",
@@ -145,6 +149,11 @@ class Command(BaseModel):
     model_config = ConfigDict(extra="forbid")
     argv: Annotated[list[str], Field(min_length=1)]
     creates: RelPath
+    agents: list[RelPath] = []
+    """Results directories whose saved agents it reads (the same-runs table, the world
+    search's mechanism): passed as they are, not as their rows; where one is gone (its
+    rows reused from an earlier sitting), the committed output, written by the sitting
+    that had the agents, is kept."""
 
     @field_validator("argv")
     @classmethod
@@ -488,6 +497,7 @@ def estimate(
     root: str | Path = ".",
     check: bool = False,
     scratch: str = CHECK_SCRATCH,
+    reuse: str | None = None,
 ) -> tuple[list[Estimate], float | None, str]:
     """Every selected study's expected time (``check``: of its check seeds' rerun into
     ``scratch``), the throughput and where it comes from. A study whose sweep file cannot
@@ -513,6 +523,8 @@ def estimate(
                 directory = str(Path(scratch) / name)
             cells, total, left = remaining_steps(spec, directory)
             state = "done" if left == 0 else "partial" if left < total else "to run"
+            if not check and left and sweep_source(studies, name, spec, names, reuse):
+                left, state = 0, FROM_ROWS
             seconds = left / rate if rate else None
             rows.append(Estimate(name, cells, total, left, seconds, state))
     return rows, rate, about
@@ -636,8 +648,9 @@ def _iso(t: float) -> str:
 
 class _Record:
     """``REPRODUCTION.json``, rewritten (atomically) after every study, so that a killed
-    run leaves a record of what it did. Entries of studies that an earlier invocation at
-    the same commit ran are kept, so a resumed run's record still has every wall time."""
+    run leaves a record of what it did. A study's entry from an earlier invocation (a
+    sitting, at this commit or another) is kept while its results are the ones there, so
+    that the record of a reproduction run over several sittings has every wall time."""
 
     def __init__(self, path: Path, argv: list[str], git: GitState, dirty: list[str]):
         self.path = path
@@ -646,6 +659,10 @@ class _Record:
             with contextlib.suppress(OSError, ValueError):
                 old = json.loads(path.read_text())
         same = old.get("commit") == git.commit and git.commit is not None
+        # a study's entry outlives the commit: the sittings of one reproduction run the
+        # sweeps at one commit and write the reports at a later one; study() keeps an
+        # entry only while the results it describes are the ones there
+        self.earlier = dict(old.get("studies", {}))
         started = time.time()
         self.data: dict[str, Any] = {
             "format": "mjx-reach-reproduction",
@@ -660,10 +677,15 @@ class _Record:
             "machine": machine(),
             "studies": dict(old.get("studies", {})) if same else {},
             "earlier_invocations": [
-                *(old.get("earlier_invocations", []) if same else []),
+                *old.get("earlier_invocations", []),
                 *(
-                    [{k: old.get(k) for k in ("command", "started_at", "ended_at", "status")}]
-                    if same
+                    [
+                        {
+                            k: old.get(k)
+                            for k in ("command", "commit", "started_at", "ended_at", "status")
+                        }
+                    ]
+                    if old
                     else []
                 ),
             ],
@@ -673,8 +695,9 @@ class _Record:
     def study(self, name: str, **entry) -> None:
         """A study's entry; a study skipped now keeps the entry of the run that made its
         results (``earlier``), with that run's wall time."""
-        before = self.data["studies"].get(name)
-        if entry.get("state") == "skipped" and before:
+        before = self.data["studies"].get(name) or self.earlier.get(name)
+        same_results = before and before.get("results_code") == entry.get("results_code")
+        if entry.get("state") in ("skipped", FROM_ROWS) and same_results:
             entry["earlier"] = before.get("earlier", before)
         self.data["studies"][name] = entry
         self.write()
@@ -712,6 +735,80 @@ def results_state(directory: str | Path, spec: SweepSpec | None = None) -> str:
     return "complete" if manifest.get("status") == "complete" else "partial"
 
 
+def rows_state(study: Study, spec: SweepSpec | None = None) -> str:
+    """:func:`results_state` of the study's committed rows (``missing`` without any)."""
+    return "missing" if study.rows_dir is None else results_state(study.rows_dir, spec)
+
+
+def sweep_code(directory: str | Path) -> dict | None:
+    """The code a results directory's (or its rows') sweep ran at: the manifest's
+    ``environment.code``; ``None`` where it mixes code or has no manifest."""
+    from mjx_reach.sweep import ResultsError, store
+
+    try:
+        manifest = store.read_manifest(Path(directory))
+    except (ResultsError, OSError):
+        return None
+    if manifest.get("mixed_code"):
+        return None
+    return (manifest.get("environment") or {}).get("code")
+
+
+def reusable_rows(study: Study, spec: SweepSpec | None, commit: str | None) -> bool:
+    """Whether the study's committed rows hold its whole sweep, run at ``commit`` (a
+    prefix of it) from a clean tree: ``--reuse-rows COMMIT``, for a reproduction whose
+    sweeps ran over several sittings on machines whose ``results/`` are gone. Rows of any
+    other code are not reused (results of different code are different results)."""
+    if commit is None or rows_state(study, spec) != "complete":
+        return False
+    code = sweep_code(study.rows_dir) or {}
+    return bool(code.get("commit")) and code["commit"].startswith(commit) and not code["dirty"]
+
+
+def needs_agents(studies: Studies, name: str) -> list[str]:
+    """The studies that start from ``name``'s saved agents (their sweep's ``init_from`` is
+    its results directory): rows hold no agents, so while one of these has still to run,
+    ``name``'s committed rows cannot stand in for its results."""
+    out, results = [], PurePosixPath(studies.by_name[name].results)
+    for s in studies.study:
+        spec = _spec_or_none(s.sweep) if name in s.after else None
+        if spec is not None and spec.init_from and PurePosixPath(spec.init_from) == results:
+            out.append(s.name)
+    return out
+
+
+def sweep_source(
+    studies: Studies,
+    name: str,
+    spec: SweepSpec | None = None,
+    running: Sequence[str] = (),
+    reuse: str | None = None,
+) -> str | None:
+    """Where the study's sweep is read from: its results directory when complete, else
+    (``reuse``: a commit) its committed rows when :func:`reusable_rows` and no study of
+    ``running`` (those this invocation runs) has still to start from its agents; ``None``
+    when the sweep has to run (or go on)."""
+    s = studies.by_name[name]
+    if results_state(s.results, spec) == "complete":
+        return s.results
+    if not reusable_rows(s, spec, reuse):
+        return None
+    for follower in needs_agents(studies, name):
+        f_spec = _spec_or_none(studies.by_name[follower].sweep)
+        if follower in running and sweep_source(studies, follower, f_spec, running, reuse) is None:
+            return None
+    return s.rows_dir
+
+
+def _spec_or_none(path: str) -> SweepSpec | None:
+    from mjx_reach.sweep import SpecError, load_spec
+
+    try:
+        return load_spec(path)
+    except SpecError:
+        return None
+
+
 def _results_code(directory: Path) -> str | None:
     from mjx_reach.core.provenance import describe
     from mjx_reach.sweep import store
@@ -734,6 +831,7 @@ def run(
     force_reports: bool = False,
     progress: bool = True,
     argv: Sequence[str] | None = None,
+    reuse_rows: str | None = None,
     probe: Callable[[Path], GitState] = git_state,
     out: TextIO | None = None,
     err: TextIO | None = None,
@@ -748,7 +846,9 @@ def run(
 
     out, err = out or sys.stdout, err or sys.stderr
     root = Path(root)
-    argv = list(argv) if argv is not None else _run_argv(only, allow_dirty, force_reports)
+    argv = (
+        list(argv) if argv is not None else _run_argv(only, allow_dirty, force_reports, reuse_rows)
+    )
     names = select(studies, only)
     steps = plan(studies, only)
     git = probe(root)
@@ -771,7 +871,15 @@ def run(
             for dep in studies.by_name[name].after:
                 if dep in names:
                     continue
-                state = results_state(studies.by_name[dep].results)
+                d = studies.by_name[dep]
+                state = results_state(d.results)
+                if state != "complete" and reusable_rows(d, _spec_or_none(d.sweep), reuse_rows):
+                    # reused rows do, unless this study has still to start from its agents
+                    spec = _spec_or_none(studies.by_name[name].sweep)
+                    if name not in needs_agents(studies, dep) or sweep_source(
+                        studies, name, spec, names, reuse_rows
+                    ):
+                        continue
                 if state != "complete":
                     where = studies.by_name[dep].results
                     what = "is missing" if state == "missing" else "is not complete"
@@ -780,7 +888,7 @@ def run(
                         f"run {dep!r} first (add it to --only)",
                         err,
                     )
-    rows, rate, about = estimate(studies, only, root)
+    rows, rate, about = estimate(studies, only, root, reuse=reuse_rows)
     print(format_estimate(rows, rate, about), file=out, flush=True)
     expected = {r.study: r.seconds for r in rows}
     record = _Record(root / studies.docs / RECORD, argv, git, dirty)
@@ -800,7 +908,15 @@ def run(
                 try:
                     interrupt.check()
                     state = _run_study(
-                        studies, name, by_study[name], ran, force_reports, progress, here
+                        studies,
+                        name,
+                        by_study[name],
+                        ran,
+                        force_reports,
+                        progress,
+                        here,
+                        names,
+                        reuse_rows,
                     )
                 except interrupt.Interrupted as stop:
                     record.study(name, state="interrupted", wall_seconds=time.time() - t0)
@@ -818,14 +934,15 @@ def run(
                     print(f"{failure}; after fixing it, rerun: {reproduce}", file=err)
                     return FAILED
                 s = studies.by_name[name]
+                source = s.rows_dir if state == FROM_ROWS else s.results
                 record.study(
                     name,
                     state=state,
                     wall_seconds=round(time.time() - t0, 3),
                     expected_seconds=expected.get(name),
-                    results=s.results,
+                    results=source,
                     report=s.report,
-                    results_code=_results_code(Path(s.results)),
+                    results_code=_results_code(Path(source)),
                 )
                 tqdm.write(f"{name}: {state} ({time.time() - t0:.1f} s)", file=out)
             try:
@@ -854,12 +971,13 @@ def run(
     return 0
 
 
-def _run_argv(only, allow_dirty: bool, force_reports: bool) -> list[str]:
+def _run_argv(only, allow_dirty: bool, force_reports: bool, reuse: str | None) -> list[str]:
     return [
         "run",
         *(["--only", *only] if only else []),
         *(["--allow-dirty"] if allow_dirty else []),
         *(["--force-reports"] if force_reports else []),
+        *(["--reuse-rows", reuse] if reuse else []),
     ]
 
 
@@ -887,18 +1005,22 @@ def _run_study(
     force_reports: bool,
     progress: bool,
     here: str = "",
+    running: Sequence[str] = (),
+    reuse: str | None = None,
 ) -> str:
-    """One study's steps (run from the repository root); returns ``ran`` or ``skipped``
-    (its results were complete). Raises :class:`_StudyFailedError` with the line to print
-    (``here``: the ``cd ROOT && `` its commands need)."""
+    """One study's steps (run from the repository root); returns ``ran``, ``skipped`` (its
+    results were complete) or :data:`FROM_ROWS` (its committed rows hold its whole sweep,
+    run by an earlier sitting: its reports are written from them). Raises
+    :class:`_StudyFailedError` with the line to print (``here``: the ``cd ROOT && `` its
+    commands need; ``running``: the studies of this invocation)."""
     from mjx_reach.core import interrupt
     from mjx_reach.sweep import SweepRun, load_spec, read_spec_text
 
     s = studies.by_name[name]
     try:
         spec = load_spec(s.sweep)
-        complete = results_state(s.results, spec) == "complete"
-        if not complete:
+        source = sweep_source(studies, name, spec, running, reuse)
+        if source is None:
             resume = Path(s.results).exists()
             sweep = SweepRun(spec, read_spec_text(s.sweep), Path(s.results), resume=resume)
             sweep.run(progress=progress)
@@ -913,7 +1035,7 @@ def _run_study(
     for step in steps[1:]:
         interrupt.check()
         try:
-            _output_step(studies, s, step, ran, force_reports)
+            _output_step(studies, s, step, ran, force_reports, _sources(studies, reuse))
         except interrupt.Interrupted:
             raise
         except Exception as error:  # noqa: BLE001
@@ -921,16 +1043,67 @@ def _run_study(
                 f"reproduce: study {name!r}: {step.kind} failed: {_one_line(error)}; redo "
                 f"it with: {here}{step.command}"
             ) from None
-    return "ran" if name in ran else "skipped"
+    if name in ran:
+        return "ran"
+    return FROM_ROWS if source == s.rows_dir and source != s.results else "skipped"
 
 
-def _output_step(studies: Studies, s: Study, step: Step, ran: set[str], force: bool) -> None:
-    """A report, comparison or command: written when its study ran in this invocation,
-    when its output is missing, or with ``force``."""
+def _sources(studies: Studies, reuse: str | None = None) -> dict[str, str]:
+    """Each study's results directory -> the directory its reports are written from: its
+    committed rows where they are those of its results (the data step exported them) or,
+    with ``reuse``, where its results are gone and :func:`reusable_rows`; so that every
+    committed report is what the committed rows give, whichever sitting ran the sweep."""
+    out = {}
+    for s in studies.study:
+        spec = _spec_or_none(s.sweep)
+        if rows_state(s, spec) != "complete":
+            continue
+        if results_state(s.results, spec) == "complete":
+            if _same_sweep(s.results, s.rows_dir):
+                out[s.results] = s.rows_dir
+        elif reusable_rows(s, spec, reuse):
+            out[s.results] = s.rows_dir
+    return out
+
+
+def _same_sweep(results: str | Path, rows: str | Path) -> bool:
+    """Whether the rows are an export of these results: the same code and the same run
+    (its start and its last end)."""
+    from mjx_reach.sweep import store
+
+    try:
+        a, b = store.read_manifest(Path(results)), store.read_manifest(Path(rows))
+    except Exception:  # noqa: BLE001 - unreadable: not the same
+        return False
+    keys = ("spec_digest", "started_at", "ended_at", "status")
+    same_run = all(a.get(k) == b.get(k) for k in keys)
+    return same_run and sweep_code(results) == sweep_code(rows) is not None
+
+
+def _output_step(
+    studies: Studies,
+    s: Study,
+    step: Step,
+    ran: set[str],
+    force: bool,
+    sources: dict[str, str] | None = None,
+) -> None:
+    """Rows, a report, comparison or command: written when its study ran in this
+    invocation, when its output is missing, or with ``force``. ``sources``: a results
+    directory -> the directory read in its place (:func:`_sources`); the rows of a study
+    whose results are gone (an earlier sitting ran it) are not exported again."""
+    sources = sources or {}
+
+    def source(results: str) -> str:
+        return sources.get(results, results)
+
     if step.kind == "data":
         from mjx_reach.sweep.store import MANIFEST, export_results
 
-        if force or s.name in ran or not (Path(s.rows_dir) / MANIFEST).exists():
+        if results_state(s.results) != "complete":
+            return  # rows reused from an earlier sitting: nothing to export them from
+        stale = not (Path(s.rows_dir) / MANIFEST).exists() or not _same_sweep(s.results, s.rows_dir)
+        if force or s.name in ran or stale:
             from mjx_reach.analysis import curve_numbers
 
             export_results(Path(s.results), Path(s.rows_dir), tuple(s.curves))
@@ -939,19 +1112,33 @@ def _output_step(studies: Studies, s: Study, step: Step, ran: set[str], force: b
         from mjx_reach.analysis.report import build_report
 
         if force or s.name in ran or not (Path(s.report) / "report.md").exists():
-            build_report(Path(s.results), Path(s.report), agents=not s.no_agents)
+            agents = not s.no_agents and source(s.results) == s.results
+            build_report(Path(source(s.results)), Path(s.report), agents=agents)
     elif step.kind == "compare":
         from mjx_reach.analysis.compare import build_comparison
 
         c = s.compare[step.index]
         fresh = {c.a, c.b} & ran
         if force or fresh or not (Path(c.out) / "comparison.md").exists():
-            a, b = studies.by_name[c.a].results, studies.by_name[c.b].results
+            a, b = source(studies.by_name[c.a].results), source(studies.by_name[c.b].results)
             build_comparison(a, b, c.out, c.label_a, c.label_b)
     elif step.kind == "command":
         command = s.commands[step.index]
         if force or s.name in ran or not Path(command.creates).exists():
-            program, *rest = command.argv
+            gone = [a for a in command.agents if results_state(a) != "complete"]
+            if gone and Path(command.creates).exists():
+                print(
+                    f"{command.creates}: kept as committed (its command reads the agents of "
+                    f"{', '.join(gone)}, whose results are not here)",
+                    file=sys.stderr,
+                )
+                return
+            if gone:
+                raise RuntimeError(
+                    f"it reads the saved agents of {', '.join(gone)}, which are not here "
+                    "(rows hold no agents): run that study's sweep"
+                )
+            program, *rest = [a if a in command.agents else source(a) for a in command.argv]
             prefix = [sys.executable, "-m", "mjx_reach.cli"] if program == "mjx-reach" else []
             done = subprocess.run(
                 [*(prefix or [sys.executable]), *rest], capture_output=True, text=True
@@ -1348,6 +1535,12 @@ def _fail(message: str, err: TextIO | None = None) -> int:
     return USER_ERROR
 
 
+def _commit_prefix(value: str) -> str:
+    if not re.fullmatch(r"[0-9a-f]{7,40}", value):
+        raise argparse.ArgumentTypeError(f"{value!r} is not a commit (7 to 40 hex digits)")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -1378,6 +1571,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--force-reports", action="store_true", help="rewrite the reports of finished studies too"
+    )
+    p.add_argument(
+        "--reuse-rows",
+        metavar="COMMIT",
+        type=_commit_prefix,
+        default=None,
+        help="a study whose results/ are gone but whose committed rows hold its whole sweep, "
+        "run at COMMIT from a clean tree, is not run again: its reports are written from the "
+        "rows (a reproduction over several sittings, on machines that keep no results/)",
     )
     p = sub.add_parser(
         "check", parents=[common], help="rerun two seeds of each study, compare bit for bit"
@@ -1420,6 +1622,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 force_reports=args.force_reports,
                 progress=not args.quiet,
                 argv=argv,
+                reuse_rows=args.reuse_rows,
             )
         return check(
             studies,

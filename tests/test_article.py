@@ -4,6 +4,7 @@ verdict rule, the representative seed and the words for counts, worked by hand."
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -156,3 +157,29 @@ def test_the_abstract_counts_what_the_claims_say(tmp_path):
     assert "lenient" not in text  # that claim is not in this table
     assert "No committed per-seed rows" in article.representative(docs)
     assert "not yet been regenerated" in article.reproduction(docs)
+
+
+def test_the_reproduction_table_gives_the_wall_time_of_the_sitting_that_ran_the_sweep(tmp_path):
+    """A study whose sweep ran in an earlier sitting (its rows reused now) shows that
+    sitting's wall time and expected time, not the seconds it took to rewrite its report."""
+    record = {
+        "commit": "f" * 40,
+        "dirty": False,
+        "status": "complete",
+        "command": "python -m mjx_reach.reproduce run --reuse-rows 9797579",
+        "earlier_invocations": [{"commit": "9" * 40}, {"commit": "9" * 40}],
+        "studies": {
+            "a": {
+                "state": "from committed rows",
+                "wall_seconds": 2.0,
+                "results_code": "979757900000 (clean)",
+                "earlier": {"state": "ran", "wall_seconds": 600.0, "expected_seconds": 300.0},
+            },
+            "b": {"state": "ran", "wall_seconds": 90.0, "results_code": "979757900000 (clean)"},
+        },
+    }
+    (tmp_path / "REPRODUCTION.json").write_text(json.dumps(record))
+    text = article.reproduction(tmp_path)
+    assert "3 invocations in the record" in text
+    assert "| a | from committed rows | ran | 10.0 | 5.0 | 979757900000 (clean) |" in text
+    assert "| b | ran | ran | 1.5 | - | 979757900000 (clean) |" in text

@@ -253,6 +253,98 @@ def test_a_rerun_skips_finished_studies_and_rewrites_only_missing_reports(repo):
     assert record["earlier_invocations"][-1]["status"] == "failed"
 
 
+SITTING = "5eed5eed" * 5  # the commit a sitting's rows are stamped with below
+
+
+def sitting_clone(repo, tmp_path) -> Path:
+    """A later sitting's clone of the scratch repository: the committed rows, no results/,
+    the rows' sweep stamped as run at :data:`SITTING` from a clean tree (the package's
+    own checkout, which stamps them here, may have local changes)."""
+    root = tmp_path / "clone"
+    shutil.copytree(repo.root, root)
+    shutil.rmtree(root / "results")
+    for manifest in (root / "docs" / "results").glob("*/data/*/manifest.json"):
+        data = json.loads(manifest.read_text())
+        data["environment"]["code"].update(commit=SITTING, dirty=False)
+        manifest.write_text(json.dumps(data))
+    record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+    for entry in record["studies"].values():
+        entry["results_code"] = f"{SITTING[:12]} (clean)"  # the record of that sitting
+    (root / "docs" / "results" / rp.RECORD).write_text(json.dumps(record))
+    return root
+
+
+def test_a_sitting_without_results_writes_the_reports_from_the_committed_rows(repo, tmp_path):
+    """A later sitting on another machine (a clone: the committed rows, no results/): the
+    studies the rows hold whole run nothing, their reports are written from the rows, and
+    the record keeps the wall time of the sitting that ran them; a stage whose follower
+    has still to start from its agents is run again, since rows hold no agents."""
+    root = sitting_clone(repo, tmp_path)
+    studies = repo.studies
+    report = root / "docs" / "results" / "b" / "report.md"
+    report.unlink()
+    later = reproduce(studies, root, force_reports=True, reuse_rows=SITTING[:7])
+    assert later.code == 0, later.err
+    assert f"a: {rp.FROM_ROWS}" in later.out and f"b: {rp.FROM_ROWS}" in later.out
+    assert "total: 0 replicate-steps to run" in later.out
+    assert not (root / "results").exists()  # no sweep ran, nothing exported again
+    assert "Built from committed per-seed rows" in report.read_text()
+    assert (root / "docs" / "results" / "a_vs_b" / "comparison.md").exists()
+    record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+    entry = record["studies"]["b"]
+    assert entry["state"] == rp.FROM_ROWS and entry["results"] == "docs/results/b/data/b"
+    assert entry["earlier"]["state"] == "ran" and entry["earlier"]["wall_seconds"] > 0
+    assert record["earlier_invocations"]  # the sittings before this one
+    # b not committed yet: a's rows cannot stand in for the agents b starts from
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        spec_a = rp._spec_or_none("sweeps/a.toml")
+        assert rp.needs_agents(studies, "a") == ["b"]
+        head = SITTING
+        source = rp.sweep_source(studies, "a", spec_a, ["a", "b"], head)
+        assert source == "docs/results/a/data/a"
+        assert rp.sweep_source(studies, "a", spec_a, ["a", "b"]) is None  # not asked to reuse
+        (root / "docs" / "results" / "b" / "data" / "b" / "manifest.json").unlink()
+        assert rp.sweep_source(studies, "a", spec_a, ["a", "b"], head) is None  # run a again
+        assert rp.sweep_source(studies, "a", spec_a, ["a"], head) == "docs/results/a/data/a"
+    rows, _, _ = rp.estimate(studies, None, root, reuse=head)
+    assert [(r.study, r.state) for r in rows] == [("a", "to run"), ("b", "to run")]
+
+
+def test_a_command_that_reads_agents_keeps_its_output_where_they_are_gone(tmp_path, capsys):
+    """The same-runs table and the world search's mechanism read saved agents: their
+    directory is passed as it is (not as its rows), and where its results are gone the
+    committed output stands; without one, the step fails naming the directory."""
+    studies = parse(
+        STUDY_A + 'commands = [{ argv = ["mjx-reach", "x", "results/a"], creates = "out.csv", '
+        'agents = ["results/a"] }]\n'
+    )
+    s = studies.by_name["a"]
+    step = rp.Step("a", "command", tuple(s.commands[0].argv))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path)
+        with pytest.raises(RuntimeError, match="saved agents of results/a, which are not here"):
+            rp._output_step(studies, s, step, set(), True)
+        Path("out.csv").write_text("kept\n")
+        rp._output_step(studies, s, step, set(), True)
+        assert Path("out.csv").read_text() == "kept\n"
+    assert "out.csv: kept as committed" in capsys.readouterr().err
+
+
+def test_rows_of_other_code_are_not_reused(repo, tmp_path):
+    root = sitting_clone(repo, tmp_path)
+    commit = SITTING
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(root)
+        a = repo.studies.by_name["a"]
+        spec = rp._spec_or_none(a.sweep)
+        assert rp.reusable_rows(a, spec, commit[:7])
+        assert not rp.reusable_rows(a, spec, "0000000")
+        assert not rp.reusable_rows(a, spec, None)
+    later = reproduce(repo.studies, root, reuse_rows="0000000")
+    assert "a: ran" in later.out  # other code's rows: the sweep runs again
+
+
 def test_an_interrupted_run_says_how_to_resume_and_records_the_stop(repo, monkeypatch):
     """A signal during study b (here: the Interrupted that a sweep raises at its next safe
     point, injected) stops the run with the shell's status and the resume commands."""

@@ -312,22 +312,31 @@ def reproduction(docs: Path) -> str:
             "`docs/results/README.md` names the commit of each study.\n"
         )
     record = json.loads(path.read_text())
-    studies = record.get("studies", {})
-    rows = [
-        {
-            "study": name,
-            "state": entry.get("state"),
-            "wall (min)": f"{entry.get('wall_seconds', 0) / 60:.1f}",
-            "results' code": entry.get("results_code") or "-",
-        }
-        for name, entry in studies.items()
-    ]
+    rows = []
+    for name, entry in record.get("studies", {}).items():
+        made = entry.get("earlier", entry)  # the invocation that ran its sweep
+        rows.append(
+            {
+                "study": name,
+                "now": entry.get("state"),
+                "sweep ran": made.get("state"),
+                "wall (min)": f"{made.get('wall_seconds', 0) / 60:.1f}",
+                "expected (min)": "-"
+                if made.get("expected_seconds") is None
+                else f"{made['expected_seconds'] / 60:.1f}",
+                "results' code": entry.get("results_code") or "-",
+            }
+        )
     from mjx_reach.analysis.format import markdown_table
 
+    sittings = len(record.get("earlier_invocations", [])) + 1
     head = (
-        f"Commit `{record.get('commit')}`"
+        f"Last invocation at commit `{record.get('commit')}`"
         + (" (with uncommitted changes, listed in the record)" if record.get("dirty") else "")
-        + f"; status {record.get('status')}; command `{record.get('command')}`.\n\n"
+        + f"; status {record.get('status')}; command `{record.get('command')}`; "
+        f"{sittings} invocations in the record. Wall time: of the invocation that ran the "
+        "sweep, its report included; expected: the sweep's replicate-steps over the "
+        "benchmark's throughput.\n\n"
     )
     return head + markdown_table(pd.DataFrame(rows)) + "\n"
 
