@@ -1149,16 +1149,17 @@ def _output_step(
 
 
 def _docs_tables(docs: str, out: TextIO) -> None:
-    """Rewrite the docs README's generated tables from the committed CSVs."""
+    """Rewrite the generated blocks of every document they live in (the docs README, the
+    article, the bench's README and the repository's README) from the committed data."""
     from mjx_reach.analysis import docs_tables
     from mjx_reach.core.atomic import atomic_write_text
 
-    path = Path(docs) / docs_tables.README
-    text = path.read_text()
-    new = docs_tables.rewrite(Path(docs), text)
-    if new != text:
-        atomic_write_text(path, new)
-    print(f"{path}: {len(docs_tables.BLOCK.findall(new))} generated blocks", file=out)
+    for path in docs_tables.documents(Path(docs)):
+        text = path.read_text()
+        new = docs_tables.rewrite(Path(docs), text)
+        if new != text:
+            atomic_write_text(path, new)
+        print(f"{path}: {len(docs_tables.BLOCK.findall(new))} generated blocks", file=out)
 
 
 # ==================================================================== check

@@ -451,38 +451,55 @@ def test_a_saved_figure_is_the_same_bytes_every_time(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "fixture, expected",
+    "fixture, expected, curves",
     [
-        ("smoke_results", {"claims.csv", "allocation_timeline.csv", "table1.csv"}),
-        ("study_results", {"readings.csv", "knockouts.csv", "continual.csv"}),
+        ("smoke_results", {"claims.csv", "allocation_timeline.csv", "table1.csv"}, ()),
+        ("study_results", {"readings.csv", "knockouts.csv", "continual.csv"}, ()),
+        # the paper study's rows keep the curves of Figs. 3 and 6 (sweeps/studies.toml)
+        (
+            "smoke_results",
+            {"claims.csv", "table1.csv"},
+            ("reward_sum", "actor_gate/", "critic_gate/", "steps"),
+        ),
     ],
 )
 def test_the_report_from_its_committed_rows_writes_the_same_tables(
-    fixture, expected, request, tmp_path
+    fixture, expected, curves, request, tmp_path
 ):
-    """Issue 30: the committed per-seed rows (mjx-reach export: no agents, no curves, and
-    the numbers read off the curves under curve_numbers/) rebuild every table of the
-    report, to the byte; the figures drawn from curves are left out, with a line."""
+    """Issue 30: the committed per-seed rows (mjx-reach export: no agents, no curves or
+    only a figure's, and the numbers read off the curves under curve_numbers/) rebuild
+    every table of the report, to the byte; the figures drawn from curves they do not
+    keep are left out, with a line."""
     results = request.getfixturevalue(fixture)
     rows = tmp_path / "rows"
-    assert cli_main(["export", str(results), "--out", str(rows)]) == 0
-    assert not (rows / "curves.parquet").exists() and not (rows / "agents").exists()
+    kept = ["--curves", *curves] if curves else []
+    assert cli_main(["export", str(results), "--out", str(rows), *kept]) == 0
+    assert (rows / "curves.parquet").exists() == bool(curves)
+    assert not (rows / "agents").exists()
     numbers = {p.stem for p in (rows / "curve_numbers").glob("*.parquet")}
     assert {"learning_speed", "early_touches", "stability", "early_allocation"} <= numbers
     build_report(results, tmp_path / "from_results", agents=False)
     text = build_report(rows, tmp_path / "from_rows", agents=False).read_text()
     assert "Built from committed per-seed rows" in text
+    if curves:
+        assert "not drawn" not in text
+        assert (tmp_path / "from_rows" / "fig6_gates.png").exists()
+        return _same_tables(tmp_path, expected)
     assert "not drawn, these rows hold no `reward_sum` curves" in text
-    tables = sorted(p.name for p in (tmp_path / "from_results").glob("*.csv"))
-    assert expected <= set(tables)
-    for name in tables:
-        mine = (tmp_path / "from_rows" / name).read_bytes()
-        assert mine == (tmp_path / "from_results" / name).read_bytes(), name
+    _same_tables(tmp_path, expected)
     if fixture == "smoke_results":  # without curve_numbers/ the claims cannot be rebuilt
         shutil.rmtree(rows / "curve_numbers")
         build_report(rows, tmp_path / "bare", agents=False)
         claims = (tmp_path / "bare" / "claims.csv").read_bytes()
         assert claims != (tmp_path / "from_results" / "claims.csv").read_bytes()
+
+
+def _same_tables(tmp_path: Path, expected: set[str]) -> None:
+    tables = sorted(p.name for p in (tmp_path / "from_results").glob("*.csv"))
+    assert expected <= set(tables)
+    for name in tables:
+        mine = (tmp_path / "from_rows" / name).read_bytes()
+        assert mine == (tmp_path / "from_results" / name).read_bytes(), name
 
 
 def test_every_figure_says_what_statistic_it_draws(smoke_results):

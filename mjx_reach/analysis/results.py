@@ -186,8 +186,11 @@ class Results:
 
     def precomputed(self, name: str) -> pd.DataFrame | None:
         """The committed table ``name`` of :mod:`mjx_reach.analysis.curve_numbers`, where
-        these results hold no curves to compute it from (None otherwise)."""
-        if "metric" in self.curves and len(self.curves):
+        these results are committed rows (an export: the few curves they may keep, for a
+        figure, are not those the numbers were computed from) or hold no curves (None
+        otherwise)."""
+        exported = self.manifest.get("exported_from") is not None
+        if not exported and "metric" in self.curves and len(self.curves):
             return None
         table = self.curve_numbers.get(name)
         if table is None:
