@@ -893,6 +893,7 @@ def run(
     expected = {r.study: r.seconds for r in rows}
     record = _Record(root / studies.docs / RECORD, argv, git, dirty)
     ran: set[str] = set()
+    new_rows: set[str] = set()  # studies whose rows this invocation exported
     by_study: dict[str | None, list[Step]] = {}
     for step in steps:
         by_study.setdefault(step.study, []).append(step)
@@ -917,6 +918,7 @@ def run(
                         here,
                         names,
                         reuse_rows,
+                        new_rows,
                     )
                 except interrupt.Interrupted as stop:
                     record.study(name, state="interrupted", wall_seconds=time.time() - t0)
@@ -1007,6 +1009,7 @@ def _run_study(
     here: str = "",
     running: Sequence[str] = (),
     reuse: str | None = None,
+    new_rows: set[str] | None = None,
 ) -> str:
     """One study's steps (run from the repository root); returns ``ran``, ``skipped`` (its
     results were complete) or :data:`FROM_ROWS` (its committed rows hold its whole sweep,
@@ -1035,7 +1038,7 @@ def _run_study(
     for step in steps[1:]:
         interrupt.check()
         try:
-            _output_step(studies, s, step, ran, force_reports, _sources(studies, reuse))
+            _output_step(studies, s, step, ran, force_reports, _sources(studies, reuse), new_rows)
         except interrupt.Interrupted:
             raise
         except Exception as error:  # noqa: BLE001
@@ -1087,12 +1090,15 @@ def _output_step(
     ran: set[str],
     force: bool,
     sources: dict[str, str] | None = None,
+    new_rows: set[str] | None = None,
 ) -> None:
     """Rows, a report, comparison or command: written when its study ran in this
     invocation, when its output is missing, or with ``force``. ``sources``: a results
     directory -> the directory read in its place (:func:`_sources`); the rows of a study
     whose results are gone (an earlier sitting ran it) are not exported again."""
     sources = sources or {}
+    new_rows = set() if new_rows is None else new_rows
+    fresh = ran | new_rows  # what is written from these is written again
 
     def source(results: str) -> str:
         return sources.get(results, results)
@@ -1104,6 +1110,7 @@ def _output_step(
             return  # rows reused from an earlier sitting: nothing to export them from
         stale = not (Path(s.rows_dir) / MANIFEST).exists() or not _same_sweep(s.results, s.rows_dir)
         if force or s.name in ran or stale:
+            new_rows.add(s.name)
             from mjx_reach.analysis import curve_numbers
 
             export_results(Path(s.results), Path(s.rows_dir), tuple(s.curves))
@@ -1111,20 +1118,19 @@ def _output_step(
     elif step.kind == "report":
         from mjx_reach.analysis.report import build_report
 
-        if force or s.name in ran or not (Path(s.report) / "report.md").exists():
+        if force or s.name in fresh or not (Path(s.report) / "report.md").exists():
             agents = not s.no_agents and source(s.results) == s.results
             build_report(Path(source(s.results)), Path(s.report), agents=agents)
     elif step.kind == "compare":
         from mjx_reach.analysis.compare import build_comparison
 
         c = s.compare[step.index]
-        fresh = {c.a, c.b} & ran
-        if force or fresh or not (Path(c.out) / "comparison.md").exists():
+        if force or {c.a, c.b} & fresh or not (Path(c.out) / "comparison.md").exists():
             a, b = source(studies.by_name[c.a].results), source(studies.by_name[c.b].results)
             build_comparison(a, b, c.out, c.label_a, c.label_b)
     elif step.kind == "command":
         command = s.commands[step.index]
-        if force or s.name in ran or not Path(command.creates).exists():
+        if force or s.name in fresh or not Path(command.creates).exists():
             gone = [a for a in command.agents if results_state(a) != "complete"]
             if gone and Path(command.creates).exists():
                 print(

@@ -251,6 +251,11 @@ def test_a_rerun_skips_finished_studies_and_rewrites_only_missing_reports(repo):
     assert record["studies"]["b"]["earlier"]["state"] == "ran"  # with its wall time
     assert record["studies"]["b"]["earlier"]["wall_seconds"] > 0
     assert record["earlier_invocations"][-1]["status"] == "failed"
+    # rows that are not those of the results (exported again): the report is rewritten
+    manifest = root / "docs" / "results" / "b" / "data" / "b" / "manifest.json"
+    manifest.unlink()
+    assert reproduce(repo.studies, root).code == 0
+    assert report_b.stat().st_mtime_ns != before and manifest.exists()
 
 
 SITTING = "5eed5eed" * 5  # the commit a sitting's rows are stamped with below
