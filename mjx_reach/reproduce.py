@@ -20,7 +20,9 @@ with uncommitted changes (the results would come from code no commit holds) unle
 ``check`` is the cheap test that the committed numbers still come out of the code: every
 study's ``check_seeds`` (two seeds, every other axis of its sweep) rerun into a scratch
 directory and compared, bit for bit, with the committed per-seed rows of those seeds
-(its ``rows`` directory, ``docs/results/REPORT/data/NAME/*.parquet`` by default).
+(its ``rows`` directory, ``docs/results/REPORT/data/NAME/*.parquet`` by default), but for
+the hand paths, which come within :data:`PATH_TOLERANCE_M` (smaller batches, other
+rounding of the float32 rollouts; measured and printed).
 
 The sweeps run in this process, through the API ``mjx-reach sweep`` uses
 (:class:`mjx_reach.sweep.SweepRun` inside :func:`mjx_reach.core.interrupt.stop_on_signals`),
@@ -82,6 +84,13 @@ PROG = "python -m mjx_reach.reproduce"
 COMMAND_PROGRAMS = ("mjx-reach", "python")
 """What a ``commands`` entry may run: the package's command line or this Python."""
 CHECK_SCRATCH = "results/_check"
+PATH_TOLERANCE_M = 1e-5
+"""How far (metres) the check lets a rerun's hand paths (``trajectories.x``, ``.y``) lie
+from the committed ones; every other value is compared bit for bit. The check reruns two
+seeds in batches smaller than the sweep's, and XLA's CPU code for the final tests' float32
+rollouts differs with the batch size by a rounding that grows along the path: 2.1e-6 m at
+most in the paper study (its successes, gates and every other table equal to the bit)."""
+TOLERANT_COLUMNS = {"trajectories": ("x", "y")}
 FROM_ROWS = "from committed rows"
 """A study's state when an earlier sitting (another machine, whose ``results/`` is gone)
 ran its sweep and committed its rows: nothing is run, its reports are written from them."""
@@ -1474,7 +1483,7 @@ def check(
     matched = sum(1 for v in results.values() if v.startswith("match"))
     print(
         f"reproduce check: {matched} of {len(names)} studies match their committed rows "
-        f"bit for bit; {len(failures)} failed"
+        f"(bit for bit, hand paths within {PATH_TOLERANCE_M:g} m); {len(failures)} failed"
         + (f", {len(skipped)} without committed data skipped" if skipped else ""),
         file=out,
     )
@@ -1527,13 +1536,49 @@ def _check_study(
             column = frame["cell_id"]
             frame["cell_id"] = column.map(lambda v: ids.get(v, v)).astype(column.dtype)
     cells = set(ids.values())
+    paths = None
     for table, frame in committed.items():
         if table not in mine:
             return f"table {table!r}: the rerun gives no such table"
-        difference = first_difference(table, frame, mine[table], cells)
+        rerun = mine[table]
+        tolerant = [c for c in TOLERANT_COLUMNS.get(table, ()) if c in frame and c in rerun]
+        if tolerant:
+            paths, rerun = _within_tolerance(table, frame, rerun, tolerant, cells)
+            if isinstance(paths, Difference):
+                return str(paths)
+        difference = first_difference(table, frame, rerun, cells)
         if difference is not None:
             return str(difference)
-    return f"match ({len(cells)} cells, tables {', '.join(committed)})"
+    within = "" if paths is None else f"; hand paths within {paths:.2g} m, all else bit for bit"
+    return f"match ({len(cells)} cells, tables {', '.join(committed)}{within})"
+
+
+def _within_tolerance(
+    table: str, committed: pd.DataFrame, rerun: pd.DataFrame, columns: list[str], cells
+) -> tuple[float | Difference, pd.DataFrame]:
+    """The largest distance of the rerun's ``columns`` from the committed ones (rows
+    matched by their keys) and the rerun with those columns set to the committed values
+    where within :data:`PATH_TOLERANCE_M`, so that the rest is compared bit for bit; a
+    :class:`Difference` where one lies further."""
+    import numpy as np
+
+    c, r = _prepared(committed, cells), _prepared(rerun, cells)
+    keys = [k for k in ROW_KEYS if k in c.columns and k in r.columns]
+    if len(c) != len(r) or not c[keys].equals(r[keys]):
+        return 0.0, rerun  # the rows themselves differ: first_difference names them
+    worst = 0.0
+    for column in columns:
+        x = c[column].to_numpy(np.float64)
+        y = r[column].to_numpy(np.float64)
+        gap = np.abs(x - y)
+        far = np.flatnonzero(gap > PATH_TOLERANCE_M)
+        if len(far):
+            i = int(far[0])
+            row = ", ".join(f"{k}={_show(c.at[i, k])}" for k in keys)
+            return Difference(table, row, column, c.at[i, column], r.at[i, column]), rerun
+        worst = max(worst, float(gap.max(initial=0.0)))
+        r[column] = c[column].to_numpy()
+    return worst, r
 
 
 # ==================================================================== command line

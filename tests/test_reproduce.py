@@ -19,6 +19,7 @@ import tomllib
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -480,3 +481,30 @@ def test_check_only_keeps_the_named_cells_of_two_seeds_and_names_an_unknown_one(
     for s in studies.study:
         if s.check_only:
             rp.check_spec(studies, s, load_spec(REPO / s.sweep))
+
+
+def test_hand_paths_may_differ_by_the_rollouts_rounding_and_no_more():
+    """The check's one tolerance: a rerun's hand paths within PATH_TOLERANCE_M of the
+    committed ones (the float32 rollouts of a smaller batch round otherwise); further is
+    a difference naming the row, and every other column stays bit for bit."""
+    committed = pd.DataFrame(
+        {
+            "cell_id": ["c", "c"],
+            "step": [1, 2],
+            "start": [0, 0],
+            "condition": ["right", "right"],
+            "x": pd.array([0.1, 0.2], dtype="float32"),
+            "y": pd.array([0.3, 0.4], dtype="float32"),
+            "success": [True, False],
+        }
+    )
+    near = committed.assign(x=committed["x"] + np.float32(2e-6))
+    worst, aligned = rp._within_tolerance("trajectories", committed, near, ["x", "y"], {"c"})
+    assert worst == pytest.approx(2e-6, rel=0.1)
+    assert rp.first_difference("trajectories", committed, aligned, {"c"}) is None
+    far = committed.assign(y=committed["y"] - np.float32(1e-3))
+    difference, _ = rp._within_tolerance("trajectories", committed, far, ["x", "y"], {"c"})
+    assert "column 'y'" in str(difference) and "step=1" in str(difference)
+    other = near.assign(success=[True, True])  # within tolerance on x, not elsewhere
+    _, aligned = rp._within_tolerance("trajectories", committed, other, ["x", "y"], {"c"})
+    assert "column 'success'" in str(rp.first_difference("trajectories", committed, aligned))
