@@ -771,7 +771,21 @@ def reusable_rows(study: Study, spec: SweepSpec | None, commit: str | None) -> b
     if commit is None or rows_state(study, spec) != "complete":
         return False
     code = sweep_code(study.rows_dir) or {}
-    return bool(code.get("commit")) and code["commit"].startswith(commit) and not code["dirty"]
+    if not (code.get("commit") and code["commit"].startswith(commit)):
+        return False
+    return not code.get("dirty") or package_as_committed(code)
+
+
+def package_as_committed(code: dict) -> bool:
+    """Whether a sweep's code (a manifest's ``environment.code``) was its commit's package
+    to the byte: a clean tree, or one changed only outside the package (its docs: the
+    reports an earlier study of the same invocation wrote), by the source digest."""
+    from mjx_reach.core.provenance import commit_source_digest
+
+    if code.get("dirty") is False:
+        return True
+    digest = code.get("source_digest")
+    return bool(digest) and digest == commit_source_digest(str(code.get("commit")))
 
 
 def needs_agents(studies: Studies, name: str) -> list[str]:

@@ -138,3 +138,48 @@ def test_resume_refusal_is_a_results_error(tmp_path, monkeypatch):
     monkeypatch.undo()
     with pytest.raises(ResultsError, match="would mix two versions"):
         _run(spec_path, out, resume=True)
+
+
+def test_the_package_as_committed_has_the_digest_of_the_package_on_disk(tmp_path):
+    """commit_source_digest reads the package of a commit from git with the digest that
+    source_digest computes on disk: in a scratch repository holding a copy of the package,
+    its commit's digest is the copy's; an edit outside the package leaves it, and a sweep
+    whose tree was dirty only there is described as its commit's package."""
+    import shutil
+    import subprocess
+
+    repo = tmp_path / "repo"
+    shutil.copytree(
+        provenance.PACKAGE_ROOT, repo / "mjx_reach", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    (repo / "notes.md").write_text("a doc\n")
+
+    def git(*args):
+        subprocess.run(
+            ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@e", *args],
+            check=True,
+            capture_output=True,
+        )
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "package")
+    head = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    digest = provenance.commit_source_digest(head, str(repo))
+    assert digest == provenance.source_digest()  # the copy is the package on disk
+    assert provenance.commit_source_digest("0" * 40, str(repo)) is None
+    code = {"commit": head, "dirty": True, "source_digest": digest}
+    provenance.commit_source_digest.cache_clear()
+    (repo / "notes.md").write_text("edited\n")  # outside the package
+    # describe() reads the package's own repository; here, that of the scratch copy
+    assert provenance.commit_source_digest(head, str(repo)) == digest
+    other = {**code, "source_digest": "f" * 64}
+    assert provenance.describe(other).endswith("+ local changes (source ffffffffff)")
+
+
+def test_a_tree_dirty_only_outside_the_package_is_described_as_its_commit(monkeypatch):
+    code = {"commit": "9" * 40, "dirty": True, "source_digest": "a" * 64}
+    monkeypatch.setattr(provenance, "commit_source_digest", lambda commit: "a" * 64)
+    assert provenance.describe(code) == "999999999999 (package as committed; other files changed)"

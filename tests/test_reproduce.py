@@ -24,6 +24,7 @@ import pandas as pd
 import pytest
 
 from mjx_reach import reproduce as rp
+from mjx_reach.core import provenance
 from mjx_reach.core.interrupt import Interrupted
 
 REPO = Path(__file__).resolve().parents[1]
@@ -347,6 +348,15 @@ def test_rows_of_other_code_are_not_reused(repo, tmp_path):
         assert rp.reusable_rows(a, spec, commit[:7])
         assert not rp.reusable_rows(a, spec, "0000000")
         assert not rp.reusable_rows(a, spec, None)
+        # a tree dirty at the sweep: reused only where the package was its commit's
+        manifest = root / "docs" / "results" / "a" / "data" / "a" / "manifest.json"
+        data = json.loads(manifest.read_text())
+        data["environment"]["code"]["dirty"] = True
+        manifest.write_text(json.dumps(data))
+        assert not rp.reusable_rows(a, spec, commit[:7])
+        digest = data["environment"]["code"]["source_digest"]
+        mp.setattr(provenance, "commit_source_digest", lambda c: digest)
+        assert rp.reusable_rows(a, spec, commit[:7])
     later = reproduce(repo.studies, root, reuse_rows="0000000")
     assert "a: ran" in later.out  # other code's rows: the sweep runs again
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import subprocess
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # mjx_reach/, the room above core/
 
@@ -21,16 +21,48 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # mjx_reach/, the room above
 def source_digest() -> str:
     """sha256 over the package's Python sources and assets (path and bytes of each), the
     identity of the code that runs, with or without git."""
-    digest = hashlib.sha256()
     files = sorted(
-        p
+        PurePosixPath(p.relative_to(PACKAGE_ROOT).as_posix())
         for p in PACKAGE_ROOT.rglob("*")
         if p.is_file() and p.suffix in (".py", ".xml") and "__pycache__" not in p.parts
     )
-    for path in files:
-        digest.update(str(path.relative_to(PACKAGE_ROOT)).encode() + b"\0")
-        digest.update(path.read_bytes() + b"\0")
+    return _digest_files([(str(p), (PACKAGE_ROOT / p).read_bytes()) for p in files])
+
+
+def _digest_files(files: list[tuple[str, bytes]]) -> str:
+    digest = hashlib.sha256()
+    for relative, data in files:
+        digest.update(relative.encode() + b"\0")
+        digest.update(data + b"\0")
     return digest.hexdigest()
+
+
+@functools.cache
+def commit_source_digest(commit: str, root: str | None = None) -> str | None:
+    """:func:`source_digest` of the package as committed at ``commit`` (read from git, not
+    the working tree); ``None`` where git or the commit is not there. A sweep whose tree
+    was dirty only outside the package (its docs, say) ran this code when its manifest's
+    ``source_digest`` equals it."""
+    top = Path(root) if root else PACKAGE_ROOT.parent
+    name = PACKAGE_ROOT.name
+
+    def git(*args: str) -> bytes:
+        done = subprocess.run(["git", "-C", str(top), *args], capture_output=True, timeout=60)
+        if done.returncode != 0:
+            raise OSError(done.stderr.decode().strip())
+        return done.stdout
+
+    try:
+        listed = git("ls-tree", "-r", "--name-only", "-z", commit, "--", name).split(b"\0")
+        paths = sorted(
+            p
+            for p in (PurePosixPath(x.decode()) for x in listed if x)
+            if p.suffix in (".py", ".xml") and "__pycache__" not in p.parts
+        )
+        files = [(str(p.relative_to(name)), git("show", f"{commit}:{p}")) for p in paths]
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None
+    return _digest_files(files) if files else None
 
 
 def code_version() -> dict:
@@ -80,5 +112,7 @@ def describe(code: dict | None) -> str:
     if commit is None:
         return f"source {digest}" if digest else "unknown code"
     if code.get("dirty"):
+        if code.get("source_digest") and code["source_digest"] == commit_source_digest(commit):
+            return f"{commit[:12]} (package as committed; other files changed)"
         return f"{commit[:12]} + local changes (source {digest})"
     return f"{commit[:12]} (clean)"
