@@ -655,6 +655,11 @@ def _iso(t: float) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
 
 
+def _commit_of(described: str | None) -> str | None:
+    """The commit a record's ``results_code`` names (its first word), however described."""
+    return described.split()[0] if described else None
+
+
 class _Record:
     """``REPRODUCTION.json``, rewritten (atomically) after every study, so that a killed
     run leaves a record of what it did. A study's entry from an earlier invocation (a
@@ -667,7 +672,6 @@ class _Record:
         if path.exists():
             with contextlib.suppress(OSError, ValueError):
                 old = json.loads(path.read_text())
-        same = old.get("commit") == git.commit and git.commit is not None
         # a study's entry outlives the commit: the sittings of one reproduction run the
         # sweeps at one commit and write the reports at a later one; study() keeps an
         # entry only while the results it describes are the ones there
@@ -684,7 +688,7 @@ class _Record:
             "ended_at": None,
             "status": "running",
             "machine": machine(),
-            "studies": dict(old.get("studies", {})) if same else {},
+            "studies": dict(old.get("studies", {})),
             "earlier_invocations": [
                 *old.get("earlier_invocations", []),
                 *(
@@ -705,7 +709,9 @@ class _Record:
         """A study's entry; a study skipped now keeps the entry of the run that made its
         results (``earlier``), with that run's wall time."""
         before = self.data["studies"].get(name) or self.earlier.get(name)
-        same_results = before and before.get("results_code") == entry.get("results_code")
+        same_results = before and _commit_of(before.get("results_code")) == _commit_of(
+            entry.get("results_code")
+        )
         if entry.get("state") in ("skipped", FROM_ROWS) and same_results:
             entry["earlier"] = before.get("earlier", before)
         self.data["studies"][name] = entry

@@ -302,6 +302,11 @@ def test_a_sitting_without_results_writes_the_reports_from_the_committed_rows(re
     assert entry["state"] == rp.FROM_ROWS and entry["results"] == "docs/results/b/data/b"
     assert entry["earlier"]["state"] == "ran" and entry["earlier"]["wall_seconds"] > 0
     assert record["earlier_invocations"]  # the sittings before this one
+    git(root, "commit", "-qm", "a later commit", "--allow-empty")
+    assert reproduce(studies, root, only=["b"], reuse_rows=SITTING[:7]).code == 0
+    record = json.loads((root / "docs" / "results" / rp.RECORD).read_text())
+    assert record["studies"]["a"]["earlier"]["wall_seconds"] > 0  # kept, not rerun now
+    assert record["studies"]["b"]["earlier"]["state"] == "ran"
     # b not committed yet: a's rows cannot stand in for the agents b starts from
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
