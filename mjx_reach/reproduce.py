@@ -978,6 +978,9 @@ def run(
                 tqdm.write(f"{name}: {state} ({time.time() - t0:.1f} s)", file=out)
             try:
                 interrupt.check()
+                # the record is complete before the documents are written from it (the
+                # article's reproduction block reads it)
+                record.end("complete")
                 if by_study.get(None):
                     _docs_tables(studies.docs, out)
             except interrupt.Interrupted as stop:
@@ -994,7 +997,6 @@ def run(
                 return FAILED
         finally:
             bar.close()
-    record.end("complete")
     print(
         f"reproduced {len(names)} studies ({len(ran)} run now) -> {root / studies.docs / RECORD}",
         file=out,
