@@ -54,9 +54,11 @@ def test_the_bench_readme_states_the_committed_run():
 def test_a_block_that_disagrees_is_found_and_rewritten():
     """Change one figure of a generated block: the check names the block, and a rewrite
     restores the CSVs' value."""
-    wrong = TEXT.replace(
-        "| two | 8 | 6 | 95.9 [82.2, 96.9] |", "| two | 8 | 6 | 99.9 [82.2, 96.9] |"
-    )
+    block = TEXT.split("<!-- generated: capacity -->", 1)[1].split("<!-- end -->", 1)[0]
+    row = next(line for line in block.splitlines() if re.search(r"\| \d+\.\d \[", line))
+    number = re.search(r"(\d+\.\d) \[", row).group(1)
+    altered = row.replace(f"{number} [", f"{float(number) + 0.1:.1f} [", 1)
+    wrong = TEXT.replace(row, altered, 1)
     assert wrong != TEXT
     assert docs_tables.stale_blocks(DOCS, wrong) == ["capacity"]
     assert docs_tables.rewrite(DOCS, wrong) == TEXT
