@@ -84,6 +84,7 @@ PROG = "python -m mjx_reach.reproduce"
 COMMAND_PROGRAMS = ("mjx-reach", "python")
 """What a ``commands`` entry may run: the package's command line or this Python."""
 CHECK_SCRATCH = "results/_check"
+"""Where ``check`` reruns the check seeds (under ``results/``, which git ignores)."""
 PATH_TOLERANCE_M = 1e-5
 """How far (metres) the check lets a rerun's hand paths (``trajectories.x``, ``.y``) lie
 from the committed ones; every other value is compared bit for bit. The check reruns two
@@ -94,7 +95,6 @@ TOLERANT_COLUMNS = {"trajectories": ("x", "y")}
 FROM_ROWS = "from committed rows"
 """A study's state when an earlier sitting (another machine, whose ``results/`` is gone)
 ran its sweep and committed its rows: nothing is run, its reports are written from them."""
-"""Where ``check`` reruns the check seeds (under ``results/``, which git ignores)."""
 VOLATILE_COLUMNS = (
     "batch_id",
     "code_commit",
@@ -779,19 +779,9 @@ def reusable_rows(study: Study, spec: SweepSpec | None, commit: str | None) -> b
     code = sweep_code(study.rows_dir) or {}
     if not (code.get("commit") and code["commit"].startswith(commit)):
         return False
-    return not code.get("dirty") or package_as_committed(code)
+    from mjx_reach.core.provenance import package_as_committed
 
-
-def package_as_committed(code: dict) -> bool:
-    """Whether a sweep's code (a manifest's ``environment.code``) was its commit's package
-    to the byte: a clean tree, or one changed only outside the package (its docs: the
-    reports an earlier study of the same invocation wrote), by the source digest."""
-    from mjx_reach.core.provenance import commit_source_digest
-
-    if code.get("dirty") is False:
-        return True
-    digest = code.get("source_digest")
-    return bool(digest) and digest == commit_source_digest(str(code.get("commit")))
+    return package_as_committed(code)
 
 
 def needs_agents(studies: Studies, name: str) -> list[str]:

@@ -30,7 +30,7 @@ from pathlib import Path
 import pandas as pd
 
 from mjx_reach.analysis.format import k_of_n
-from mjx_reach.core.provenance import commit_source_digest
+from mjx_reach.core.provenance import package_as_committed
 
 PAPER_STUDY = "paper"
 """The paper's own study in ``sweeps/studies.toml`` (Table 1 at 32 seeds under the
@@ -356,11 +356,7 @@ def _code_of(root: Path, study: dict) -> str:
         commit = str(code.get("commit") or "")[:7]
         if not commit:
             return "-"
-        if code.get("dirty") and code.get("source_digest") != commit_source_digest(
-            str(code["commit"])
-        ):
-            return commit + " (dirty)"
-        return commit
+        return commit if package_as_committed(code) else commit + " (dirty)"
     report = root / study["report"] / "report.md" if study.get("report") else None
     if report is not None and report.exists():
         for line in report.read_text().splitlines():

@@ -65,6 +65,16 @@ def commit_source_digest(commit: str, root: str | None = None) -> str | None:
     return _digest_files(files) if files else None
 
 
+def package_as_committed(code: dict) -> bool:
+    """Whether a :func:`code_version` record (a manifest's ``environment.code``) ran its
+    commit's package to the byte: a clean tree, or one changed only outside the package
+    (its docs), by the source digest."""
+    if code.get("dirty") is False:
+        return True
+    digest, commit = code.get("source_digest"), code.get("commit")
+    return bool(digest and commit) and digest == commit_source_digest(str(commit))
+
+
 def code_version() -> dict:
     """``{"commit", "dirty", "source_digest"}`` of the running package; ``commit`` and
     ``dirty`` are ``None`` when it does not run from a git checkout of itself."""
@@ -112,7 +122,7 @@ def describe(code: dict | None) -> str:
     if commit is None:
         return f"source {digest}" if digest else "unknown code"
     if code.get("dirty"):
-        if code.get("source_digest") and code["source_digest"] == commit_source_digest(commit):
+        if package_as_committed(code):
             return f"{commit[:12]} (package as committed; other files changed)"
         return f"{commit[:12]} + local changes (source {digest})"
     return f"{commit[:12]} (clean)"
