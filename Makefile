@@ -30,7 +30,7 @@ reproduce: $(STAMP)
 	$(BIN)/python -m mjx_reach.reproduce run
 
 reproduce-check: $(STAMP)
-	$(BIN)/python -m mjx_reach.reproduce check
+	$(BIN)/python -m mjx_reach.reproduce check --jobs 2
 
 reproduce-plan: $(STAMP)
 	$(BIN)/python -m mjx_reach.reproduce plan

@@ -67,6 +67,7 @@ from pydantic import (
     ConfigDict,
     Field,
     PrivateAttr,
+    StrictInt,
     ValidationError,
     field_validator,
 )
@@ -199,13 +200,16 @@ class Study(BaseModel):
     check_seeds: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1, max_length=2)]
     """The seeds the reproduce-check reruns: two (one where the sweep has only one)."""
     check_only: dict[
-        Literal["variants", "models", "sequences"],
-        Annotated[list[Annotated[str, Field(min_length=1)]], Field(min_length=1)],
+        Literal["variants", "models", "sequences", "experiments", "n_experts", "gating"],
+        Annotated[list[Annotated[str, Field(min_length=1)] | StrictInt], Field(min_length=1)],
     ] = {}
-    """For a study whose seeds are many cells each, the names of its named axes the check
-    keeps (``{ variants = ["calibrated"] }``), so that the whole check stays within its
-    time; every other axis whole. A study started from another's agents keeps only cells
-    whose source the other's check ran."""
+    """For a study whose seeds are many cells each, the entries of its axes the check
+    keeps (``{ experiments = ["two"], n_experts = [4] }``; experiments by their labels:
+    ``"two"``, ``"h_a+h_b"``, a sequence's name), so that the whole check stays within its
+    time; every other axis whole. The cells kept must be cells of the sweep (a gating
+    kind kept without the sweep's first one moves its one-expert cells, which run under
+    the first). A study started from another's agents keeps only cells whose source the
+    other's check ran."""
 
     @field_validator("compare", mode="before")
     @classmethod
@@ -218,6 +222,17 @@ class Study(BaseModel):
         if len(set(seeds)) != len(seeds):
             raise ValueError("seeds are repeated")
         return seeds
+
+    @field_validator("check_only")
+    @classmethod
+    def _typed(cls, axes: dict[str, list]) -> dict[str, list]:
+        for axis, entries in axes.items():
+            wanted = int if axis == "n_experts" else str
+            wrong = [e for e in entries if not isinstance(e, wanted)]
+            if wrong:
+                kind = "numbers of experts" if wanted is int else "names"
+                raise ValueError(f"{axis}: {wrong[0]!r} is not one of the axis' {kind}")
+        return axes
 
     @property
     def rows_dir(self) -> str | None:
@@ -1368,15 +1383,29 @@ def check_spec(
         )
     update: dict[str, Any] = {"seeds": seeds}
     for axis, names in study.check_only.items():
-        have = getattr(spec, axis)
+        have = _check_axis(spec, axis)
         unknown = [n for n in names if n not in have]
         if unknown:
             raise StudiesError(
                 f"{studies.source}: study {study.name!r}: field 'check_only.{axis}': "
                 f"{unknown[0]!r} is not one of {study.sweep}'s {axis}"
             )
-        update[axis] = {n: v for n, v in have.items() if n in names}
+        kept = {n: v for n, v in have.items() if n in names}
+        if axis == "experiments":  # the experiment axis: experiments, then sequences
+            listed = [v for n, v in kept.items() if n not in spec.sequences]
+            update["experiments"] = listed or None
+            update["sequences"] = {n: v for n, v in kept.items() if n in spec.sequences}
+        else:
+            update[axis] = list(kept.values()) if axis in _LISTED_AXES else kept
     committed = spec.model_copy(update=update)
+    whole = {c.cell_id for c in spec.cells()}
+    strays = [c for c in committed.cells() if c.cell_id not in whole]
+    if strays:
+        raise StudiesError(
+            f"{studies.source}: study {study.name!r}: field 'check_only': it makes a cell "
+            f"{study.sweep} does not have ({strays[0].experiment}, {strays[0].n_experts} "
+            f"expert(s), {strays[0].gating})"
+        )
     rerun = committed
     source = _init_study(studies, spec)
     if source is not None:
@@ -1389,6 +1418,25 @@ def check_spec(
         rerun = committed.model_copy(update={"init_from": str(Path(scratch) / source)})
     ids = {a.cell_id: b.cell_id for a, b in zip(rerun.cells(), committed.cells(), strict=True)}
     return rerun, ids
+
+
+_LISTED_AXES = ("experiments", "n_experts", "gating")
+"""The axes of ``check_only`` that a sweep file gives as lists (the others are tables)."""
+
+
+def _check_axis(spec: SweepSpec, axis: str) -> dict:
+    """``{entry's name: entry}`` of one of a sweep's axes, in the file's order (an
+    entry of the experiment axis by its label, experiments then sequences; the number of
+    experts by itself)."""
+    if axis == "experiments":
+        entries = spec.experiments
+        if entries is None:
+            entries = [] if spec.sequences else ["one"]
+        labels = [e.label for e in spec.experiment_list()]
+        return dict(zip(labels, [*entries, *spec.sequences.values()], strict=True))
+    if axis in _LISTED_AXES:
+        return {entry: entry for entry in getattr(spec, axis)}
+    return dict(getattr(spec, axis))
 
 
 def _init_study(studies: Studies, spec: SweepSpec) -> str | None:
@@ -1411,11 +1459,20 @@ def check(
     progress: bool = True,
     out: TextIO | None = None,
     err: TextIO | None = None,
+    jobs: int = 1,
+    outcome_file: str | None = None,
 ) -> int:
     """The reproduce-check: each study's check seeds rerun into ``scratch`` and compared
     bit for bit with its committed rows. 0 when every study matches; 1 when one differs
     (one line naming the study, the table, the first differing row and column and both
-    values), has no committed data (unless ``skip_missing``) or cannot be rerun."""
+    values), has no committed data (unless ``skip_missing``) or cannot be rerun.
+
+    ``jobs`` > 1 splits the studies over that many worker processes, each on its own
+    share of the CPU cores (:func:`check_groups`: a study stays with those that start
+    from its agents). A check's batches are small (two seeds), and a small batch leaves
+    most of a core's time to per-op overhead, so that two workers of one core each rerun
+    the studies in about half the time one process of two devices takes. A worker's
+    outcome goes to ``outcome_file`` (JSON) for the parent to merge."""
     from tqdm.auto import tqdm
 
     from mjx_reach.core import interrupt
@@ -1462,25 +1519,44 @@ def check(
                 todo.append(source)
         order = [n for n in studies.order if n in specs]
         rows, rate, about = estimate(studies, order, ".", check=True, scratch=scratch)
-        print(format_estimate(rows, rate, about), file=out, flush=True)
+        if outcome_file is None:
+            print(format_estimate(rows, rate, about), file=out, flush=True)
         for line in skipped:
             print(line, file=out)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        groups = check_groups(studies, order, specs, rows, min(jobs, cores))
         with interrupt.stop_on_signals():
-            quiet = not progress or not order
-            bar = tqdm(order, desc="check", unit="study", disable=quiet, file=err)
             try:
-                for n in bar:
-                    bar.set_postfix_str(n)
-                    line = _check_study(
-                        studies, n, specs[n], committed.get(n, {}), scratch, failed_runs, progress
+                if len(groups) > 1:
+                    reported = _check_in_workers(
+                        groups, wanted, root, studies, skip_missing, scratch, progress, out, err
                     )
-                    if line is None:
-                        continue
-                    results[n] = line
-                    if line.startswith("match"):
-                        tqdm.write(f"{n}: {line}", file=out)
-                    else:
-                        failures.append(f"study {n!r}: {line}")
+                    results.update(reported["results"])
+                    failures.extend(reported["failures"])
+                else:
+                    quiet = not progress or not order
+                    bar = tqdm(order, desc="check", unit="study", disable=quiet, file=err)
+                    try:
+                        for n in bar:
+                            bar.set_postfix_str(n)
+                            line = _check_study(
+                                studies,
+                                n,
+                                specs[n],
+                                committed.get(n, {}),
+                                scratch,
+                                failed_runs,
+                                progress,
+                            )
+                            if line is None:
+                                continue
+                            results[n] = line
+                            if line.startswith("match"):
+                                tqdm.write(f"{n}: {line}", file=out)
+                            else:
+                                failures.append(f"study {n!r}: {line}")
+                    finally:
+                        bar.close()
             except interrupt.Interrupted as stop:
                 print(
                     f"reproduce check: interrupted by {stop.signal_name}; rerun the same "
@@ -1488,8 +1564,12 @@ def check(
                     file=err,
                 )
                 return stop.exit_code
-            finally:
-                bar.close()
+    if outcome_file is not None:  # a worker: the parent prints the outcome
+        from mjx_reach.core.atomic import atomic_write_text
+
+        outcome = {"results": results, "failures": failures}
+        atomic_write_text(Path(outcome_file), json.dumps(outcome, indent=1) + "\n")
+        return FAILED if failures else 0
     for line in failures:
         print(f"reproduce check: {line}", file=err)
     matched = sum(1 for v in results.values() if v.startswith("match"))
@@ -1500,6 +1580,153 @@ def check(
         file=out,
     )
     return FAILED if failures else 0
+
+
+def check_groups(
+    studies: Studies,
+    order: Sequence[str],
+    specs: dict[str, SweepSpec],
+    rows: Sequence[Estimate],
+    jobs: int,
+) -> list[list[str]]:
+    """The studies of a check split into at most ``jobs`` groups of about equal work, in
+    ``order`` within each: a study and every study that starts from its agents (its
+    ``init_from``, whose check run it needs) stay in one group. The work of a study is
+    its check's replicate-steps, its tests counted in (every ``eval_every`` windows and
+    the final one, of each of its conditions: the slot-streamed trials of a test cost
+    about as much as 40 training steps per trial, measured on the accommodation studies,
+    whose tests every 8 windows of 7 handles triple a check's time)."""
+    if jobs <= 1 or len(order) <= 1:
+        return [list(order)] if order else []
+    component = {n: n for n in order}
+
+    def root_of(n: str) -> str:
+        while component[n] != n:
+            n = component[n]
+        return n
+
+    for n in order:
+        source = _init_study(studies, specs[n])
+        if source in component:
+            component[root_of(n)] = root_of(source)
+    left = {r.study: (r.remaining_steps or 0, r.replicate_steps or 0) for r in rows}
+    work: dict[str, float] = {}
+    for n in order:
+        spec, trials = specs[n], 0
+        for cell in spec.cells():
+            period = cell.world.get("control_period", 0.05)
+            windows = max(1, round(cell.train_seconds / period / cell.window_steps))
+            tests = 1 + (windows // spec.eval_every if spec.eval_every else 0)
+            tests += 3 * spec.knockouts
+            trials += tests * len(spec.condition_names) * TEST_TRIALS_PER_CONDITION
+        remaining, total = left.get(n, (0, 0))
+        share = remaining / total if total else 0.0  # a resumed check: what is left of it
+        key = root_of(n)
+        work[key] = work.get(key, 0.0) + remaining + share * trials * TEST_TRIAL_STEPS
+    loads: list[tuple[float, int]] = [(0.0, i) for i in range(min(jobs, len(work)))]
+    members: list[set[str]] = [set() for _ in loads]
+    for key in sorted(work, key=lambda k: (-work[k], k)):  # the largest first, to the least
+        load, i = heapq.heappop(loads)
+        members[i].add(key)
+        heapq.heappush(loads, (load + work[key], i))
+    groups = [[n for n in order if root_of(n) in m] for m in members]
+    return [g for g in groups if g]
+
+
+TEST_TRIALS_PER_CONDITION = 64
+"""The grid test's trials per condition (docs/model.md section 7)."""
+TEST_TRIAL_STEPS = 40
+"""A test trial's cost in training replicate-steps, for sharing out a check's work."""
+
+
+def _check_in_workers(
+    groups: list[list[str]],
+    wanted: Sequence[str],
+    root: Path,
+    studies: Studies,
+    skip_missing: bool,
+    scratch: str,
+    progress: bool,
+    out: TextIO,
+    err: TextIO,
+) -> dict[str, Any]:
+    """Run each group's check in a worker process (``python -m mjx_reach.reproduce check
+    --only GROUP``) on its own share of the cores, echo the workers' lines as they come,
+    and merge their outcomes. A signal stops the workers at their safe points (their
+    finished reruns are kept) and is raised here as :class:`interrupt.Interrupted`."""
+    import tempfile
+    import threading
+
+    from tqdm.auto import tqdm
+
+    from mjx_reach.core import interrupt
+
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    share = max(1, len(cpus) // len(groups)) if cpus else 0
+    bar = tqdm(
+        total=sum(len([n for n in g if n in wanted]) for g in groups),
+        desc="check",
+        unit="study",
+        disable=not progress,
+        file=err,
+    )
+    lock = threading.Lock()
+    outcome: dict[str, Any] = {"results": {}, "failures": []}
+    with tempfile.TemporaryDirectory(prefix="mjx-reach-check-") as tmp:
+        workers = []
+        for i, group in enumerate(groups):
+            mine = cpus[i * share : (i + 1) * share] if cpus else []
+            argv = [sys.executable, "-m", "mjx_reach.reproduce", "check", "--quiet"]
+            argv += ["--studies", str(Path(studies.source).resolve()), "--root", "."]
+            argv += ["--scratch", scratch, "--outcome-file", str(Path(tmp, f"{i}.json"))]
+            argv += ["--devices", str(max(1, len(mine))), "--only"]
+            argv += [n for n in group if n in wanted]  # the worker reruns their sources
+            if mine:
+                argv += ["--cpus", ",".join(map(str, mine))]
+            if skip_missing:
+                argv.append("--skip-missing")
+            with open(Path(tmp, f"{i}.err"), "w") as messages:  # a file: a pipe could fill
+                proc = subprocess.Popen(
+                    argv, cwd=root, stdout=subprocess.PIPE, stderr=messages, text=True
+                )
+
+            def echo(stream=proc.stdout) -> None:
+                for line in stream:
+                    with lock:
+                        if ": match" in line:
+                            bar.update(1)
+                        if line.strip() and not line.startswith("reproduce check:"):
+                            tqdm.write(line.rstrip("\n"), file=out)
+
+            reader = threading.Thread(target=echo, daemon=True)
+            reader.start()
+            workers.append((group, proc, reader))
+        stopped = None
+        while any(p.poll() is None for _, p, _ in workers):
+            signum = interrupt.requested()
+            if signum is not None and stopped is None:
+                stopped = signum
+                for _, p, _ in workers:
+                    if p.poll() is None:
+                        p.send_signal(signum)
+            time.sleep(0.2)
+        bar.close()
+        for i, (group, proc, reader) in enumerate(workers):
+            reader.join()
+            messages = Path(tmp, f"{i}.err").read_text()
+            path = Path(tmp, f"{i}.json")
+            if stopped is None and path.exists():
+                done = json.loads(path.read_text())
+                outcome["results"].update(done["results"])
+                outcome["failures"].extend(done["failures"])
+            elif stopped is None:
+                last = messages.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
+                outcome["failures"].append(
+                    f"the worker of {', '.join(group)} ended without an outcome: {last[0]}"
+                )
+        if stopped is not None:
+            raise interrupt.Interrupted(stopped)
+    return outcome
 
 
 def _check_study(
@@ -1605,6 +1832,12 @@ def _commit_prefix(value: str) -> str:
     return value
 
 
+def _positive(value: str) -> int:
+    if not value.isdigit() or int(value) < 1:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number of jobs (1 or more)")
+    return int(value)
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -1655,6 +1888,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="a study without committed data is skipped, not a failure",
     )
     p.add_argument("--scratch", default=CHECK_SCRATCH, help="where the reruns go")
+    p.add_argument(
+        "--jobs",
+        type=_positive,
+        default=1,
+        help="worker processes, each on its share of the cores (default 1; "
+        "make reproduce-check uses 2)",
+    )
+    p.add_argument("--outcome-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--cpus", default=None, help=argparse.SUPPRESS)
     p = sub.add_parser("plan", parents=[common], help="the steps and the expected time")
     p.add_argument("--only", **{**only, "help": only["help"] + "are not listed)"})
     return parser
@@ -1666,6 +1908,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from mjx_reach.training.devices import configure_cpu_devices
 
+    if getattr(args, "cpus", None):  # a check's worker: its share of the cores, before JAX
+        os.sched_setaffinity(0, {int(c) for c in args.cpus.split(",")})
     configure_cpu_devices(args.devices)
     root = Path(args.root)
     try:
@@ -1695,6 +1939,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             skip_missing=args.skip_missing,
             scratch=args.scratch,
             progress=not args.quiet,
+            jobs=args.jobs,
+            outcome_file=args.outcome_file,
         )
     except StudiesError as error:
         return _fail(str(error))

@@ -10,6 +10,7 @@ the persistent cache serves both files): ``a``, and ``b`` trained from ``a``'s s
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import shutil
@@ -460,6 +461,42 @@ def test_the_check_matches_its_own_run_and_names_the_first_difference(repo):
     assert "a: match" in failed.out
 
 
+def test_the_check_in_two_workers_merges_their_outcomes(repo):
+    """--jobs 2: the studies split over two worker processes, a study kept with the one
+    whose agents it starts from (b with a); their lines and outcomes merged into the one
+    summary, a difference in either worker's study named as in one process."""
+    root = repo.root
+    for name in ("a", "b"):
+        commit_rows(root, name)
+    study_d = STUDY_A.replace('name = "a"', 'name = "d"').replace("results/a", "results/d")
+    study_d += 'rows = "docs/results/a/data/a"\n'  # a's sweep again: its rows
+    (root / "studies_abd.toml").write_text(TOP + STUDY_A + STUDY_B + study_d)
+    studies = rp.load_studies(root / "studies_abd.toml")
+    from mjx_reach.sweep import load_spec
+
+    with contextlib.chdir(root):  # where the sweeps' init_from are
+        specs = {n: load_spec(studies.by_name[n].sweep) for n in ("a", "b", "d")}
+        rows = rp.estimate(studies, ["a", "b", "d"], ".", check=True)[0]
+        groups = rp.check_groups(studies, ["a", "b", "d"], specs, rows, jobs=2)
+        assert sorted(groups) == [["a", "b"], ["d"]]
+        whole = rp.check_groups(studies, ["a", "b", "d"], specs, rows, jobs=1)
+        assert whole == [["a", "b", "d"]]
+    passed = checked(studies, root, jobs=2)
+    assert passed.code == 0, passed.err
+    for name in ("a", "b", "d"):
+        assert f"{name}: match (8 cells" in passed.out
+    assert "3 of 3 studies match" in passed.out
+    path = root / "docs" / "results" / "b" / "data" / "b" / "eval_final.parquet"
+    frame = pd.read_parquet(path)
+    frame.loc[frame.index[0], "success"] += 1.0
+    frame.to_parquet(path, index=False)
+    failed = checked(studies, root, jobs=2)
+    assert failed.code == 1
+    assert "study 'b': table 'eval_final': row (cell_id=" in failed.err
+    assert "2 of 3 studies match" in failed.out and "1 failed" in failed.out
+    commit_rows(root, "b")
+
+
 def test_first_difference_names_missing_rows_columns_and_dtypes():
     a = pd.DataFrame({"cell_id": ["x", "y"], "condition": ["left", "left"], "success": [0.5, 1.0]})
     assert rp.first_difference("eval", a, a.iloc[::-1].copy()) is None  # order is not content
@@ -496,6 +533,49 @@ def test_check_only_keeps_the_named_cells_of_two_seeds_and_names_an_unknown_one(
     for s in studies.study:
         if s.check_only:
             rp.check_spec(studies, s, load_spec(REPO / s.sweep))
+
+
+def test_check_only_selects_experiments_numbers_of_experts_and_gating_kinds():
+    """The check's other axes: experiments by label (sequences too), the numbers of
+    experts, the gating kinds; a selection that makes a cell the sweep does not have (a
+    gating kind without the first, which the one-expert cells run under) is refused in
+    one line, and so is a number of experts given as a name."""
+    from mjx_reach.sweep import load_spec
+
+    studies = rp.load_studies(REPO / "sweeps" / "studies.toml")
+    ablation = studies.by_name["gating_ablation"]
+    spec = load_spec(REPO / ablation.sweep)
+    kept = ablation.model_copy(
+        update={"check_only": {"experiments": ["two", "three"], "gating": ["softmax"]}}
+    )
+    rerun, ids = rp.check_spec(studies, kept, spec)
+    cells = rerun.cells()
+    assert {(c.experiment, c.gating) for c in cells} == {("two", "softmax"), ("three", "softmax")}
+    assert len(cells) == 4 and set(ids.values()) <= {c.cell_id for c in spec.cells()}
+    sequential = studies.by_name["sequential"]
+    spec = load_spec(REPO / sequential.sweep)
+    kept = sequential.model_copy(
+        update={"check_only": {"experiments": ["right-alone"], "n_experts": [1, 4]}}
+    )
+    cells = rp.check_spec(studies, kept, spec)[0].cells()
+    assert {c.experiment for c in cells} == {"right-alone"}
+    assert sorted({(c.n_experts, c.gating) for c in cells}) == [
+        (1, "rank"),
+        (4, "rank"),
+        (4, "softmax"),
+    ]
+    unknown = sequential.model_copy(update={"check_only": {"experiments": ["two"]}})
+    with pytest.raises(rp.StudiesError, match=r"field 'check_only.experiments': 'two'"):
+        rp.check_spec(studies, unknown, spec)
+    readings = studies.by_name["readings_search"]
+    stray = readings.model_copy(update={"check_only": {"gating": ["softmax"]}})
+    with pytest.raises(rp.StudiesError, match=r"field 'check_only': it makes a cell"):
+        rp.check_spec(studies, stray, load_spec(REPO / readings.sweep))
+    text = STUDY_A.replace(
+        "check_seeds = [0, 1]", 'check_seeds = [0, 1]\ncheck_only = { n_experts = ["4"] }'
+    )
+    with pytest.raises(rp.StudiesError, match=r"n_experts: '4' is not one of the axis' numbers"):
+        parse(TOP + text)
 
 
 def test_hand_paths_may_differ_by_the_rollouts_rounding_and_no_more():

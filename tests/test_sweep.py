@@ -17,6 +17,7 @@ import pytest
 from mjx_reach.cli import main as cli_main
 from mjx_reach.sweep import SweepRun, load_spec, parse_spec, plan_batches, status
 from mjx_reach.sweep.store import ResultsError
+from mjx_reach.training.parallel import MIN_REPLICATES_PER_DEVICE, padded_size
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -421,6 +422,40 @@ def test_same_spec_twice_is_bitwise_identical(tiny_results, tmp_path):
     again = tmp_path / "again"
     run_sweep(spec, again)
     assert_same_results(out, again, exact=True)
+
+
+def test_padded_size_keeps_two_replicates_per_device():
+    """Hand-worked: a multiple of the devices, and at least two a device where asked."""
+    assert [padded_size(n, 2) for n in (1, 2, 3, 4, 5)] == [2, 2, 4, 4, 6]
+    assert [padded_size(n, 2, 2) for n in (1, 2, 3, 4, 5)] == [4, 4, 4, 4, 6]
+    assert [padded_size(n, 1, 2) for n in (1, 2, 3)] == [2, 2, 3]
+    assert MIN_REPLICATES_PER_DEVICE == 2
+
+
+def test_a_cell_gives_the_same_results_in_a_batch_of_two_as_in_one_of_eight(tiny_results, tmp_path):
+    """Two of the tiny sweep's eight cells (one seed, one experiment) swept alone, on two
+    devices: bit for bit the rows they have in the whole sweep (one replicate a device
+    would have rounded otherwise: the reproduce-check's two seeds diverged so)."""
+    spec_path, whole = tiny_results
+    text = spec_path.read_text().replace("seeds = 2\n", "seeds = [0]\n", 1)
+    text = text.replace('experiments = ["one", "two"]', 'experiments = ["two"]')
+    small = tmp_path / "small.toml"
+    small.write_text(text)
+    assert len(load_spec(small).cells()) == 2
+    run_sweep(small, tmp_path / "small")
+    part, full = tables(tmp_path / "small"), tables(whole)
+    ids = set(part["cells"]["cell_id"])
+    assert ids <= set(full["cells"]["cell_id"])
+    for name in ("cells", "curves", "eval", "trajectories"):
+        mine = part[name]
+        theirs = full[name][full[name]["cell_id"].isin(ids)]
+        keys = [c for c in ("cell_id", "window", "step", "metric", "condition") if c in mine]
+        mine = mine.sort_values(keys).reset_index(drop=True)
+        theirs = theirs.sort_values(keys).reset_index(drop=True)
+        if name == "cells":  # where and when it ran: not results
+            drop = [c for c in mine.columns if c.startswith(("batch", "wall", "started"))]
+            mine, theirs = mine.drop(columns=drop), theirs.drop(columns=drop)
+        pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
 
 
 @pytest.mark.slow  # the tiny sweep again on one device (every other test runs on two)

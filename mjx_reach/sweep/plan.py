@@ -19,7 +19,7 @@ from mjx_reach import agent as agent_lib
 from mjx_reach.core.names import RANK_AND_SOFTMAX
 from mjx_reach.core.parameters import Choice
 from mjx_reach.sweep.spec import DECLARATIONS, PARAMETER_TYPES, Cell, SweepSpec
-from mjx_reach.training.parallel import padded_size
+from mjx_reach.training.parallel import MIN_REPLICATES_PER_DEVICE, padded_size
 from mjx_reach.training.train import (
     Params,
     Phases,
@@ -154,10 +154,12 @@ def phase_end_windows(cell: Cell) -> list[int]:
 
 
 def batch_inputs(batch: Batch, n_devices: int, world=None):
-    """(keys [B'], params [B'], phases [B', ...]) padded to a multiple of the device count
-    by repeating the last cell (its copies are dropped from the results)."""
+    """(keys [B'], params [B'], phases [B', ...]) padded to a multiple of the device count,
+    and to two replicates per device, by repeating the last cell (its copies are dropped
+    from the results)."""
     cells = list(batch.cells)
-    padded = cells + [cells[-1]] * (padded_size(len(cells), n_devices) - len(cells))
+    size = padded_size(len(cells), n_devices, MIN_REPLICATES_PER_DEVICE)
+    padded = cells + [cells[-1]] * (size - len(cells))
     keys = jnp.stack([jax.random.key(c.seed) for c in padded])
     phases = jax.tree.map(lambda *x: jnp.stack(x), *[cell_phases(c) for c in padded])
     return keys, stack_params(tuple(padded), world), phases

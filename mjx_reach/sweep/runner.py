@@ -109,9 +109,9 @@ def run_batch(
     start_window = 0
     if spec.init_from is not None:  # training that starts from saved agents
         from mjx_reach.sweep.init import initial_carry
-        from mjx_reach.training.parallel import padded_size
+        from mjx_reach.training.parallel import MIN_REPLICATES_PER_DEVICE, padded_size
 
-        n = padded_size(batch.size, len(devices))
+        n = padded_size(batch.size, len(devices), MIN_REPLICATES_PER_DEVICE)
         cells = list(batch.cells) + [batch.cells[-1]] * (n - batch.size)
         host, start_window = initial_carry(
             spec, cells, jax.device_get(carry), config.total_steps, config.window_steps

@@ -24,7 +24,12 @@ import pandas as pd
 from mjx_reach.sweep.plan import Batch, stack_params
 from mjx_reach.trained.agents import AgentError, SavedAgent, load_agents
 from mjx_reach.training.evaluate import Knockout, generalisation_tests
-from mjx_reach.training.parallel import padded_size, replicate_map, shard_replicates
+from mjx_reach.training.parallel import (
+    MIN_REPLICATES_PER_DEVICE,
+    padded_size,
+    replicate_map,
+    shard_replicates,
+)
 from mjx_reach.world.geometry import angle_name
 
 NETWORKS = ("actor", "critic", "both")
@@ -118,7 +123,7 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
         world.layout(c.geometry, [angle for _, angle in r])
         for c, r in zip(cells, padded, strict=True)
     ]
-    n = padded_size(len(cells), len(devices))
+    n = padded_size(len(cells), len(devices), MIN_REPLICATES_PER_DEVICE)
     pad = list(range(len(cells))) + [len(cells) - 1] * (n - len(cells))
     stack = lambda xs: jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *xs)  # noqa: E731
     agent_state = shard_replicates(stack([group[i].carry.agent for i in pad]), devices)

@@ -46,6 +46,18 @@ def replicate_map(fn: Callable, devices: Sequence, donate: bool = False) -> Call
     return jax.jit(mapped, donate_argnums=0 if donate else ())
 
 
-def padded_size(n: int, n_devices: int) -> int:
-    """``n`` rounded up to a multiple of the device count."""
-    return n + (-n % n_devices)
+MIN_REPLICATES_PER_DEVICE = 2
+"""The fewest replicates a device runs: with one, XLA:CPU compiles the vmapped program
+without its batch dimension (matrix-vector products in place of matrix products, other
+fusions) and a replicate's arithmetic rounds differently, so that its training diverges
+from the same cell's in a larger batch (measured in the reproduce-check, issue 30: two
+cells on two devices gave other gates after one window). From two on, a cell's results
+do not depend on its batch (the committed sweeps ran 3 to 96 per device)."""
+
+
+def padded_size(n: int, n_devices: int, min_per_device: int = 1) -> int:
+    """``n`` rounded up to a multiple of the device count, and to ``min_per_device``
+    replicates per device (:data:`MIN_REPLICATES_PER_DEVICE` where results must not
+    depend on the batch)."""
+    per_device = max(-(-n // n_devices), min_per_device)
+    return per_device * n_devices
