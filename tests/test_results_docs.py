@@ -31,8 +31,8 @@ def test_the_repository_readme_blocks_match_the_data():
     the committed per-seed CSVs give."""
     top = DOCS.parents[1] / "README.md"
     bench = DOCS.parent / "bench" / "README.md"
-    article = DOCS.parent / "article.md"
-    assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, article, top]
+    article, model = DOCS.parent / "article.md", DOCS.parent / "model.md"
+    assert docs_tables.documents(DOCS) == [DOCS / "README.md", bench, article, model, top]
     text = top.read_text()
     for name in ("article-abstract", "article-verdicts", "world-search-readme", "bench-readme"):
         assert f"<!-- generated: {name} -->" in text
@@ -100,3 +100,53 @@ def test_readme_results_section_names_no_untabled_figure():
     flat = re.sub(r"\s+", " ", section)
     for phrase in ("12 of 15 reach 85 %", "0 % in every seed", "p = 0.28"):
         assert phrase not in flat, phrase
+
+
+def test_every_document_s_blocks_match_the_data():
+    """Every file the docs tables write (the model's searched defaults among them)."""
+    for path in docs_tables.documents(DOCS):
+        stale = docs_tables.stale_blocks(DOCS, path.read_text())
+        assert not stale, f"{path}: run python -m mjx_reach.analysis.docs_tables docs/results"
+    assert DOCS.parent / "model.md" in docs_tables.documents(DOCS)
+
+
+def _readings_docs(root: Path, search: dict[str, str], options: dict[str, str]) -> Path:
+    for study, held in (("readings_search", search), ("readings_options", options)):
+        (root / study / "data" / study).mkdir(parents=True)
+        rows = [{"variant": v, "gating": "rank", "claims held": h} for v, h in held.items()]
+        rows.append({"variant": "literal", "gating": "softmax", "claims held": "16/16"})
+        pd.DataFrame(rows).to_csv(root / study / "readings.csv", index=False)
+    cells = pd.DataFrame({"seed": [1000, 1001, 1002]})
+    cells.to_parquet(root / "readings_search" / "data" / "readings_search" / "cells.parquet")
+    return root
+
+
+def test_the_readings_choice_says_where_the_defaults_stand(tmp_path):
+    """The search's criterion on the committed tables, in words: the rank rows only (a
+    softmax row that holds more is not the paper's model), ties named together, the
+    default's standing, and the sentence on the first run's order only where the order
+    changed; the paired critic, not the paper, apart from the paper's options."""
+    docs = _readings_docs(
+        tmp_path / "moved",
+        {"literal": "7/16", "literal-75": "10/16", "calibrated": "8/16", "unit": "10/16"},
+        {"default": "2/10", "init-0.1": "4/10", "mix-0.5": "10/10"},
+    )
+    text = docs_tables.readings_choice(docs)
+    assert "held most by *literal-75* and *unit* (10 of 16)" in text
+    assert "the default, *calibrated*, holds 8, and 2 of the 4 hold more" in text
+    assert "3 seeds 1000-1002" in text and "is not robust" in text
+    assert "held most by *init-0.1* (4 of 10); the default, *default*, holds 2, and 1" in text
+    assert "the paired critic, not the paper, holds *mix-0.5* 10/10" in text
+    assert "16/16" not in text
+    kept = _readings_docs(
+        tmp_path / "kept",
+        {"literal": "7/16", "calibrated": "12/16", "calibrated-15": "12/16"},
+        {"default": "6/10", "De-x20": "1/10"},
+    )
+    text = docs_tables.readings_choice(kept)
+    assert (
+        "*calibrated* and *calibrated-15* (12 of 16); the default, *calibrated*, is one of them"
+        in text
+    )
+    assert "as its first run did" in text and "not robust" not in text
+    assert "the default, *default*, is it" in text and "paired critic" not in text

@@ -510,6 +510,93 @@ def world_search_table1(docs: Path) -> pd.DataFrame:
     )
 
 
+DEFAULT_READING = "calibrated"
+"""The variant of the readings search that is the package's default (docs/model.md
+section 9: ``noise_reading = "calibrated"``, ``noise_max = 10``)."""
+DEFAULT_OPTIONS = "default"
+"""The variant of the options search (stage 2) that is the package's default."""
+
+
+def _held(value: str) -> tuple[int, int]:
+    held, judged = (int(v) for v in value.split("/"))
+    return held, judged
+
+
+def _ranked(table: pd.DataFrame, default: str) -> tuple[str, str, list[str]]:
+    """(the readings that hold the most claims, the default's standing) in words, and
+    those readings."""
+    counts = {r["variant"]: _held(r["claims held"]) for _, r in table.iterrows()}
+    best = max(h for h, _ in counts.values())
+    winners = [v for v, (h, _) in counts.items() if h == best]
+    judged = counts[default][1]
+    first = " and ".join(f"*{v}*" for v in winners) + f" ({best} of {judged})"
+    above = sum(1 for h, _ in counts.values() if h > counts[default][0])
+    if default in winners:
+        standing = f"the default, *{default}*, is {'one of them' if len(winners) > 1 else 'it'}"
+    else:
+        verb = "holds" if above == 1 else "hold"
+        standing = (
+            f"the default, *{default}*, holds {counts[default][0]}, and "
+            f"{above} of the {len(counts)} {verb} more"
+        )
+    return first, standing, winners
+
+
+def readings_choice(docs: Path) -> str:
+    """The search's criterion (docs/model.md section 9) applied to the committed readings
+    tables: which reading and which of the paper's options hold the most claims under the
+    paper's model (rank gating, eq. 10), and where the defaults stand."""
+    search = _csv(docs, "readings_search/readings.csv")
+    search = search[search["gating"] == "rank"]
+    first, standing, winners = _ranked(search, DEFAULT_READING)
+    options = _csv(docs, "readings_options/readings.csv")
+    options = options[options["gating"] == "rank"]
+    paper = options[~options["variant"].isin(NOT_THE_PAPER)]
+    first_option, standing_option, _ = _ranked(paper, DEFAULT_OPTIONS)
+    others = options[options["variant"].isin(NOT_THE_PAPER)]
+    beyond = ", ".join(f"*{r['variant']}* {r['claims held']}" for _, r in others.iterrows())
+    seeds = pd.read_parquet(
+        Path(docs) / "readings_search" / "data" / "readings_search" / "cells.parquet"
+    )["seed"]
+    where = f"results of {_commit_of_rows(docs, 'readings_search')}, {seeds.nunique()} seeds"
+    kept = DEFAULT_READING in winners
+    order = (
+        "as its first run did"
+        if kept
+        else (
+            "where its first run, at d7667b3 (other code, the same seeds), put "
+            f"*{DEFAULT_READING}* first. So the search's order is not robust: rerun at another "
+            "commit on the same seeds, it changed; the defaults are kept, since every "
+            "committed study ran under them"
+        )
+    )
+    return (
+        f"**The criterion applied to the committed search** ({where} "
+        f"{seeds.min()}-{seeds.max()}): under the paper's model (rank gating, eq. 10) the "
+        f"claims are held most by {first}; {standing}, {order}. Among the paper's options "
+        f"(stage 2, the same seeds) they are held most by {first_option}; {standing_option}"
+        + (f"; the paired critic, not the paper, holds {beyond}" if beyond else "")
+        + ".\n"
+    )
+
+
+NOT_THE_PAPER = ("mix-0.5", "mix-1")
+"""The options search's variants that are not the paper's model (the paired critic,
+``actor_gate_critic_mix``): not candidates for the default."""
+
+
+def _commit_of_rows(docs: Path, study: str) -> str:
+    """The short commit a study's committed per-seed rows ran at (their manifest)."""
+    manifest = Path(docs) / study / "data" / study / "manifest.json"
+    if not manifest.exists():
+        return "an earlier commit (no committed rows)"
+    import json
+
+    code = json.loads(manifest.read_text()).get("environment", {}).get("code", {})
+    commit = code.get("commit") or ""
+    return f"commit {commit[:7]}" if commit else "a commit the manifest does not name"
+
+
 def world_search_prose(docs: Path) -> str:
     """Issue 29's headline in sentences, every number recounted from the per-seed CSVs."""
     from mjx_reach.analysis import world_search as ws
@@ -619,6 +706,7 @@ def bench_readme(docs: Path) -> str:
 
 
 PROSE: dict[str, Callable[[Path], str]] = {
+    "readings-choice": readings_choice,
     "world-search-prose": world_search_prose,
     "world-search-readme": world_search_readme,
     "bench-readme": bench_readme,
@@ -721,18 +809,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 ARTICLE = "article.md"
+MODEL = "model.md"
 """The article, beside the docs directory (``docs/article.md``)."""
 
 
 def documents(docs: Path) -> list[Path]:
     """The files whose generated blocks come from ``docs``: its README.md, the bench's
-    README.md and the article beside it (``docs/bench/``, ``docs/article.md``) and,
-    beside the docs directory's parent, the repository's README.md (its results
-    section)."""
+    README.md, the article and the model beside it (``docs/bench/``,
+    ``docs/article.md``, ``docs/model.md``: its searched defaults) and, beside the docs
+    directory's parent, the repository's README.md (its results section)."""
     top = Path(docs).resolve().parents[1] / README
     bench = Path(docs).parent / BENCH / README
     article = Path(docs).parent / ARTICLE
-    return [Path(docs) / README, *(p for p in (bench, article, top) if p.exists())]
+    model = Path(docs).parent / MODEL
+    return [Path(docs) / README, *(p for p in (bench, article, model, top) if p.exists())]
 
 
 if __name__ == "__main__":
