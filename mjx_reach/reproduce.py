@@ -1598,6 +1598,8 @@ def check_groups(
     whose tests every 8 windows of 7 handles triple a check's time)."""
     if jobs <= 1 or len(order) <= 1:
         return [list(order)] if order else []
+    from mjx_reach.world.env import GRID_SIZE  # a test's trials per condition: the grid
+
     component = {n: n for n in order}
 
     def root_of(n: str) -> str:
@@ -1618,7 +1620,7 @@ def check_groups(
             windows = max(1, round(cell.train_seconds / period / cell.window_steps))
             tests = 1 + (windows // spec.eval_every if spec.eval_every else 0)
             tests += 3 * spec.knockouts
-            trials += tests * len(spec.condition_names) * TEST_TRIALS_PER_CONDITION
+            trials += tests * len(spec.condition_names) * GRID_SIZE**2
         remaining, total = left.get(n, (0, 0))
         share = remaining / total if total else 0.0  # a resumed check: what is left of it
         key = root_of(n)
@@ -1633,8 +1635,6 @@ def check_groups(
     return [g for g in groups if g]
 
 
-TEST_TRIALS_PER_CONDITION = 64
-"""The grid test's trials per condition (docs/model.md section 7)."""
 TEST_TRIAL_STEPS = 40
 """A test trial's cost in training replicate-steps, for sharing out a check's work."""
 

@@ -2,6 +2,7 @@
 is what ``python -m mjx_reach.analysis.docs_tables docs/results`` gives, and the numbers
 issue 22 corrected stay corrected."""
 
+import json
 import re
 from pathlib import Path
 
@@ -117,7 +118,10 @@ def _readings_docs(root: Path, search: dict[str, str], options: dict[str, str]) 
         rows.append({"variant": "literal", "gating": "softmax", "claims held": "16/16"})
         pd.DataFrame(rows).to_csv(root / study / "readings.csv", index=False)
     cells = pd.DataFrame({"seed": [1000, 1001, 1002]})
-    cells.to_parquet(root / "readings_search" / "data" / "readings_search" / "cells.parquet")
+    rows = root / "readings_search" / "data" / "readings_search"
+    cells.to_parquet(rows / "cells.parquet")
+    code = {"commit": "9797579bad52", "dirty": False, "source_digest": "x"}
+    (rows / "manifest.json").write_text(json.dumps({"environment": {"code": code}}))
     return root
 
 

@@ -346,17 +346,23 @@ def verdict_rule(docs: Path) -> str:
     return VERDICT_RULE + "\n"
 
 
+def manifest_commit(rows: Path) -> str:
+    """The short commit a directory of per-seed rows ran at (its manifest), ``(dirty)``
+    after it where the package was not the commit's; ``-`` where none is named."""
+    manifest = json.loads((Path(rows) / "manifest.json").read_text())
+    code = manifest.get("environment", {}).get("code") or {}
+    commit = str(code.get("commit") or "")[:7]
+    if not commit:
+        return "-"
+    return commit if package_as_committed(code) else commit + " (dirty)"
+
+
 def _code_of(root: Path, study: dict) -> str:
     """The commit a study's committed results ran at: its per-seed rows' manifest, else
     its report's ``- code:`` line; ``-`` where neither is committed."""
     rows = _rows_dir(study)
     if rows and (root / rows / "manifest.json").exists():
-        manifest = json.loads((root / rows / "manifest.json").read_text())
-        code = manifest.get("environment", {}).get("code") or {}
-        commit = str(code.get("commit") or "")[:7]
-        if not commit:
-            return "-"
-        return commit if package_as_committed(code) else commit + " (dirty)"
+        return manifest_commit(root / rows)
     report = root / study["report"] / "report.md" if study.get("report") else None
     if report is not None and report.exists():
         for line in report.read_text().splitlines():

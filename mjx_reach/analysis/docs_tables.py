@@ -91,7 +91,7 @@ def _readings(docs: Path, directory: str, experiments=("two", "three")) -> pd.Da
                 row["two 4E actors differ"] = r["two 4E actors differ"]
                 if "two 1E <= 50% on one" in r:
                     row["two 1E <= 50% on one"] = r["two 1E <= 50% on one"]
-        held, judged = (int(v) for v in r["claims held"].split("/"))
+        held, judged = _held(r["claims held"])
         vacuous = [r[k] for k in VACUOUS_KEYS if k in r]
         held_now = held - sum(v.endswith("+") for v in vacuous)
         row["claims held (committed)"] = r["claims held"]
@@ -558,7 +558,10 @@ def readings_choice(docs: Path) -> str:
     seeds = pd.read_parquet(
         Path(docs) / "readings_search" / "data" / "readings_search" / "cells.parquet"
     )["seed"]
-    where = f"results of {_commit_of_rows(docs, 'readings_search')}, {seeds.nunique()} seeds"
+    from mjx_reach.analysis.article import manifest_commit
+
+    commit = manifest_commit(Path(docs) / "readings_search" / "data" / "readings_search")
+    where = f"results of commit {commit}, {seeds.nunique()} seeds"
     kept = DEFAULT_READING in winners
     order = (
         "as its first run did"
@@ -583,18 +586,6 @@ def readings_choice(docs: Path) -> str:
 NOT_THE_PAPER = ("mix-0.5", "mix-1")
 """The options search's variants that are not the paper's model (the paired critic,
 ``actor_gate_critic_mix``): not candidates for the default."""
-
-
-def _commit_of_rows(docs: Path, study: str) -> str:
-    """The short commit a study's committed per-seed rows ran at (their manifest)."""
-    manifest = Path(docs) / study / "data" / study / "manifest.json"
-    if not manifest.exists():
-        return "an earlier commit (no committed rows)"
-    import json
-
-    code = json.loads(manifest.read_text()).get("environment", {}).get("code", {})
-    commit = code.get("commit") or ""
-    return f"commit {commit[:7]}" if commit else "a commit the manifest does not name"
 
 
 def world_search_prose(docs: Path) -> str:
@@ -809,8 +800,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 ARTICLE = "article.md"
-MODEL = "model.md"
 """The article, beside the docs directory (``docs/article.md``)."""
+MODEL = "model.md"
+"""The model's statement, beside the docs directory (``docs/model.md``)."""
 
 
 def documents(docs: Path) -> list[Path]:
