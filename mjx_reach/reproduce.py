@@ -463,10 +463,15 @@ def plan(studies: Studies, only: Sequence[str] | None = None) -> list[Step]:
 
 
 # ==================================================================== estimate
+CHECK_TIMES = "CHECK_TIMES.json"
+"""The measured times of the last whole reproduce-check (``check --record-times``), in the
+docs directory beside the record: what the check's expected time is computed from."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Estimate:
     """A study's expected time: the replicate-steps its sweep has still to run over the
-    measured throughput (compilation not counted)."""
+    measured throughput (see :func:`estimate`)."""
 
     study: str
     cells: int | None
@@ -481,7 +486,8 @@ class Estimate:
 def throughput(path: str | Path) -> tuple[float | None, str]:
     """The benchmark's best measured replicate-steps/s (``summary.best_replicate_steps_per_s``
     of ``docs/bench/bench.json``, ``mjx-reach bench``'s record) and where it was measured;
-    ``None`` when there is no such benchmark (the times are then unknown, not guessed)."""
+    ``None`` when there is no such benchmark (the times are then unknown, not guessed).
+    A lower bound on a study's time: it counts no compiling, tests or reports."""
     path = Path(path)
     try:
         bench = json.loads(path.read_text())
@@ -499,6 +505,49 @@ def throughput(path: str | Path) -> tuple[float | None, str]:
         if v
     )
     return rate, f"{path}: {rate:,.0f} replicate-steps/s" + (f" ({where})" if where else "")
+
+
+def timed_runs(path: str | Path) -> dict[str, tuple[int, float]]:
+    """Every study's measured run in a record, ``{name: (replicate-steps run, seconds)}``:
+    the reproduction's record (``REPRODUCTION.json``: a study's entry that ran, or the
+    earlier one a skipped entry keeps) or the check's (:data:`CHECK_TIMES`). A run's
+    seconds are its whole wall time (compiling, sweep, tests, rows and report); an entry
+    that does not say how many replicate-steps it ran (``replicate_steps_run``), or ran
+    none, is left out. Empty when there is no such record."""
+    try:
+        studies = json.loads(Path(path).read_text()).get("studies", {})
+    except (OSError, ValueError, AttributeError):
+        return {}
+    runs = {}
+    for name, entry in studies.items() if isinstance(studies, dict) else ():
+        if not isinstance(entry, dict):
+            continue
+        if entry.get("state") != "ran" and isinstance(entry.get("earlier"), dict):
+            entry = entry["earlier"]
+        steps, seconds = entry.get("replicate_steps_run"), entry.get("wall_seconds")
+        ran = entry.get("state", "ran") == "ran"
+        if ran and isinstance(steps, int) and steps > 0 and isinstance(seconds, int | float):
+            if seconds > 0:
+                runs[name] = (steps, float(seconds))
+    return runs
+
+
+def _rates(
+    runs: dict[str, tuple[int, float]], bench: tuple[float | None, str], record: Path
+) -> tuple[dict[str, float], float | None, str]:
+    """Each measured study's own rate, the rate for the others and what the header says:
+    the pooled rate of the measured runs, or, without any, the bench's best (a lower bound
+    on the time: :func:`throughput`)."""
+    if not runs:
+        rate, about = bench
+        return {}, rate, about + ("; a lower bound: no compiling, tests or reports" if rate else "")
+    own = {name: steps / seconds for name, (steps, seconds) in runs.items()}
+    pooled = sum(s for s, _ in runs.values()) / sum(t for _, t in runs.values())
+    about = (
+        f"the measured rates of {record}: {len(runs)} studies' own runs (whole wall times), "
+        f"the others at their pooled {pooled:,.0f} replicate-steps/s"
+    )
+    return own, pooled, about
 
 
 def remaining_steps(spec: SweepSpec, directory: str | Path) -> tuple[int, int, int]:
@@ -524,13 +573,19 @@ def estimate(
     reuse: str | None = None,
 ) -> tuple[list[Estimate], float | None, str]:
     """Every selected study's expected time (``check``: of its check seeds' rerun into
-    ``scratch``), the throughput and where it comes from. A study whose sweep file cannot
-    be read gets its state, not an error: the error is the study's, when it runs."""
+    ``scratch``), the rate for studies without a measured run of their own, and where the
+    rates come from. A study that ran before (the record's entry, or for ``check`` the
+    last recorded check's, :data:`CHECK_TIMES`) is expected at its own measured rate,
+    compiling, tests and reports included; another at the pooled rate of those; with no
+    measured run at all, at the bench's best rate, a lower bound. A study whose sweep
+    file cannot be read gets its state, not an error: the error is the study's, when it
+    runs."""
     from mjx_reach.sweep import SpecError, load_spec
 
     names = select(studies, only)
     with contextlib.chdir(root):
-        rate, about = throughput(studies.bench)
+        record = Path(studies.docs) / (CHECK_TIMES if check else RECORD)
+        own, rate, about = _rates(timed_runs(record), throughput(studies.bench), record)
         rows = []
         for name in names:
             s = studies.by_name[name]
@@ -549,7 +604,8 @@ def estimate(
             state = "done" if left == 0 else "partial" if left < total else "to run"
             if not check and left and sweep_source(studies, name, spec, names, reuse):
                 left, state = 0, FROM_ROWS
-            seconds = left / rate if rate else None
+            study_rate = own.get(name, rate)
+            seconds = left / study_rate if study_rate else None
             rows.append(Estimate(name, cells, total, left, seconds, state))
     return rows, rate, about
 
@@ -589,7 +645,9 @@ def format_estimate(rows: list[Estimate], rate: float | None, about: str) -> str
 
     left = sum(r.remaining_steps or 0 for r in rows)
     unknown = [r.study for r in rows if r.remaining_steps is None]
-    total = f"total: {left:,} replicate-steps to run, {_duration(left / rate if rate else None)}"
+    timed = [r.seconds for r in rows if r.remaining_steps is not None]
+    seconds = sum(timed) if rate and None not in timed else None
+    total = f"total: {left:,} replicate-steps to run, {_duration(seconds)}"
     if unknown:
         total += f" (without {', '.join(unknown)}: no sweep to measure)"
     lines = [f"expected time at {about}" if rate else about, line(header)]
@@ -925,6 +983,7 @@ def run(
     rows, rate, about = estimate(studies, only, root, reuse=reuse_rows)
     print(format_estimate(rows, rate, about), file=out, flush=True)
     expected = {r.study: r.seconds for r in rows}
+    to_run = {r.study: r.remaining_steps for r in rows}
     record = _Record(root / studies.docs / RECORD, argv, git, dirty)
     ran: set[str] = set()
     new_rows: set[str] = set()  # studies whose rows this invocation exported
@@ -976,6 +1035,8 @@ def run(
                     state=state,
                     wall_seconds=round(time.time() - t0, 3),
                     expected_seconds=expected.get(name),
+                    # what the wall time ran: the expected times of later runs use it
+                    **({"replicate_steps_run": to_run.get(name)} if state == "ran" else {}),
                     results=source,
                     report=s.report,
                     results_code=_results_code(Path(source)),
@@ -1461,6 +1522,7 @@ def check(
     err: TextIO | None = None,
     jobs: int = 1,
     outcome_file: str | None = None,
+    record_times: bool = False,
 ) -> int:
     """The reproduce-check: each study's check seeds rerun into ``scratch`` and compared
     bit for bit with its committed rows. 0 when every study matches; 1 when one differs
@@ -1472,7 +1534,12 @@ def check(
     from its agents). A check's batches are small (two seeds), and a small batch leaves
     most of a core's time to per-op overhead, so that two workers of one core each rerun
     the studies in about half the time one process of two devices takes. A worker's
-    outcome goes to ``outcome_file`` (JSON) for the parent to merge."""
+    outcome goes to ``outcome_file`` (JSON) for the parent to merge.
+
+    ``record_times``: a check that passes writes each study's measured seconds (and the
+    replicate-steps they ran) to :data:`CHECK_TIMES` in the docs directory, from which the
+    next check's expected time is computed; a study this check did not rerun (its scratch
+    was complete) keeps its earlier entry."""
     from tqdm.auto import tqdm
 
     from mjx_reach.core import interrupt
@@ -1483,6 +1550,8 @@ def check(
     names = select(studies, only)
     failures: list[str] = []
     results: dict[str, str] = {}
+    seconds: dict[str, float] = {}
+    started = time.time()
     with contextlib.chdir(root):
         committed = {
             n: committed_rows(studies.by_name[n].rows_dir) if studies.by_name[n].rows_dir else {}
@@ -1525,6 +1594,14 @@ def check(
             print(line, file=out)
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
         groups = check_groups(studies, order, specs, rows, min(jobs, cores))
+        expected = {r.study: r.seconds for r in rows}
+        if len(groups) > 1 and outcome_file is None and None not in expected.values():
+            slowest = max(sum(expected[n] or 0.0 for n in g) for g in groups)
+            print(
+                f"in {len(groups)} workers: about {_duration(slowest)} (the largest share)",
+                file=out,
+                flush=True,
+            )
         with interrupt.stop_on_signals():
             try:
                 if len(groups) > 1:
@@ -1533,12 +1610,14 @@ def check(
                     )
                     results.update(reported["results"])
                     failures.extend(reported["failures"])
+                    seconds.update(reported["seconds"])
                 else:
                     quiet = not progress or not order
                     bar = tqdm(order, desc="check", unit="study", disable=quiet, file=err)
                     try:
                         for n in bar:
                             bar.set_postfix_str(n)
+                            t0 = time.time()
                             line = _check_study(
                                 studies,
                                 n,
@@ -1548,6 +1627,7 @@ def check(
                                 failed_runs,
                                 progress,
                             )
+                            seconds[n] = round(time.time() - t0, 3)
                             if line is None:
                                 continue
                             results[n] = line
@@ -1567,7 +1647,7 @@ def check(
     if outcome_file is not None:  # a worker: the parent prints the outcome
         from mjx_reach.core.atomic import atomic_write_text
 
-        outcome = {"results": results, "failures": failures}
+        outcome = {"results": results, "failures": failures, "seconds": seconds}
         atomic_write_text(Path(outcome_file), json.dumps(outcome, indent=1) + "\n")
         return FAILED if failures else 0
     for line in failures:
@@ -1576,10 +1656,51 @@ def check(
     print(
         f"reproduce check: {matched} of {len(names)} studies match their committed rows "
         f"(bit for bit, hand paths within {PATH_TOLERANCE_M:g} m); {len(failures)} failed"
-        + (f", {len(skipped)} without committed data skipped" if skipped else ""),
+        + (f", {len(skipped)} without committed data skipped" if skipped else "")
+        + f" in {_duration(time.time() - started)}",
         file=out,
     )
+    if record_times and not failures:
+        ran = {r.study: r.remaining_steps or 0 for r in rows}
+        path = root / studies.docs / CHECK_TIMES
+        wall = time.time() - started
+        commit = git_state(root).commit
+        _record_check_times(path, seconds, ran, len(groups) or 1, wall, commit)
+        print(f"reproduce check: the times -> {path}", file=out)
     return FAILED if failures else 0
+
+
+def _record_check_times(
+    path: Path,
+    seconds: dict[str, float],
+    ran: dict[str, int],
+    jobs: int,
+    wall: float,
+    commit: str | None,
+) -> None:
+    """Merge this check's measured studies into :data:`CHECK_TIMES` (atomically)."""
+    from mjx_reach.core.atomic import atomic_write_json
+
+    try:
+        old = json.loads(path.read_text()).get("studies", {})
+    except (OSError, ValueError, AttributeError):
+        old = {}
+    entries = dict(old) if isinstance(old, dict) else {}
+    for name, t in seconds.items():
+        if ran.get(name):
+            entries[name] = {"state": "ran", "replicate_steps_run": ran[name], "wall_seconds": t}
+    atomic_write_json(
+        path,
+        {
+            "format": "mjx-reach-check-times",
+            "commit": commit,
+            "date": _iso(time.time()),
+            "machine": machine(),
+            "jobs": jobs,
+            "wall_seconds": round(wall, 3),
+            "studies": dict(sorted(entries.items())),
+        },
+    )
 
 
 def check_groups(
@@ -1671,7 +1792,7 @@ def _check_in_workers(
         file=err,
     )
     lock = threading.Lock()
-    outcome: dict[str, Any] = {"results": {}, "failures": []}
+    outcome: dict[str, Any] = {"results": {}, "failures": [], "seconds": {}}
     with tempfile.TemporaryDirectory(prefix="mjx-reach-check-") as tmp:
         workers = []
         for i, group in enumerate(groups):
@@ -1719,6 +1840,7 @@ def _check_in_workers(
                 done = json.loads(path.read_text())
                 outcome["results"].update(done["results"])
                 outcome["failures"].extend(done["failures"])
+                outcome["seconds"].update(done.get("seconds", {}))
             elif stopped is None:
                 last = messages.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
                 outcome["failures"].append(
@@ -1895,6 +2017,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="worker processes, each on its share of the cores (default 1; "
         "make reproduce-check uses 2)",
     )
+    p.add_argument(
+        "--record-times",
+        action="store_true",
+        help=f"a check that passes writes its measured times to DOCS/{CHECK_TIMES}, which the "
+        "next check's expected time is computed from",
+    )
     p.add_argument("--outcome-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--cpus", default=None, help=argparse.SUPPRESS)
     p = sub.add_parser("plan", parents=[common], help="the steps and the expected time")
@@ -1941,6 +2069,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.quiet,
             jobs=args.jobs,
             outcome_file=args.outcome_file,
+            record_times=args.record_times,
         )
     except StudiesError as error:
         return _fail(str(error))

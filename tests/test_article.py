@@ -173,7 +173,12 @@ def test_the_reproduction_table_gives_the_wall_time_of_the_sitting_that_ran_the_
                 "state": "from committed rows",
                 "wall_seconds": 2.0,
                 "results_code": "979757900000 (clean)",
-                "earlier": {"state": "ran", "wall_seconds": 600.0, "expected_seconds": 300.0},
+                "earlier": {
+                    "state": "ran",
+                    "wall_seconds": 600.0,
+                    "expected_seconds": 300.0,
+                    "replicate_steps_run": 1_200_000,
+                },
             },
             "b": {"state": "ran", "wall_seconds": 90.0, "results_code": "979757900000 (clean)"},
         },
@@ -181,5 +186,18 @@ def test_the_reproduction_table_gives_the_wall_time_of_the_sitting_that_ran_the_
     (tmp_path / "REPRODUCTION.json").write_text(json.dumps(record))
     text = article.reproduction(tmp_path)
     assert "3 invocations in the record" in text
-    assert "| a | from committed rows | ran | 10.0 | 5.0 | 979757900000 (clean) |" in text
-    assert "| b | ran | ran | 1.5 | - | 979757900000 (clean) |" in text
+    assert "| a | from committed rows | ran | 10.0 | 5.0 | 2,000 | 979757900000 (clean) |" in text
+    assert "| b | ran | ran | 1.5 | - | - | 979757900000 (clean) |" in text
+    assert "No whole reproduce-check has been timed yet" in text
+    times = {
+        "commit": "a" * 40,
+        "date": "2026-12-20T02:00:00Z",
+        "machine": {"cpu_count": 2, "processor": "x86_64"},
+        "jobs": 2,
+        "wall_seconds": 780.0,
+        "studies": {"a": {}, "b": {}},
+    }
+    (tmp_path / "CHECK_TIMES.json").write_text(json.dumps(times))
+    timed = article.reproduction(tmp_path)
+    assert "The reproduce-check last took 13.0 min in 2 workers, 2 studies, at commit" in timed
+    assert "`aaaaaaaaaaaa` on 2026-12-20T02:00:00Z (2 CPUs, x86_64)" in timed

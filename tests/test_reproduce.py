@@ -188,9 +188,22 @@ def test_the_committed_studies_file_lists_every_committed_study():
 
 # ------------------------------------------------------------------ run
 def test_the_estimate_is_printed_first_and_is_steps_over_throughput(repo):
-    assert repo.first.out.startswith("expected time at docs/bench/bench.json: 100 replicate")
-    rows, rate, _ = rp.estimate(rp.load_studies(repo.root / "studies_abc.toml"), None, repo.root)
-    assert rate == RATE
+    """Before any run, the bench's best rate, said to be a lower bound; after it, each
+    study's own measured rate from the record (its replicate-steps over its wall time)."""
+    first_line = repo.first.out.splitlines()[0]
+    assert first_line.startswith("expected time at docs/bench/bench.json: 100 replicate")
+    assert first_line.endswith("a lower bound: no compiling, tests or reports")
+    rows, rate, about = rp.estimate(
+        rp.load_studies(repo.root / "studies_abc.toml"), None, repo.root
+    )
+    entries = repo.first.record["studies"]
+    assert entries["a"]["replicate_steps_run"] == 800  # all of a's sweep, run from nothing
+    assert "replicate_steps_run" not in entries["c"]  # it failed: no rate of its own
+    runs = rp.timed_runs(repo.root / "docs" / "results" / rp.RECORD)
+    assert sorted(runs) == ["a", "b"] and runs["a"][0] == 800
+    pooled = sum(s for s, _ in runs.values()) / sum(t for _, t in runs.values())
+    assert rate == pytest.approx(pooled)
+    assert about.startswith("the measured rates of docs/results/REPRODUCTION.json: 2 studies'")
     a = {r.study: r for r in rows}["a"]
     assert (a.cells, a.replicate_steps) == (8, 8 * 100)  # 8 cells, 5 s of 0.05 s steps
     assert a.remaining_steps == 0 and a.state == "done"  # after the run
@@ -198,6 +211,37 @@ def test_the_estimate_is_printed_first_and_is_steps_over_throughput(repo):
     table = repo.first.out.splitlines()
     assert table[2].split() == ["a", "8", "800", "800", "8", "s", "to", "run"]
     assert "total: 1,600 replicate-steps to run, 16 s (without c" in repo.first.out
+
+
+def test_a_study_is_expected_at_its_own_measured_rate_and_others_at_the_pooled_one(tmp_path):
+    """timed_runs: a study's entry that ran (or the earlier one a skipped entry keeps) with
+    the replicate-steps it ran; an entry without them, or failed, gives no rate."""
+    record = {
+        "studies": {
+            "fast": {"state": "ran", "replicate_steps_run": 1000, "wall_seconds": 10.0},
+            "slow": {
+                "state": "skipped",
+                "wall_seconds": 1.0,
+                "earlier": {"state": "ran", "replicate_steps_run": 1000, "wall_seconds": 40.0},
+            },
+            "old": {"state": "ran", "wall_seconds": 5.0},  # no replicate_steps_run
+            "broke": {"state": "failed", "replicate_steps_run": 10, "wall_seconds": 3.0},
+        }
+    }
+    path = tmp_path / rp.RECORD
+    path.write_text(json.dumps(record))
+    runs = rp.timed_runs(path)
+    assert runs == {"fast": (1000, 10.0), "slow": (1000, 40.0)}
+    own, rate, about = rp._rates(runs, (RATE, "bench"), path)
+    assert own == {"fast": 100.0, "slow": 25.0}
+    assert rate == 2000 / 50.0  # pooled: all the steps over all the seconds
+    assert "2 studies' own runs" in about and "pooled 40 replicate-steps/s" in about
+    assert rp.timed_runs(tmp_path / "missing.json") == {}
+    assert rp._rates({}, (RATE, "bench"), path) == (
+        {},
+        RATE,
+        "bench; a lower bound: no compiling, tests or reports",
+    )
 
 
 def test_a_run_writes_results_reports_comparison_and_the_record(repo):
@@ -481,11 +525,21 @@ def test_the_check_in_two_workers_merges_their_outcomes(repo):
         assert sorted(groups) == [["a", "b"], ["d"]]
         whole = rp.check_groups(studies, ["a", "b", "d"], specs, rows, jobs=1)
         assert whole == [["a", "b", "d"]]
-    passed = checked(studies, root, jobs=2)
+    passed = checked(studies, root, jobs=2, record_times=True)
     assert passed.code == 0, passed.err
     for name in ("a", "b", "d"):
         assert f"{name}: match (8 cells" in passed.out
     assert "3 of 3 studies match" in passed.out
+    assert "in 2 workers: about" in passed.out  # the larger share of the expected time
+    # the times it measured, from which the next check's expected time is computed (a
+    # study whose scratch an earlier check completed ran nothing now: d at least ran)
+    times = json.loads((root / "docs" / "results" / rp.CHECK_TIMES).read_text())
+    assert times["jobs"] == 2 and times["wall_seconds"] > 0
+    assert times["studies"]["d"]["replicate_steps_run"] == 800
+    assert times["studies"]["d"]["wall_seconds"] > 0
+    with contextlib.chdir(root):
+        about = rp.estimate(studies, ["a", "b", "d"], ".", check=True)[2]
+    assert about.startswith("the measured rates of docs/results/CHECK_TIMES.json")
     path = root / "docs" / "results" / "b" / "data" / "b" / "eval_final.parquet"
     frame = pd.read_parquet(path)
     frame.loc[frame.index[0], "success"] += 1.0

@@ -325,6 +325,9 @@ def reproduction(docs: Path) -> str:
                 "expected (min)": "-"
                 if made.get("expected_seconds") is None
                 else f"{made['expected_seconds'] / 60:.1f}",
+                "measured (replicate-steps/s)": "-"
+                if not made.get("replicate_steps_run") or not made.get("wall_seconds")
+                else f"{made['replicate_steps_run'] / made['wall_seconds']:,.0f}",
                 "results' code": entry.get("results_code") or "-",
             }
         )
@@ -336,10 +339,41 @@ def reproduction(docs: Path) -> str:
         + (" (with uncommitted changes, listed in the record)" if record.get("dirty") else "")
         + f"; status {record.get('status')}; command `{record.get('command')}`; "
         f"{sittings} invocations in the record. Wall time: of the invocation that ran the "
-        "sweep, its report included; expected: the sweep's replicate-steps over the "
-        "benchmark's throughput.\n\n"
+        "sweep, its report included; expected: what that invocation printed first (the "
+        "replicate-steps it had to run over the benchmark's best throughput while the record "
+        "held no measured run; since then over the study's own measured rate, or the pooled "
+        "rate of the measured studies); measured: the replicate-steps it ran over its wall "
+        "time, the rate the next estimate uses.\n\n"
     )
-    return head + markdown_table(pd.DataFrame(rows)) + "\n"
+    return head + markdown_table(pd.DataFrame(rows)) + "\n" + _check_times(Path(docs))
+
+
+def _check_times(docs: Path) -> str:
+    """The last recorded reproduce-check's time (``CHECK_TIMES.json``), or that none is."""
+    path = docs / "CHECK_TIMES.json"
+    if not path.exists():
+        return (
+            "\nNo whole reproduce-check has been timed yet (`reproduce check "
+            "--record-times`): its expected time is the benchmark's, a lower bound.\n"
+        )
+    times = json.loads(path.read_text())
+    machine = times.get("machine") or {}
+    where = ", ".join(
+        str(v)
+        for v in (
+            machine.get("cpu_count") and f"{machine['cpu_count']} CPUs",
+            machine.get("processor"),
+        )
+        if v
+    )
+    return (
+        f"\nThe reproduce-check last took {times['wall_seconds'] / 60:.1f} min "
+        + (f"in {times['jobs']} workers" if times.get("jobs", 1) > 1 else "in one process")
+        + f", {len(times.get('studies', {}))} studies, at commit "
+        f"`{str(times.get('commit'))[:12]}` on {times.get('date')}"
+        + (f" ({where})" if where else "")
+        + "; the next check's expected time is computed from it.\n"
+    )
 
 
 def verdict_rule(docs: Path) -> str:
