@@ -346,6 +346,13 @@ def _bench(args: argparse.Namespace) -> int:
             return _fail(str(err))
     if args.profile:
         return _profile(args)
+    if args.sweep_only:
+        if not args.sweep:
+            return _fail("bench --sweep-only needs --sweep SPEC")
+        result = bench.run_sweep_bench(args.sweep)
+        bench.check_result(result)
+        _print_and_write(result, bench.format_sweep(result), args.out, "sweep")
+        return 0
     result = bench.run_bench(quick=args.quick, sweep=args.sweep, n_experts=args.experts)
     bench.check_result(result)
     _print_and_write(result, bench.format_table(result), args.out, "bench")
@@ -706,7 +713,16 @@ def _add_bench(sub) -> None:
     )
     bench.add_argument("--quick", action="store_true", help="reduced version (about a minute)")
     bench.add_argument("--out", default=None, help="directory for bench.json and bench.txt")
-    bench.add_argument("--sweep", default=None, help="also time this sweep file end to end")
+    bench.add_argument(
+        "--sweep",
+        default=None,
+        help="also time this sweep file end to end, before and after the runner's chunks",
+    )
+    bench.add_argument(
+        "--sweep-only",
+        action="store_true",
+        help="with --sweep: only that (sweep.json, sweep.txt)",
+    )
     bench.add_argument("--experts", type=int, default=4, help="number of experts")
     bench.add_argument(
         "--profile",

@@ -50,6 +50,9 @@ def test_quick_bench_writes_a_complete_result(tmp_path, capsys):
     (before_after,) = result["linalg_before_after"]  # the closed-form Cholesky's effect
     assert before_after["batch"] == 2 and before_after["speedup"] > 0
     assert len(before_after["rounds"]["before_lapack"]) == 1 and "closed form" in printed
+    chunks = result["chunks"]  # the runner's chunks of a device's replicates, alternating
+    assert chunks["batch"] == 8 and set(chunks["best"]) == {"None", "2"}
+    assert len(chunks["rounds"]["2"]) == 1 and "each device's replicates" in printed
     assert {"compile_s", "total_s"} <= set(result["compile"]["cold"])
     assert {"batch", "mb_per_replicate", "baseline_mb"} <= set(result["memory"][0])
     parts = result["breakdown"]
@@ -91,3 +94,20 @@ def test_the_committed_bench_result_is_checked_and_formatted():
     bench.check_result(result)
     table = bench.format_table(result)
     assert table.strip() == (docs / "bench.txt").read_text().strip()
+
+
+@pytest.mark.slow  # the sweep twice, each in a fresh process with an empty cache
+def test_the_sweep_is_timed_before_and_after_the_runner_s_chunks(tmp_path, capsys):
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(
+        'name = "tiny"\ntrain_seconds = 2.0\nwindow_steps = 20\nseeds = 2\n'
+        'experiments = ["two"]\nn_experts = [2]\ngating = ["rank"]\nsave_agents = false\n'
+    )
+    out = tmp_path / "out"
+    assert cli_main(["bench", "--sweep", str(spec), "--sweep-only", "--out", str(out)]) == 0
+    result = json.loads((out / "sweep.json").read_text())
+    sweep = result["sweep"]
+    assert sweep["cells"] == 2 and sweep["before_wall_s"] > 0 and sweep["after_wall_s"] > 0
+    assert sweep["speedup"] == pytest.approx(sweep["before_wall_s"] / sweep["after_wall_s"])
+    assert "in the runner's chunks of 16" in capsys.readouterr().out
+    assert cli_main(["bench", "--sweep-only"]) == 2  # needs --sweep: one line, no traceback

@@ -458,6 +458,35 @@ def test_a_cell_gives_the_same_results_in_a_batch_of_two_as_in_one_of_eight(tiny
         pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
 
 
+def test_training_a_device_s_replicates_in_chunks_changes_no_result(
+    tiny_results, tmp_path, monkeypatch
+):
+    """The runner trains each device's replicates CPU_CHUNK at a time (issue 27: they stay
+    in cache). The tiny sweep's 4 replicates per device in chunks of 2 give its rows bit
+    for bit, hand paths included (the tests run unchunked)."""
+    from mjx_reach.training import parallel
+
+    monkeypatch.setattr(parallel, "CPU_CHUNK", 2)
+    assert parallel.default_chunk(jax.local_devices()) == 2
+    spec_path, whole = tiny_results
+    run_sweep(spec_path, tmp_path / "chunked")
+    part, full = tables(tmp_path / "chunked"), tables(whole)
+    for name in ("cells", "curves", "eval", "trajectories", "knockouts"):
+        mine, theirs = part[name], full[name]
+        if name == "cells":  # where and when it ran: not results
+            drop = [c for c in mine.columns if c.startswith(("wall", "started"))]
+            mine, theirs = mine.drop(columns=drop), theirs.drop(columns=drop)
+        pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
+
+
+def test_a_device_s_replicates_run_in_equal_chunks_near_the_wanted_size():
+    from mjx_reach.training.parallel import chunk_size
+
+    assert [chunk_size(n, 16) for n in (8, 16, 32, 40, 48, 17, 128)] == [8, 16, 16, 20, 16, 17, 16]
+    assert chunk_size(128, None) == 128  # no chunk wanted (accelerators)
+    assert chunk_size(6, 2) == 2 and chunk_size(9, 2) == 3  # never under two per device
+
+
 @pytest.mark.slow  # the tiny sweep again on one device (every other test runs on two)
 def test_one_device_against_two(tiny_results, tmp_path):
     """Two CPU devices shard the batch; one device runs it whole. Equal within 1e-4

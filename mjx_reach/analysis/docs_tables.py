@@ -626,11 +626,15 @@ def bench_targets(docs: Path) -> pd.DataFrame:
     s, b = result["summary"], result["breakdown"]
     best_one = max(result["training"], key=lambda r: r["one_device"])
     best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
+    chunked = f", each device {s['best_chunk']} at a time" if s.get("best_chunk") else ""
+    b64 = result.get("breakdown_64")
+    at_64 = f" ({b64['step_over_parts']:.2f}x at batch 64)" if b64 else ""
+    agent_64 = f" ({b64['agent_over_floor']:.2f}x at batch 64)" if b64 else ""
     rows = [
         (
             "the package's best over the peer's best, all cores each",
             f"{s['best_replicate_steps_per_s']:,.0f} / {s['best_peer_replicate_steps_per_s']:,.0f}"
-            f" rs/s = {s['speedup_over_peer']:.2f}x",
+            f" rs/s = {s['speedup_over_peer']:.2f}x (batch {s['best_batch']}{chunked})",
             ">= 3x",
             s["speedup_over_peer"] >= 3.0,
         ),
@@ -643,13 +647,13 @@ def bench_targets(docs: Path) -> pd.DataFrame:
         ),
         (
             f"the whole step over the sum of its parts (batch {b['batch']}, one device)",
-            f"{b['step_over_parts']:.2f}x",
+            f"{b['step_over_parts']:.2f}x{at_64}",
             "<= 1.2x",
             b["step_over_parts"] <= 1.2,
         ),
         (
-            "the agent over the floor kernel",
-            f"{b['agent_over_floor']:.2f}x",
+            f"the agent over the floor kernel (batch {b['batch']})",
+            f"{b['agent_over_floor']:.2f}x{agent_64}",
             "<= 1.2x",
             b["agent_over_floor"] <= 1.2,
         ),
@@ -660,9 +664,21 @@ def bench_targets(docs: Path) -> pd.DataFrame:
             result["compile"]["cold"]["compile_s"] <= 8.0,
         ),
     ]
+    sweep_path = Path(docs).parent / BENCH / "sweep.json"
+    if sweep_path.exists():  # mjx-reach bench --sweep sweeps/paper.toml --sweep-only
+        sweep = json.loads(sweep_path.read_text())["sweep"]
+        rows.append(
+            (
+                f"`{sweep['spec']}` end to end, before and after the runner's chunks",
+                f"{sweep['before_wall_s'] / 60:.1f} -> {sweep['after_wall_s'] / 60:.1f} min "
+                f"= {sweep['speedup']:.2f}x",
+                "measured before and after",
+                None,
+            )
+        )
     return pd.DataFrame(
         [
-            (what, measured, target, "met" if met else "not met")
+            (what, measured, target, "measured" if met is None else "met" if met else "not met")
             for what, measured, target, met in rows
         ],
         columns=["target (issue 27)", f"measured ({result['date']})", "target", ""],
@@ -681,7 +697,9 @@ def bench_readme(docs: Path) -> str:
         f"**Speed** ([`docs/bench/README.md`](docs/bench/README.md), `mjx-reach bench`, the run "
         f"of {result['date']} on this {result['machine']['cpu_count']}-core CPU machine): the "
         f"package's full training step reaches {s['best_replicate_steps_per_s']:,.0f} "
-        f"replicate-steps/s (batch {s['best_batch']}, all cores), "
+        f"replicate-steps/s (batch {s['best_batch']}, all cores"
+        + (f", each device training {s['best_chunk']} at a time" if s.get("best_chunk") else "")
+        + "), "
         f"**{s['speedup_over_peer']:.2f}x the strongest CPU peer** we could build (the same "
         "model batched in NumPy float32, MuJoCo stepping the whole batch natively, one process "
         f"per core: {s['best_peer_replicate_steps_per_s']:,.0f}), and "

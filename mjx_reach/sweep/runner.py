@@ -27,7 +27,7 @@ from mjx_reach.sweep.plan import Batch, batch_inputs, max_trial_seconds, phase_e
 from mjx_reach.sweep.spec import SweepSpec
 from mjx_reach.sweep.tables import batch_tables
 from mjx_reach.training.evaluate import generalisation_tests
-from mjx_reach.training.parallel import replicate_map, shard_replicates
+from mjx_reach.training.parallel import default_chunk, replicate_map, shard_replicates
 from mjx_reach.training.train import Evaluation, Knockout, TrainConfig, Trainer, WindowMetrics
 
 ProgressCallback = Callable[[int], None]
@@ -46,14 +46,24 @@ class _Compiled:
     process).
 
     ``window`` and ``evaluate`` do not depend on the run length (it is traced in the
-    carry), so they are shared by every run length; ``init`` is per length."""
+    carry), so they are shared by every run length; ``init`` is per length. The training
+    window runs each device's replicates ``chunk`` at a time
+    (:data:`mjx_reach.training.parallel.CPU_CHUNK`: their weights and traces stay in
+    cache), which changes none of its results; the tests run every replicate at once,
+    since their float32 rollouts' hand paths round by the batch size."""
 
-    def __init__(self, config: TrainConfig, devices: tuple, shared: _Compiled | None = None):
+    def __init__(
+        self,
+        config: TrainConfig,
+        devices: tuple,
+        shared: _Compiled | None = None,
+        chunk: int | None = None,
+    ):
         self.trainer = Trainer(config, world=shared.trainer.world if shared else None)
         self.devices = devices
         self.init = replicate_map(self.trainer.init, devices)
         if shared is None:
-            self.window = replicate_map(self.trainer.run_window, devices, donate=True)
+            self.window = replicate_map(self.trainer.run_window, devices, donate=True, chunk=chunk)
             self.evaluate = replicate_map(self.trainer.evaluate, devices)
             self.generalise = replicate_map(
                 functools.partial(generalisation_tests, self.trainer), devices
@@ -68,12 +78,15 @@ _COMPILED: dict[tuple, _Compiled] = {}
 
 def compiled_for(config: TrainConfig, devices: Sequence) -> _Compiled:
     devices = tuple(devices)
-    if (config, devices) not in _COMPILED:
-        length_free = (dataclasses.replace(config, train_seconds=0.0), devices)
+    chunk = default_chunk(devices)
+    if (config, devices, chunk) not in _COMPILED:
+        length_free = (dataclasses.replace(config, train_seconds=0.0), devices, chunk)
         if length_free not in _COMPILED:
-            _COMPILED[length_free] = _Compiled(length_free[0], devices)
-        _COMPILED[config, devices] = _Compiled(config, devices, shared=_COMPILED[length_free])
-    return _COMPILED[config, devices]
+            _COMPILED[length_free] = _Compiled(length_free[0], devices, chunk=chunk)
+        _COMPILED[config, devices, chunk] = _Compiled(
+            config, devices, shared=_COMPILED[length_free]
+        )
+    return _COMPILED[config, devices, chunk]
 
 
 def run_batch(

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -57,10 +58,17 @@ def _train_setup(n_experts: int, window_steps: int, world=None):
 
 
 def measure_training(
-    batch: int, devices, n_experts: int, window_steps: int, repeats: int, world=None
+    batch: int,
+    devices,
+    n_experts: int,
+    window_steps: int,
+    repeats: int,
+    world=None,
+    chunk: int | None = None,
 ):
     """Replicate-steps/s of the training chunk at ``batch``, sharded over ``devices``
-    (``world``: a ``World`` to train in instead of the default one)."""
+    (``world``: a ``World`` to train in instead of the default one; ``chunk``: each
+    device's replicates that many at a time, as the sweep runner trains them)."""
     import jax
     import jax.numpy as jnp
 
@@ -77,7 +85,7 @@ def measure_training(
     keys = shard_replicates(jax.random.split(jax.random.key(0), padded), devices)
     params, experiment = batched(params), batched(experiment)
     init = replicate_map(trainer.init, devices)
-    window = replicate_map(trainer.run_window, devices, donate=True)
+    window = replicate_map(trainer.run_window, devices, donate=True, chunk=chunk)
     carry = init(keys, params, experiment)
     for _ in range(2):  # compile, then settle the carry's sharding (a second signature)
         carry, _ = window(carry, params, experiment)
@@ -491,6 +499,44 @@ def _memory_probe(n_experts: int, window_steps: int, batch: int) -> dict:
 
 
 # ------------------------------------------------------------------ the benchmark
+def _machine() -> dict:
+    import jax
+
+    return {
+        "platform": jax.default_backend(),
+        "devices": [str(d) for d in jax.local_devices()],
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+    }
+
+
+def run_sweep_bench(spec_path: str) -> dict:
+    """``mjx-reach bench --sweep SPEC --sweep-only``: the sweep's wall time before and
+    after the runner's chunks (:func:`_time_sweep`), without the rest of the bench."""
+    return {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "machine": _machine(),
+        "sweep": _time_sweep(spec_path),
+    }
+
+
+def format_sweep(result: dict) -> str:
+    return f"mjx-reach bench --sweep-only, {result['date']}\n" + _sweep_line(result["sweep"])
+
+
+def _sweep_line(w: dict) -> str:
+    if "wall_s" in w:  # runs from before the runner trained in chunks
+        return f"sweep {w['spec']}: {w['wall_s'] / 60:.1f} min"
+    return (
+        f"sweep {w['spec']} ({w['cells']} cells) end to end, fresh process and cache "
+        f"each: {w['before_wall_s'] / 60:.1f} min with every replicate of a device at "
+        f"once, {w['after_wall_s'] / 60:.1f} min in the runner's chunks of "
+        f"{w['after_chunk']} ({w['speedup']:.2f}x)"
+    )
+
+
 def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4) -> dict:
     import jax
 
@@ -501,14 +547,7 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     result: dict = {
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "quick": quick,
-        "machine": {
-            "platform": jax.default_backend(),
-            "devices": [str(d) for d in devices],
-            "cpu_count": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-            "jax": jax.__version__,
-        },
+        "machine": _machine(),
         "n_experts": n_experts,
         "window_steps": window_steps,
         "training": [],
@@ -540,6 +579,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
                 "steps": peer_steps(batch, quick),
             }
         )
+    result["chunks"] = measure_chunks(
+        QUICK_CHUNK_BATCH if quick else CHUNK_BATCH,
+        devices,
+        n_experts,
+        window_steps,
+        repeats,
+        QUICK_CHUNKS if quick else CHUNKS,
+        1 if quick else 2,
+    )
     lapack_world = _lapack_world()  # built once: a World lays out its test grid on the host
     result["linalg_before_after"] = [
         measure_linalg_before_after(
@@ -564,9 +612,15 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         "native_control_steps_per_s": measure_world_native(world_steps * (1 if quick else 20)),
         "substeps": _substeps(),
     }
+    from mjx_reach.training.parallel import CPU_CHUNK
+
+    # at the batch a device runs at a time in the sweep runner (its chunk), and at 64,
+    # the batch of the earlier runs' breakdowns
     result["breakdown"] = measure_breakdown(
-        2 if quick else 64, n_experts, world_steps, window_steps
+        2 if quick else CPU_CHUNK, n_experts, world_steps, window_steps
     )
+    if not quick:
+        result["breakdown_64"] = measure_breakdown(64, n_experts, world_steps, window_steps)
     with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
         env = {"MJX_REACH_CACHE_DIR": cache}
         probe = ["--probe", "compile", str(n_experts), str(window_steps), "2"]
@@ -575,7 +629,19 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         {"batch": b, **_probe(["--probe", "memory", str(n_experts), str(window_steps), str(b)])}
         for b in ((16,) if quick else (16, 64, 256, 1024))
     ]
-    best = max(result["training"], key=lambda r: max(r["one_device"], r["all_devices"]))
+    best = table_best = max(
+        result["training"], key=lambda r: max(r["one_device"], r["all_devices"])
+    )
+    runner = result["chunks"]
+    runner_rate = runner["best"].get(str(runner["runner_chunk"]))
+    if runner_rate and runner_rate > max(best["one_device"], best["all_devices"]):
+        # the sweep runner's way (its batch in chunks) beats every unchunked batch
+        best = {
+            "batch": runner["batch"],
+            "one_device": 0.0,
+            "all_devices": runner_rate,
+            "chunk": runner["runner_chunk"],
+        }
     best_peer = max(result["peer"], key=lambda r: max(r["one_process"], r["all_cores"]))
     best_one = max(result["training"], key=lambda r: r["one_device"])
     best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
@@ -583,6 +649,7 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     step_64 = [t for t in result["training"] if t["batch"] == 64]
     result["summary"] = {
         "best_batch": best["batch"],
+        "best_chunk": best.get("chunk"),
         "best_replicate_steps_per_s": max(best["one_device"], best["all_devices"]),
         "best_peer_batch": best_peer["batch"],
         "best_peer_replicate_steps_per_s": max(best_peer["one_process"], best_peer["all_cores"]),
@@ -596,15 +663,53 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
         ),
         "speedup_over_twin": max(best["one_device"], best["all_devices"])
         / result["twin_steps_per_s"],
-        "all_devices_over_one": best["all_devices"] / best["one_device"],
+        # of the table's best batch (every replicate at once)
+        "all_devices_over_one": table_best["all_devices"] / table_best["one_device"],
         "step_time_over_floor": next(
-            f["replicate_steps_per_s"] for f in result["floor"] if f["batch"] == best["batch"]
+            f["replicate_steps_per_s"] for f in result["floor"] if f["batch"] == table_best["batch"]
         )
-        / max(best["one_device"], best["all_devices"]),
+        / max(table_best["one_device"], table_best["all_devices"]),
     }
     if sweep:
         result["sweep"] = _time_sweep(sweep)
     return result
+
+
+CHUNK_BATCH = 256
+"""The batch the chunks are measured at: ``max_batch``'s default, what the sweeps run."""
+CHUNKS = (None, 8, 16, 32)
+"""Replicates per device at a time (None: all at once), measured alternately."""
+QUICK_CHUNK_BATCH, QUICK_CHUNKS = 8, (None, 2)
+
+
+def measure_chunks(
+    batch: int,
+    devices,
+    n_experts: int,
+    window_steps: int,
+    repeats: int,
+    chunks: Sequence[int | None],
+    rounds: int = 2,
+) -> dict:
+    """Training replicate-steps/s at ``batch`` on all ``devices``, each device's
+    replicates all at once and ``chunk`` at a time (the sweep runner's way,
+    :func:`mjx_reach.training.parallel.chunk_size`), in turn ``rounds`` times so that the
+    machine's drift hits all alike: the best of each, every round, and the chunk the
+    runner uses here."""
+    from mjx_reach.training.parallel import default_chunk
+
+    rates: dict[str, list[float]] = {str(c): [] for c in chunks}
+    for _ in range(rounds):
+        for c in chunks:
+            rate = measure_training(batch, devices, n_experts, window_steps, repeats, chunk=c)[0]
+            rates[str(c)].append(rate)
+    return {
+        "batch": batch,
+        "n_devices": len(devices),
+        "runner_chunk": default_chunk(devices),
+        "best": {name: max(values) for name, values in rates.items()},
+        "rounds": rates,
+    }
 
 
 def _alternating(worlds: dict, batch, devices, n_experts, window_steps, repeats, rounds):
@@ -795,14 +900,41 @@ def _substeps() -> int:
 
 
 def _time_sweep(spec_path: str) -> dict:
-    from mjx_reach.sweep import SweepRun, load_spec, read_spec_text
+    """The sweep's end-to-end wall time before and after the runner's chunks (issue 27):
+    every replicate of a device at once, then the runner's chunk, each in a fresh process
+    with an empty compilation cache (compiling counted in both), one after the other."""
+    from mjx_reach.sweep import load_spec
+    from mjx_reach.training.parallel import CPU_CHUNK
 
+    spec = load_spec(spec_path)
+    walls = {}
+    for name, chunk in (("before", "none"), ("after", str(CPU_CHUNK))):
+        with tempfile.TemporaryDirectory(prefix="mjx-reach-cache-") as cache:
+            env = {"MJX_REACH_CACHE_DIR": cache}
+            walls[name] = _probe(["--sweep-probe", spec_path, chunk], env)["wall_s"]
+    return {
+        "spec": spec_path,
+        "cells": len(spec.cells()),
+        "before_wall_s": walls["before"],
+        "after_wall_s": walls["after"],
+        "after_chunk": CPU_CHUNK,
+        "speedup": walls["before"] / walls["after"],
+    }
+
+
+def _sweep_probe(spec_path: str, chunk: str) -> dict:
+    """In a fresh process: one run of the sweep into a scratch directory, each device's
+    replicates trained ``chunk`` at a time (``none``: all at once, as before issue 27)."""
+    from mjx_reach.sweep import SweepRun, load_spec, read_spec_text
+    from mjx_reach.training import parallel
+
+    # this process's configuration of the runner, set before anything is compiled
+    parallel.CPU_CHUNK = None if chunk == "none" else int(chunk)
     spec = load_spec(spec_path)
     with tempfile.TemporaryDirectory(prefix="mjx-reach-bench-sweep-") as out:
         t0 = time.perf_counter()
-        SweepRun(spec, read_spec_text(spec_path), Path(out) / "results").run(progress=True)
-        wall = time.perf_counter() - t0
-    return {"spec": spec_path, "cells": len(spec.cells()), "wall_s": wall}
+        SweepRun(spec, read_spec_text(spec_path), Path(out) / "results").run(progress=False)
+        return {"wall_s": time.perf_counter() - t0}
 
 
 def format_table(result: dict) -> str:
@@ -839,7 +971,9 @@ def format_table(result: dict) -> str:
             f"rs/s ({t['speedup']:.2f}x)"
             for t in result["linalg_before_after"]
         ),
+        *_chunk_lines(result),
         *_breakdown_lines(result["breakdown"]),
+        *(_breakdown_lines(result["breakdown_64"]) if "breakdown_64" in result else []),
         f"compile of the training chunk: cold {c['cold']['compile_s']:.1f} s "
         f"(process to first chunk {c['cold']['total_s']:.1f} s), "
         f"warm {c['warm']['compile_s']:.1f} s "
@@ -848,7 +982,9 @@ def format_table(result: dict) -> str:
         + ", ".join(
             f"B={m['batch']}: {m['mb_per_replicate']:.2f} MB/replicate" for m in result["memory"]
         ),
-        f"best: {s['best_replicate_steps_per_s']:,.0f} rs/s at batch {s['best_batch']} = "
+        f"best: {s['best_replicate_steps_per_s']:,.0f} rs/s at batch {s['best_batch']}"
+        + (f" in chunks of {s['best_chunk']} per device" if s.get("best_chunk") else "")
+        + " = "
         f"{s['speedup_over_peer']:.2f}x the peer's best "
         f"({s['best_peer_replicate_steps_per_s']:,.0f} at batch {s['best_peer_batch']}); "
         f"one core against one core: {s['speedup_over_peer_one_core']:.2f}x; "
@@ -870,8 +1006,22 @@ def format_table(result: dict) -> str:
             )
         )
     if "sweep" in result:
-        lines.append(f"sweep {result['sweep']['spec']}: {result['sweep']['wall_s'] / 60:.1f} min")
+        lines.append(_sweep_line(result["sweep"]))
     return "\n".join(lines)
+
+
+def _chunk_lines(result: dict) -> list[str]:
+    if "chunks" not in result:  # runs from before the runner trained in chunks
+        return []
+    c = result["chunks"]
+    return [
+        f"training at batch {c['batch']} on {c['n_devices']} devices, each device's replicates "
+        f"at a time (alternating; the runner: {c['runner_chunk']}): "
+        + ", ".join(
+            f"{'all' if name == 'None' else name}: {rate:,.0f} rs/s"
+            for name, rate in c["best"].items()
+        )
+    ]
 
 
 def _breakdown_lines(b: dict) -> list[str]:
@@ -932,7 +1082,12 @@ def main_probe(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--probe":
+    if len(sys.argv) > 1 and sys.argv[1] == "--sweep-probe":
+        from mjx_reach.training.devices import configure_cpu_devices
+
+        configure_cpu_devices(None)  # one device per core, as mjx-reach sweep runs
+        print(json.dumps(_sweep_probe(sys.argv[2], sys.argv[3])))
+    elif len(sys.argv) > 1 and sys.argv[1] == "--probe":
         from mjx_reach.training.devices import configure_cpu_devices
 
         configure_cpu_devices(1)

@@ -3,6 +3,7 @@ mesh (the sweep runner and the bench both use it)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import jax
@@ -29,9 +30,13 @@ def shard_replicates(tree, devices: Sequence):
     return jax.tree.map(lambda x: jax.device_put(x, sharding), tree)
 
 
-def replicate_map(fn: Callable, devices: Sequence, donate: bool = False) -> Callable:
+def replicate_map(
+    fn: Callable, devices: Sequence, donate: bool = False, chunk: int | None = None
+) -> Callable:
     """``jit(shard_map(vmap(fn)))`` over a leading [replicate] axis of every argument,
-    split evenly over ``devices``.
+    split evenly over ``devices``; with ``chunk``, each device runs its replicates
+    ``chunk`` at a time (:func:`chunk_size`, through ``lax.map``'s ``batch_size``) rather
+    than all at once.
 
     ``shard_map`` rather than a plain ``jit`` over sharded inputs: with the latter, GSPMD
     partitions the program globally, and the batched ``while_loop`` of the rejection-sampled
@@ -40,8 +45,16 @@ def replicate_map(fn: Callable, devices: Sequence, donate: bool = False) -> Call
     (all devices ran at 0.75x one device). Under ``shard_map`` each device runs its own
     replicates with no communication at all."""
     spec = PartitionSpec(REPLICATE_AXIS)
+
+    def per_device(*args):
+        n = jax.tree.leaves(args)[0].shape[0]
+        size = chunk_size(n, chunk)
+        if size == n:
+            return jax.vmap(fn)(*args)
+        return jax.lax.map(lambda one: fn(*one), args, batch_size=size)
+
     mapped = jax.shard_map(
-        jax.vmap(fn), mesh=replicate_mesh(devices), in_specs=spec, out_specs=spec, check_vma=False
+        per_device, mesh=replicate_mesh(devices), in_specs=spec, out_specs=spec, check_vma=False
     )
     return jax.jit(mapped, donate_argnums=0 if donate else ())
 
@@ -61,3 +74,31 @@ def padded_size(n: int, n_devices: int, min_per_device: int = 1) -> int:
     depend on the batch)."""
     per_device = max(-(-n // n_devices), min_per_device)
     return per_device * n_devices
+
+
+CPU_CHUNK = 16
+"""Replicates a CPU device runs at once (the sweep runner's ``chunk``; issue 27). A
+training window of 1000 control steps, 4 experts, two devices, measured alternately:
+16 per device ran 73k-77k replicate-steps/s, 8 per device 48k, 24 66k-75k, 32 60k-62k,
+64 46k-51k and 128 (the sweeps' batch of 256 cells) 49k-51k. A replicate's weights and
+traces are about 0.2 MB, so 16 of them stay in the core's cache for the whole window and
+128 do not. Chunks change no result: from two replicates per device on, a cell's
+arithmetic does not depend on how many run beside it (:data:`MIN_REPLICATES_PER_DEVICE`)."""
+
+
+def chunk_size(per_device: int, chunk: int | None) -> int:
+    """How many of a device's ``per_device`` replicates run at once for a wanted
+    ``chunk``: ``per_device`` itself when no chunk is wanted or it is no larger; else the
+    divisor of ``per_device`` nearest ``chunk`` by ratio (the larger on a tie), at least
+    :data:`MIN_REPLICATES_PER_DEVICE`: equal chunks, since a remainder would compile a
+    second copy of the program. 40 per device with a chunk of 16 run as 2 x 20."""
+    if chunk is None or per_device <= chunk:
+        return per_device
+    divisors = [d for d in range(MIN_REPLICATES_PER_DEVICE, per_device + 1) if per_device % d == 0]
+    return min(divisors, key=lambda d: (abs(math.log(d / chunk)), -d))
+
+
+def default_chunk(devices: Sequence) -> int | None:
+    """The runner's chunk on these devices: :data:`CPU_CHUNK` on CPU; none (every
+    replicate at once) on accelerators, whose throughput grows with the batch."""
+    return CPU_CHUNK if all(d.platform == "cpu" for d in devices) else None
