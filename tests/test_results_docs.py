@@ -23,7 +23,13 @@ def test_every_generated_block_matches_its_csvs():
 def test_every_table_is_in_the_readme_once():
     own = set(docs_tables.TABLES) | set(docs_tables.PROSE)
     names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT) if m["name"] in own]
-    elsewhere = {"world-search-readme", "bench-readme", "bench-targets"}  # README, docs/bench
+    elsewhere = {  # in README and docs/bench/README.md
+        "world-search-readme",
+        "bench-readme",
+        "bench-targets",
+        "bench-targets-2026-12-18",
+        "bench-chunks",
+    }
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 
 
@@ -44,12 +50,24 @@ def test_the_bench_readme_states_the_committed_run():
     """docs/bench/README.md's table of issue 27's targets is what docs/bench/bench.json
     gives, and a target reads "met" only where the figure meets it."""
     text = (DOCS.parent / "bench" / "README.md").read_text()
-    assert [m["name"] for m in docs_tables.BLOCK.finditer(text)] == ["bench-targets"]
+    names = [m["name"] for m in docs_tables.BLOCK.finditer(text)]
+    assert names == ["bench-targets", "bench-chunks", "bench-targets-2026-12-18"]
     assert not docs_tables.stale_blocks(DOCS, text)
-    table = docs_tables.bench_targets(DOCS)
-    compile_row = table[table["target (issue 27)"].str.startswith("cold compile")].iloc[0]
-    seconds = float(compile_row.iloc[1].split()[0])
-    assert compile_row.iloc[3] == ("met" if seconds <= 8.0 else "not met")
+    for run in ("bench.json", "bench_2026-12-18T0007.json"):  # the latest and the kept run
+        table = docs_tables.bench_targets(DOCS, run)
+        compile_row = table[table["target (issue 27)"].str.startswith("cold compile")].iloc[0]
+        seconds = float(compile_row.iloc[1].split()[0])
+        assert compile_row.iloc[3] == ("met" if seconds <= 8.0 else "not met")
+        parts = table[table["target (issue 27)"].str.startswith("the whole step")].iloc[0]
+        ratio = float(parts.iloc[1].split("x")[0])
+        assert parts.iloc[3] == ("met" if ratio <= 1.2 else "not met")
+    # the sweep's before and after, beside the latest run only: a measurement, not a target
+    latest = docs_tables.bench_targets(DOCS)
+    sweep = latest[latest["target (issue 27)"].str.contains("end to end")]
+    assert list(sweep.iloc[:, 3]) == ["measured"]
+    chunks = docs_tables.bench_chunks(DOCS)
+    assert chunks.iloc[0, 0] == "all" and chunks.iloc[0, 3] == "1.00x"
+    assert any("(the runner's)" in v for v in chunks.iloc[:, 0])
 
 
 def test_a_block_that_disagrees_is_found_and_rewritten():

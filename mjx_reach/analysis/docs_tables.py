@@ -17,6 +17,7 @@ linear schedule of docs/model.md section 6 from its defaults).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import sys
@@ -619,10 +620,11 @@ BENCH = "bench"
 """docs/bench/, beside docs/results/: the last full ``mjx-reach bench --out docs/bench``."""
 
 
-def bench_targets(docs: Path) -> pd.DataFrame:
-    """Issue 27's targets against the committed bench run (``docs/bench/bench.json``):
-    the measured figure, the target and whether it is met."""
-    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+def bench_targets(docs: Path, run: str = "bench.json") -> pd.DataFrame:
+    """Issue 27's targets against a committed bench run (``docs/bench/bench.json``, the
+    latest, or an earlier ``run`` kept beside it): the measured figure, the target and
+    whether it is met."""
+    result = json.loads((Path(docs).parent / BENCH / run).read_text())
     s, b = result["summary"], result["breakdown"]
     best_one = max(result["training"], key=lambda r: r["one_device"])
     best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
@@ -665,7 +667,9 @@ def bench_targets(docs: Path) -> pd.DataFrame:
         ),
     ]
     sweep_path = Path(docs).parent / BENCH / "sweep.json"
-    if sweep_path.exists():  # mjx-reach bench --sweep sweeps/paper.toml --sweep-only
+    if (
+        run == "bench.json" and sweep_path.exists()
+    ):  # mjx-reach bench --sweep sweeps/paper.toml --sweep-only
         sweep = json.loads(sweep_path.read_text())["sweep"]
         rows.append(
             (
@@ -683,6 +687,30 @@ def bench_targets(docs: Path) -> pd.DataFrame:
         ],
         columns=["target (issue 27)", f"measured ({result['date']})", "target", ""],
     )
+
+
+def bench_chunks(docs: Path) -> pd.DataFrame:
+    """The committed bench run's training at the sweeps' batch with each device's
+    replicates all at once and in chunks (``chunks`` of ``docs/bench/bench.json``), every
+    round and the best, against the unchunked best of the batch table."""
+    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+    c = result["chunks"]
+    rows = []
+    # all at once first, then the chunks by size (the JSON's keys are sorted as strings)
+    order = sorted(c["rounds"], key=lambda n: (n != "None", int(n) if n != "None" else 0))
+    for name in order:
+        rounds = c["rounds"][name]
+        rows.append(
+            {
+                "a device's replicates at a time": "all"
+                if name == "None"
+                else name + (" (the runner's)" if str(c["runner_chunk"]) == name else ""),
+                "rounds (replicate-steps/s)": ", ".join(f"{r:,.0f}" for r in rounds),
+                "best": f"{c['best'][name]:,.0f}",
+                "over all at once": f"{c['best'][name] / c['best']['None']:.2f}x",
+            }
+        )
+    return pd.DataFrame(rows)
 
 
 def bench_readme(docs: Path) -> str:
@@ -757,6 +785,8 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "world-search-confirmation": world_search_confirmation,
     "world-search-table1": world_search_table1,
     "bench-targets": bench_targets,
+    "bench-targets-2026-12-18": functools.partial(bench_targets, run="bench_2026-12-18T0007.json"),
+    "bench-chunks": bench_chunks,
 }
 """Every generated table block of docs/results/README.md, by name."""
 

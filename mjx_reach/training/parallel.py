@@ -77,13 +77,13 @@ def padded_size(n: int, n_devices: int, min_per_device: int = 1) -> int:
 
 
 CPU_CHUNK = 16
-"""Replicates a CPU device runs at once (the sweep runner's ``chunk``; issue 27). A
-training window of 1000 control steps, 4 experts, two devices, measured alternately:
-16 per device ran 73k-77k replicate-steps/s, 8 per device 48k, 24 66k-75k, 32 60k-62k,
-64 46k-51k and 128 (the sweeps' batch of 256 cells) 49k-51k. A replicate's weights and
-traces are about 0.2 MB, so 16 of them stay in the core's cache for the whole window and
-128 do not. Chunks change no result: from two replicates per device on, a cell's
-arithmetic does not depend on how many run beside it (:data:`MIN_REPLICATES_PER_DEVICE`)."""
+"""Replicates a CPU device trains at once (the sweep runner's ``chunk``; issue 27), chosen
+by measurement: ``mjx-reach bench`` times training at the sweeps' batch of 256 with a
+device's replicates all at once and 8, 16 and 32 at a time, alternately (``chunks`` in
+docs/bench/bench.json; docs/bench/README.md). A replicate's weights and traces are about
+0.2 MB, so 16 of them stay in the core's cache for a whole window, where a device's 128
+do not. Chunks change no result: from two replicates per device on, a cell's arithmetic
+does not depend on how many run beside it (:data:`MIN_REPLICATES_PER_DEVICE`)."""
 
 
 def chunk_size(per_device: int, chunk: int | None) -> int:
