@@ -1017,9 +1017,9 @@ def _chunk_lines(result: dict) -> list[str]:
     return [
         f"training at batch {c['batch']} on {c['n_devices']} devices, each device's replicates "
         f"at a time (alternating; the runner: {c['runner_chunk']}): "
-        + ", ".join(
-            f"{'all' if name == 'None' else name}: {rate:,.0f} rs/s"
-            for name, rate in c["best"].items()
+        + ", ".join(  # all at once first, then by size (the JSON's keys sort as strings)
+            f"{'all' if name == 'None' else name}: {c['best'][name]:,.0f} rs/s"
+            for name in sorted(c["best"], key=lambda n: (n != "None", int(n) if n != "None" else 0))
         )
     ]
 
