@@ -339,11 +339,12 @@ def reproduction(docs: Path) -> str:
         + (" (with uncommitted changes, listed in the record)" if record.get("dirty") else "")
         + f"; status {record.get('status')}; command `{record.get('command')}`; "
         f"{sittings} invocations in the record. Wall time: of the invocation that ran the "
-        "sweep, its report included; expected: what that invocation printed first (the "
-        "replicate-steps it had to run over the benchmark's best throughput while the record "
-        "held no measured run; since then over the study's own measured rate, or the pooled "
-        "rate of the measured studies); measured: the replicate-steps it ran over its wall "
-        "time, the rate the next estimate uses.\n\n"
+        "sweep, its report included; expected: what that invocation printed first (by code "
+        "older than the measured estimates of 2026-12-20, as at every sitting at 9797579, "
+        "the replicate-steps it had to run over the benchmark's best throughput; by later "
+        "code, over the study's own measured rate, or the pooled rate of the measured "
+        "studies); measured: the replicate-steps it ran over its wall time, the rate the next "
+        "estimate uses.\n\n"
     )
     return head + markdown_table(pd.DataFrame(rows)) + "\n" + _check_times(Path(docs))
 
