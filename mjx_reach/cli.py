@@ -346,6 +346,8 @@ def _bench(args: argparse.Namespace) -> int:
             return _fail(str(err))
     if args.profile:
         return _profile(args)
+    if args.suite:
+        return _suite(args)
     if args.sweep_only:
         if not args.sweep:
             return _fail("bench --sweep-only needs --sweep SPEC")
@@ -369,6 +371,24 @@ def _print_and_write(result: dict, table: str, out: str | None, stem: str) -> No
         atomic_write_json(directory / f"{stem}.json", result)
         atomic_write_bytes(directory / f"{stem}.txt", (table + "\n").encode())
         print(f"-> {directory / f'{stem}.json'}, {directory / f'{stem}.txt'}")
+
+
+def _suite(args: argparse.Namespace) -> int:
+    import time
+
+    from mjx_reach.tools import bench, suite
+
+    try:
+        timed = suite.time_fresh_clone(".")
+    except suite.SuiteError as err:
+        return _fail(f"bench --suite: {err}")
+    result = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "machine": bench.machine(),
+        "suite": timed,
+    }
+    _print_and_write(result, suite.format_suite(result), args.out, "suite")
+    return 0
 
 
 def _profile(args: argparse.Namespace) -> int:
@@ -722,6 +742,12 @@ def _add_bench(sub) -> None:
         "--sweep-only",
         action="store_true",
         help="with --sweep: only that (sweep.json, sweep.txt)",
+    )
+    bench.add_argument(
+        "--suite",
+        action="store_true",
+        help="instead: time `make test` on a fresh clone of HEAD with an empty JAX cache, "
+        "install apart (suite.json, suite.txt)",
     )
     bench.add_argument("--experts", type=int, default=4, help="number of experts")
     bench.add_argument(

@@ -26,6 +26,7 @@ def test_every_table_is_in_the_readme_once():
     elsewhere = {  # in README and docs/bench/README.md
         "world-search-readme",
         "bench-readme",
+        "suite-readme",
         "bench-targets",
         "bench-targets-2026-12-18",
         "bench-chunks",

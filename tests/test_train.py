@@ -134,19 +134,25 @@ def _plain_evaluation(trainer, agent_state, params):
 
 
 @pytest.mark.parametrize("slots", [pytest.param(7, marks=pytest.mark.slow), 32])
-def test_streamed_evaluation_equals_running_every_trial_alone(trainer, right_handle_run, slots):
+def test_streamed_evaluation_equals_running_every_trial_alone(
+    trainer, compiled, right_handle_run, slots
+):
     """``evaluate`` streams the 192 test trials through a few slots; every trial's outcome,
     length and touch step equal those of the plain scan, and its hand path to 1e-6 m (a
     differently batched forward pass rounds differently). 7 slots: the queue does not
-    divide evenly."""
-    import dataclasses
-
+    divide evenly. The trainer's own slots are tested with the module's compiled
+    ``evaluate`` (both runs at once; the first is compared), which compiles no program."""
     carry, _ = right_handle_run
     agent_state = jax.tree.map(lambda x: x[0], carry.agent)
-    config = dataclasses.replace(trainer.config, eval_slots=slots)
-    streamed = jax.jit(Trainer(config, trainer.world).evaluate)(
-        agent_state, Params(), experiment_mask(["right"])
-    )
+    experiment = experiment_mask(["right"])
+    if slots == trainer.config.eval_slots:
+        both = compiled[2](carry.agent, Params(), experiment)
+        streamed = jax.tree.map(lambda x: x[0], both)
+    else:
+        config = dataclasses.replace(trainer.config, eval_slots=slots)
+        streamed = jax.jit(Trainer(config, trainer.world).evaluate)(
+            agent_state, Params(), experiment
+        )
     reward, path, end_step = jax.jit(lambda a: _plain_evaluation(trainer, a, Params()))(agent_state)
     reward, path, end_step = np.asarray(reward), np.asarray(path), np.asarray(end_step)
     assert np.array_equal(np.asarray(streamed.success), reward == 1.0)
@@ -292,26 +298,29 @@ def test_one_phase_equals_ordinary_training_bitwise(trainer, compiled):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(world):
-    """Two phases of one window each (left, then right): the first window's trials are
+def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer, compiled):
+    """Two phases (left for the first window, then right): the first window's trials are
     all left, the second's all right; with the ability per phase, A at the start of the
-    second phase is back at ability_start."""
+    second phase is back at ability_start. The module's compiled programs run it (a
+    schedule's values are arguments), so it compiles none of its own."""
     from mjx_reach.agent import noise
     from mjx_reach.training.train import phases_of
 
-    config = TrainConfig(agent=agent_lib.AgentConfig(n_experts=2), train_seconds=10.0)
-    trainer = Trainer(dataclasses.replace(config, window_steps=100), world)
-    phases = phases_of([(["left"], 100), (["right"], 100)], ability_per_phase=True)
-    carry = trainer.init(jax.random.key(0), Params(), phases)
-    window = jax.jit(trainer.run_window)
+    init, window, _ = compiled
+    steps, total = trainer.config.window_steps, trainer.config.total_steps
+    phases = phases_of([(["left"], steps), (["right"], total - steps)], ability_per_phase=True)
+    keys = jax.random.split(jax.random.key(0), 2)
+    carry = init(keys, Params(), phases)
     carry, first = window(carry, Params(), phases)
     carry, second = window(carry, Params(), phases)
-    assert float(first.condition_steps[0]) == 100 and float(first.condition_steps[2]) == 0
-    # the second window may finish the last left trial before the first right one starts
-    assert float(second.condition_steps[2]) > 60 and float(second.condition_steps[1]) == 0
+    first, second = np.asarray(first.condition_steps), np.asarray(second.condition_steps)
+    assert np.all(first[:, 0] == steps) and np.all(first[:, 2] == 0)
+    # the second window may finish the last left trial (at most one trial's timeout, 80
+    # steps) before the first right one starts
+    assert np.all(second[:, 2] >= steps - 80) and np.all(second[:, 1] == 0)
     schedule = noise.ability_schedule(0.1, 0.9)
-    assert float(schedule(phases.phase_progress(jnp.int32(100)))) == pytest.approx(0.1)
-    assert float(schedule(phases.phase_progress(jnp.int32(199)))) == pytest.approx(0.9)
+    assert float(schedule(phases.phase_progress(jnp.int32(steps)))) == pytest.approx(0.1)
+    assert float(schedule(phases.phase_progress(jnp.int32(total - 1)))) == pytest.approx(0.9)
 
 
 # ------------------------------------------------------------------ knock-outs

@@ -742,11 +742,30 @@ def bench_readme(docs: Path) -> str:
     )
 
 
+def suite_readme(docs: Path) -> str:
+    """README's sentence on how long the set-up and the suite take, from the committed
+    ``mjx-reach bench --suite`` run (``docs/bench/suite.json``)."""
+    from mjx_reach.tools.suite import minutes
+
+    result = json.loads((Path(docs).parent / BENCH / "suite.json").read_text())
+    s = result["suite"]
+    counts = ", ".join(f"{n} {outcome}" for outcome, n in s["counts"].items())
+    return (
+        f"On a fresh clone with an empty JAX cache, `{s['target']}` took "
+        f"**{minutes(s['total_s'])}**: the install {minutes(s['install_s'])}, the tests "
+        f"{minutes(s['tests_s'])} ({counts}), at commit `{s['commit'][:7]}`, "
+        f"{result['date']}, on this {result['machine']['cpu_count']}-core CPU machine "
+        "(`mjx-reach bench --suite --out docs/bench`; it clones `HEAD`). Slow cases "
+        "(full-length training, big sweeps) are left out: `.venv/bin/pytest -m slow`.\n"
+    )
+
+
 PROSE: dict[str, Callable[[Path], str]] = {
     "readings-choice": readings_choice,
     "world-search-prose": world_search_prose,
     "world-search-readme": world_search_readme,
     "bench-readme": bench_readme,
+    "suite-readme": suite_readme,
 }
 """Generated blocks of sentences (markdown), by name: their numbers come from code."""
 

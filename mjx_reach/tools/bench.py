@@ -499,7 +499,7 @@ def _memory_probe(n_experts: int, window_steps: int, batch: int) -> dict:
 
 
 # ------------------------------------------------------------------ the benchmark
-def _machine() -> dict:
+def machine() -> dict:
     import jax
 
     return {
@@ -517,7 +517,7 @@ def run_sweep_bench(spec_path: str) -> dict:
     after the runner's chunks (:func:`_time_sweep`), without the rest of the bench."""
     return {
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "machine": _machine(),
+        "machine": machine(),
         "sweep": _time_sweep(spec_path),
     }
 
@@ -547,7 +547,7 @@ def run_bench(quick: bool = False, sweep: str | None = None, n_experts: int = 4)
     result: dict = {
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "quick": quick,
-        "machine": _machine(),
+        "machine": machine(),
         "n_experts": n_experts,
         "window_steps": window_steps,
         "training": [],
