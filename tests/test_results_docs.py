@@ -30,6 +30,8 @@ def test_every_table_is_in_the_readme_once():
         "bench-targets",
         "bench-targets-2026-12-18",
         "bench-chunks",
+        "bench-chunks-prose",
+        "bench-chunks-gain",
     }
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 
@@ -52,7 +54,13 @@ def test_the_bench_readme_states_the_committed_run():
     gives, and a target reads "met" only where the figure meets it."""
     text = (DOCS.parent / "bench" / "README.md").read_text()
     names = [m["name"] for m in docs_tables.BLOCK.finditer(text)]
-    assert names == ["bench-targets", "bench-chunks", "bench-targets-2026-12-18"]
+    assert names == [
+        "bench-targets",
+        "bench-chunks-prose",
+        "bench-chunks",
+        "bench-chunks-gain",
+        "bench-targets-2026-12-18",
+    ]
     assert not docs_tables.stale_blocks(DOCS, text)
     for run in ("bench.json", "bench_2026-12-18T0007.json"):  # the latest and the kept run
         table = docs_tables.bench_targets(DOCS, run)
@@ -69,6 +77,11 @@ def test_the_bench_readme_states_the_committed_run():
     chunks = docs_tables.bench_chunks(DOCS)
     assert chunks.iloc[0, 0] == "all" and chunks.iloc[0, 3] == "1.00x"
     assert any("(the runner's)" in v for v in chunks.iloc[:, 0])
+    # "the runner's chunks are the fastest row" only where its best is the table's largest
+    gain = docs_tables.bench_chunks_gain(DOCS)
+    best = chunks.set_index(chunks.columns[0])["best"].str.replace(",", "").astype(float)
+    runner_is_fastest = best.idxmax().endswith("(the runner's)")
+    assert ("the runner's chunks are the fastest row" in gain) == runner_is_fastest
 
 
 def test_a_block_that_disagrees_is_found_and_rewritten():

@@ -713,6 +713,75 @@ def bench_chunks(docs: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def bench_chunks_prose(docs: Path) -> str:
+    """docs/bench/README.md's account of the runner's chunks, before their table, from
+    the committed bench run (``bench.json``)."""
+    bench_dir = Path(docs).parent / BENCH
+    result = json.loads((bench_dir / "bench.json").read_text())
+    c, floor = result["chunks"], result["breakdown"]["floor"]
+    share, chunk = c["batch"] // c["n_devices"], c["runner_chunk"]
+    # the floor kernel reads and writes every weight and trace once per replicate-step
+    arrays_mb = floor["bytes_per_replicate_step"] / 2 / 1e6
+    return (
+        f"**What changed: the runner trains each CPU device's replicates {chunk} at a time**\n"
+        "(`training.parallel.CPU_CHUNK`). A sweep's batch of up to "
+        f"{c['batch']} cells used to run on each device all at once. One replicate's weights "
+        f"and traces are about {arrays_mb:.2f} MB (half the bytes the floor kernel moves per "
+        f"replicate-step), so a device's {share} replicates stream their arrays from memory "
+        f"at every step, while {chunk} stay in the core's cache for a whole window. Inside "
+        "the one compiled program, `lax.map` with a batch size runs a device's share chunk "
+        f"after chunk: equal chunks, of the size nearest {chunk} that divides the share "
+        "(`chunk_size`), so that no remainder compiles a second copy of the step. The "
+        "training is bit for bit what it was (`tests/test_sweep.py`: the tiny sweep in chunks "
+        "of 2 gives every row of its unchunked run; in chunks of 1, which XLA:CPU compiles "
+        "without the batch dimension, it does not). The tests of a batch still run every "
+        "replicate at once: in chunks, their float32 rollouts' hand paths round otherwise. "
+        "Accelerators get no chunks (`default_chunk`): their throughput grows with the "
+        "batch.\n\n"
+        f"Training at batch {c['batch']} on {c['n_devices']} devices, a device's replicates "
+        "at a time, in alternating rounds (`chunks` in `bench.json`):\n"
+    )
+
+
+def bench_chunks_gain(docs: Path) -> str:
+    """What the runner's chunks bought in the committed runs (``bench.json``, and
+    ``sweep.json`` with the timed sweep file's own batches:
+    :func:`mjx_reach.sweep.plan.plan_batches`), after the chunks' table."""
+    from mjx_reach.sweep import load_spec
+    from mjx_reach.sweep.plan import plan_batches
+    from mjx_reach.training.parallel import MIN_REPLICATES_PER_DEVICE, padded_size
+
+    bench_dir = Path(docs).parent / BENCH
+    result = json.loads((bench_dir / "bench.json").read_text())
+    timed = json.loads((bench_dir / "sweep.json").read_text())
+    c = result["chunks"]
+    share = c["batch"] // c["n_devices"]
+    spec = load_spec(Path(docs).parent.parent / timed["sweep"]["spec"])
+    n_devices = len(timed["machine"]["devices"])
+    shares = sorted(
+        {
+            padded_size(b.size, n_devices, MIN_REPLICATES_PER_DEVICE) // n_devices
+            for b in plan_batches(spec)
+        }
+    )
+    cells = spec.cells()
+    one_expert = sum(cell.n_experts == 1 for cell in cells)
+    fastest = max(c["best"], key=c["best"].get)
+    return (
+        f"**What it buys, and what it does not.** At the bench's batch of {c['batch']}, "
+        + (
+            "the runner's chunks are the fastest row of the table above."
+            if fastest == str(c["runner_chunk"])
+            else f"the fastest row of the table above is {fastest}, not the runner's."
+        )
+        + f" End to end, `{timed['sweep']['spec']}` gained {timed['sweep']['speedup']:.2f}x "
+        f"(the targets' last row): its batches put {', '.join(str(n) for n in shares)} "
+        f"replicates on each of {n_devices} devices, fewer than the bench's {share}; "
+        f"{one_expert} of its {len(cells)} cells have one expert, whose arrays are smaller; "
+        "and its tests, compiling and reports are not chunked.\n"
+    )
+
+
 def bench_readme(docs: Path) -> str:
     """README's paragraph on speed, from the committed bench run (``docs/bench/bench.json``)."""
     result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
@@ -766,6 +835,8 @@ PROSE: dict[str, Callable[[Path], str]] = {
     "world-search-readme": world_search_readme,
     "bench-readme": bench_readme,
     "suite-readme": suite_readme,
+    "bench-chunks-prose": bench_chunks_prose,
+    "bench-chunks-gain": bench_chunks_gain,
 }
 """Generated blocks of sentences (markdown), by name: their numbers come from code."""
 
