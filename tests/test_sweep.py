@@ -664,7 +664,7 @@ def test_diagnose_command(capsys):
             "--window-steps",
             "25",
             "--steps",
-            "20",
+            "25",  # the replay test's length: the same traced program
             "--block",
             "10",
         ]
@@ -786,6 +786,41 @@ def test_resume_across_a_phase_boundary_equals_the_uninterrupted_run(
     monkeypatch.setattr(runner, "run_batch", run_batch)
     run_sweep(spec_path, out, resume=True)
     assert_same_results(reference, out)
+
+
+def test_every_run_length_shares_one_init_program_and_gets_its_own_carry():
+    """The runner compiles one ``init`` per static config, not per run length: the carry
+    it gives a run of 5 s is bit for bit the carry of a program built for 5 s, and a run
+    of 2.5 s of the same config uses the very same program (issue 27: fewer programs)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from mjx_reach.sweep.runner import compiled_for
+    from mjx_reach.training.parallel import replicate_map, shard_replicates
+    from mjx_reach.training.train import Params, TrainConfig, experiment_mask
+
+    devices = jax.local_devices()
+    config = TrainConfig(
+        agent=TrainConfig().agent.__class__(n_experts=2), train_seconds=5.0, window_steps=25
+    )
+    short = dataclasses.replace(config, train_seconds=2.5)
+    fns, fns_short = compiled_for(config, devices), compiled_for(short, devices)
+    assert fns.init_any_length is fns_short.init_any_length
+    n = 2 * len(devices)
+    keys = jax.random.split(jax.random.key(3), n)
+    params = jax.tree.map(lambda x: np.broadcast_to(x, (n, *np.shape(x))), Params())
+    phases = np.broadcast_to(experiment_mask(["left", "right"]), (n, 3))
+    keys, params, phases = shard_replicates((keys, params, phases), devices)
+    carry = fns.init(keys, params, phases)
+    own = replicate_map(fns.trainer.init, devices)(keys, params, phases)
+    paths = [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_leaves_with_path(carry)]
+    for path, a, b in zip(paths, jax.tree.leaves(carry), jax.tree.leaves(own), strict=True):
+        if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a, b = jax.random.key_data(a), jax.random.key_data(b)
+        assert a.sharding == b.sharding and np.array_equal(np.asarray(a), np.asarray(b)), path
+    assert set(np.asarray(carry.total_steps)) == {config.total_steps}
+    assert set(np.asarray(fns_short.init(keys, params, phases).total_steps)) == {50}
 
 
 def test_damaged_and_foreign_checkpoints(tmp_path, capsys):

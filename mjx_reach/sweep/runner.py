@@ -28,7 +28,16 @@ from mjx_reach.sweep.spec import SweepSpec
 from mjx_reach.sweep.tables import batch_tables
 from mjx_reach.training.evaluate import generalisation_tests
 from mjx_reach.training.parallel import default_chunk, replicate_map, shard_replicates
-from mjx_reach.training.train import Evaluation, Knockout, TrainConfig, Trainer, WindowMetrics
+from mjx_reach.training.train import (
+    Carry,
+    Evaluation,
+    Knockout,
+    Params,
+    TrainConfig,
+    Trainer,
+    WindowMetrics,
+)
+from mjx_reach.world.phases import Phases
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of replicate-steps just completed."""
@@ -45,8 +54,10 @@ class _Compiled:
     """The jitted, vmapped functions of one static config and device set (built once per
     process).
 
-    ``window`` and ``evaluate`` do not depend on the run length (it is traced in the
-    carry), so they are shared by every run length; ``init`` is per length. The training
+    No program depends on the run length: it is traced in the carry, and the one field of
+    the carry a length sets (``total_steps``) is written after the length-free ``init``
+    program (:meth:`init`), so every run length of a static config shares one set of
+    programs. The training
     window runs each device's replicates ``chunk`` at a time
     (:data:`mjx_reach.training.parallel.CPU_CHUNK`: their weights and traces stay in
     cache), which changes none of its results; the tests run every replicate at once,
@@ -61,16 +72,26 @@ class _Compiled:
     ):
         self.trainer = Trainer(config, world=shared.trainer.world if shared else None)
         self.devices = devices
-        self.init = replicate_map(self.trainer.init, devices)
         if shared is None:
+            self.init_any_length = replicate_map(self.trainer.init, devices)
             self.window = replicate_map(self.trainer.run_window, devices, donate=True, chunk=chunk)
             self.evaluate = replicate_map(self.trainer.evaluate, devices)
             self.generalise = replicate_map(
                 functools.partial(generalisation_tests, self.trainer), devices
             )
         else:
+            self.init_any_length = shared.init_any_length
             self.window, self.evaluate = shared.window, shared.evaluate
             self.generalise = shared.generalise
+
+    def init(self, keys: jax.Array, params: Params, phases: Phases) -> Carry:
+        """``Trainer.init`` of every replicate ([B] keys, params and phases), for this
+        config's run length: the length-free program's carry with ``total_steps`` set,
+        placed as the program placed it (so the window program sees the same input types),
+        bit for bit the carry a program of this length would give (a test checks it)."""
+        carry = self.init_any_length(keys, params, phases)
+        steps = np.full(carry.total_steps.shape, self.trainer.config.total_steps, np.int32)
+        return carry._replace(total_steps=jax.device_put(steps, carry.total_steps.sharding))
 
 
 _COMPILED: dict[tuple, _Compiled] = {}
