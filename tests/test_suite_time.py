@@ -91,3 +91,26 @@ def test_bench_suite_writes_its_record_and_fails_in_one_line(tmp_path, capsys, m
     err = capsys.readouterr().err.strip()
     assert err.startswith("mjx-reach: error: bench --suite: install") and "\n" not in err
     assert (out / "suite.json").read_bytes() == before  # nothing written is lost
+
+
+@pytest.mark.parametrize("total, word", [(599.4, "within"), (600.0, "within"), (601.0, "over")])
+def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, total, word):
+    from mjx_reach.analysis import docs_tables
+
+    (tmp_path / "bench").mkdir()
+    record = {
+        "date": "2026-12-20 04:44:19 UTC",
+        "machine": {"cpu_count": 2},
+        "suite": {
+            "commit": "637eae3443742dc0ccccbae7d8180df7615c19c0",
+            "target": "make test",
+            "install_s": 60.0,
+            "tests_s": total - 60.0,
+            "total_s": total,
+            "counts": {"passed": 477, "skipped": 1},
+        },
+    }
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
+    text = docs_tables.suite_readme(tmp_path / "results")
+    assert f"**{suite.minutes(total)}**, {word} the project's bound of 10 min 0 s" in text
+    assert "the tests " + suite.minutes(total - 60.0) in text and "`637eae3`" in text

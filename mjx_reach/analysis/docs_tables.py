@@ -814,14 +814,16 @@ def bench_readme(docs: Path) -> str:
 def suite_readme(docs: Path) -> str:
     """README's sentence on how long the set-up and the suite take, from the committed
     ``mjx-reach bench --suite`` run (``docs/bench/suite.json``)."""
-    from mjx_reach.tools.suite import minutes
+    from mjx_reach.tools.suite import BOUND_S, minutes
 
     result = json.loads((Path(docs).parent / BENCH / "suite.json").read_text())
     s = result["suite"]
     counts = ", ".join(f"{n} {outcome}" for outcome, n in s["counts"].items())
+    within = "within" if s["total_s"] <= BOUND_S else "over"
     return (
         f"On a fresh clone with an empty JAX cache, `{s['target']}` took "
-        f"**{minutes(s['total_s'])}**: the install {minutes(s['install_s'])}, the tests "
+        f"**{minutes(s['total_s'])}**, {within} the project's bound of "
+        f"{minutes(BOUND_S)}: the install {minutes(s['install_s'])}, the tests "
         f"{minutes(s['tests_s'])} ({counts}), at commit `{s['commit'][:7]}`, "
         f"{result['date']}, on this {result['machine']['cpu_count']}-core CPU machine "
         "(`mjx-reach bench --suite --out docs/bench`; it clones `HEAD`). Slow cases "

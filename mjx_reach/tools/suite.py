@@ -18,6 +18,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+BOUND_S = 600.0
+"""The project's bound on a fresh clone's ``make test`` with an empty JAX cache, install
+included: 10 minutes on this 2-core machine (issue 27 asks for 8)."""
+
 INSTALL_TARGET = ".venv/.installed"
 """The Makefile's stamp of a finished install (``$(STAMP)``): making it makes ``.venv``."""
 
