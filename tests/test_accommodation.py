@@ -509,6 +509,18 @@ def test_transfer_interval_resamples_the_baseline():
     # pooled strata: each delta's own baseline
     pooled = acc.pooled_transfer_interval([(moved, base), (moved, [0.95])])
     assert pooled.n == 16 and pooled.iqm == pytest.approx(0.55)
+    # strata far apart (FT 0.2 ... 0.9 at one delta, -1.5 ... -0.8 at another, as the
+    # latent-duplication seeds of a near and a far move): how many seeds fall in each is an
+    # outcome, so the pooled seeds are resampled together, and resampling the baselines
+    # too can only widen the interval that holds them fixed (resampled within their
+    # strata, the seeds gave [-0.37, -0.18] where the fixed interval was [-0.82, 0.29])
+    far = 0.95 + 0.05 * np.linspace(-1.5, -0.8, 6)
+    strata = [(moved, base), (far, base)]
+    ft_all = np.concatenate([(m - 0.95) / 0.05 for m, _ in strata])
+    held = stats.aggregate(ft_all)
+    spread = acc.pooled_transfer_interval(strata)
+    assert spread.iqm == pytest.approx(held.iqm)
+    assert spread.ci_low <= held.ci_low and spread.ci_high >= held.ci_high
     # the verdict and the tables use it
     low = np.array([0.955, 0.96, 0.96, 0.965, 0.965, 0.97, 0.975, 0.98])
     assert stats.aggregate((low - 0.95) / 0.05).ci_low > 0

@@ -767,17 +767,21 @@ def pooled_transfer_interval(
     seed: int = 0,
 ) -> stats.Aggregate:
     """FT's IQM over the moved seeds of every stratum, and its percentile bootstrap
-    interval resampling each stratum's moved seeds and baseline seeds independently.
+    interval resampling the moved seeds and each stratum's baseline seeds independently.
 
-    A stratum is ``(moved AUCs, baseline AUCs)`` of one delta: each moved seed's FT is
-    ``(AUC - AUC_b) / (1 - AUC_b)`` with ``AUC_b`` the mean of the stratum's baseline
-    seeds. Each resample draws, in every stratum, as many moved seeds and as many baseline
-    seeds as it has, with replacement (``scipy.stats.bootstrap``, unpaired samples),
-    recomputes ``AUC_b`` and the FTs, and takes the IQM of all of them; the interval is the
-    resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` percentiles (``seed``:
-    the same interval on every run). A resample whose ``AUC_b`` is 1 leaves FT undefined
-    and is left out; a stratum whose baseline
-    mean is 1 (or that has no baseline seed) is left out altogether, as
+    A stratum is ``(moved AUCs, baseline AUCs)`` of one new handle: each moved seed's FT is
+    ``(AUC - AUC_b) / (1 - AUC_b)`` with ``AUC_b`` the mean of its stratum's baseline
+    seeds. Each resample draws as many moved seeds as there are, with replacement, from
+    all of them together (a seed keeps its stratum), and in every stratum as many baseline
+    seeds as it has (``scipy.stats.bootstrap``, unpaired samples); it recomputes each
+    ``AUC_b`` and the FTs, and takes their IQM. The moved seeds are one pool because how
+    many of them fall in each stratum is itself an outcome (the seeds of one recruitment
+    class, spread over the deltas): resampled within their strata, the interval would hold
+    those counts fixed and come out narrower than the one that holds the baselines fixed.
+    The interval is the resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2``
+    percentiles (``seed``: the same interval on every run). A resample whose ``AUC_b`` is
+    1 leaves FT undefined and is left out; a stratum whose baseline mean is 1 (or that has
+    no baseline seed) is left out altogether, as
     :func:`~mjx_reach.analysis.continual.forward_transfer` leaves its FT NaN. Fewer than two
     moved seeds: no interval (NaN), as :func:`mjx_reach.analysis.stats.bootstrap_ci`."""
     kept = []
@@ -792,31 +796,31 @@ def pooled_transfer_interval(
     nan = float("nan")
     if ft.size < 2:
         return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), nan, nan)
-    samples = [x for stratum in kept for x in stratum]  # moved_1, base_1, moved_2, ...
+    moved_auc = np.concatenate([m for m, _ in kept])
+    stratum_of = np.concatenate([np.full(m.size, k) for k, (m, _) in enumerate(kept)])
+    bases = [b for _, b in kept]
     # scipy resamples samples of two or more values; one value resamples to itself
-    varied = [i for i, x in enumerate(samples) if x.size >= 2]
-    if not varied:  # nothing to resample: every resample is the sample itself
-        return stats.Aggregate(
-            int(ft.size), float(ft.mean()), stats.iqm(ft), stats.iqm(ft), stats.iqm(ft)
-        )
+    varied = [k for k, b in enumerate(bases) if b.size >= 2]
 
-    def resampled_iqm(*resampled, axis=-1):
-        drawn = list(samples)
-        for i, x in zip(varied, resampled, strict=True):
-            drawn[i] = x
-        shape = np.broadcast_shapes(*(x.shape[:-1] for x in resampled))
-        parts = []
-        for moved, base in zip(drawn[::2], drawn[1::2], strict=True):
-            moved = np.broadcast_to(moved, (*shape, moved.shape[-1]))
-            b = np.broadcast_to(base.mean(axis=axis, keepdims=True), (*shape, 1))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                parts.append(np.where(b < 1.0, (moved - b) / (1.0 - b), np.nan))
-        return stats.interquartile_mean(np.concatenate(parts, axis=axis), axis=axis)
+    def resampled_iqm(seeds, *resampled_bases, axis=-1):
+        drawn = list(bases)
+        for k, b in zip(varied, resampled_bases, strict=True):
+            drawn[k] = b
+        shape = np.broadcast_shapes(seeds.shape[:-1], *(b.shape[:-1] for b in resampled_bases))
+        # AUC_b of every stratum in every resample: [..., strata]
+        means = np.stack([np.broadcast_to(b.mean(axis=axis), shape) for b in drawn], axis=-1)
+        index = np.broadcast_to(seeds, (*shape, seeds.shape[-1])).astype(int)
+        auc = moved_auc[index]
+        b = np.take_along_axis(means, stratum_of[index], axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = np.where(b < 1.0, (auc - b) / (1.0 - b), np.nan)
+        return stats.interquartile_mean(values, axis=axis)
 
-    # scipy resamples every moved and baseline sample independently (paired=False); the
-    # percentiles are taken here, over the resamples whose every AUC_b is below 1
+    # the moved seeds are resampled as indices (each keeps its AUC and its stratum), every
+    # baseline on its own (paired=False); the percentiles are taken here, over the
+    # resamples whose every AUC_b is below 1
     result = scipy_stats.bootstrap(
-        [samples[i] for i in varied],
+        [np.arange(moved_auc.size, dtype=np.float64), *(bases[k] for k in varied)],
         resampled_iqm,
         n_resamples=n_resamples,
         method="percentile",
