@@ -315,9 +315,10 @@ def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer
     carry, second = window(carry, Params(), phases)
     first, second = np.asarray(first.condition_steps), np.asarray(second.condition_steps)
     assert np.all(first[:, 0] == steps) and np.all(first[:, 2] == 0)
-    # the second window may finish the last left trial (at most one trial's timeout, 80
-    # steps) before the first right one starts
-    assert np.all(second[:, 2] >= steps - 80) and np.all(second[:, 1] == 0)
+    # the second window may finish the last left trial (at most one trial's timeout)
+    # before the first right one starts
+    longest_trial = trainer.config.max_trial_steps
+    assert np.all(second[:, 2] >= steps - longest_trial) and np.all(second[:, 1] == 0)
     schedule = noise.ability_schedule(0.1, 0.9)
     assert float(schedule(phases.phase_progress(jnp.int32(steps)))) == pytest.approx(0.1)
     assert float(schedule(phases.phase_progress(jnp.int32(total - 1)))) == pytest.approx(0.9)

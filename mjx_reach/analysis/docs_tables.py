@@ -620,11 +620,17 @@ BENCH = "bench"
 """docs/bench/, beside docs/results/: the last full ``mjx-reach bench --out docs/bench``."""
 
 
+def _bench_record(docs: Path, name: str = "bench.json") -> dict:
+    """A committed record of ``mjx-reach bench`` under docs/bench/ (``bench.json``, a kept
+    earlier run, ``sweep.json``, ``suite.json``)."""
+    return json.loads((Path(docs).parent / BENCH / name).read_text())
+
+
 def bench_targets(docs: Path, run: str = "bench.json") -> pd.DataFrame:
     """Issue 27's targets against a committed bench run (``docs/bench/bench.json``, the
     latest, or an earlier ``run`` kept beside it): the measured figure, the target and
     whether it is met."""
-    result = json.loads((Path(docs).parent / BENCH / run).read_text())
+    result = _bench_record(docs, run)
     s, b = result["summary"], result["breakdown"]
     best_one = max(result["training"], key=lambda r: r["one_device"])
     best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
@@ -693,21 +699,20 @@ def bench_chunks(docs: Path) -> pd.DataFrame:
     """The committed bench run's training at the sweeps' batch with each device's
     replicates all at once and in chunks (``chunks`` of ``docs/bench/bench.json``), every
     round and the best, against the unchunked best of the batch table."""
-    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+    from mjx_reach.tools.bench import ALL_AT_ONCE, chunk_label, chunk_order
+
+    result = _bench_record(docs)
     c = result["chunks"]
     rows = []
-    # all at once first, then the chunks by size (the JSON's keys are sorted as strings)
-    order = sorted(c["rounds"], key=lambda n: (n != "None", int(n) if n != "None" else 0))
-    for name in order:
+    for name in chunk_order(c["rounds"]):
         rounds = c["rounds"][name]
         rows.append(
             {
-                "a device's replicates at a time": "all"
-                if name == "None"
-                else name + (" (the runner's)" if str(c["runner_chunk"]) == name else ""),
+                "a device's replicates at a time": chunk_label(name)
+                + (" (the runner's)" if str(c["runner_chunk"]) == name else ""),
                 "rounds (replicate-steps/s)": ", ".join(f"{r:,.0f}" for r in rounds),
                 "best": f"{c['best'][name]:,.0f}",
-                "over all at once": f"{c['best'][name] / c['best']['None']:.2f}x",
+                "over all at once": f"{c['best'][name] / c['best'][ALL_AT_ONCE]:.2f}x",
             }
         )
     return pd.DataFrame(rows)
@@ -716,8 +721,7 @@ def bench_chunks(docs: Path) -> pd.DataFrame:
 def bench_chunks_prose(docs: Path) -> str:
     """docs/bench/README.md's account of the runner's chunks, before their table, from
     the committed bench run (``bench.json``)."""
-    bench_dir = Path(docs).parent / BENCH
-    result = json.loads((bench_dir / "bench.json").read_text())
+    result = _bench_record(docs)
     c, floor = result["chunks"], result["breakdown"]["floor"]
     share, chunk = c["batch"] // c["n_devices"], c["runner_chunk"]
     # the floor kernel reads and writes every weight and trace once per replicate-step
@@ -749,11 +753,10 @@ def bench_chunks_gain(docs: Path) -> str:
     :func:`mjx_reach.sweep.plan.plan_batches`), after the chunks' table."""
     from mjx_reach.sweep import load_spec
     from mjx_reach.sweep.plan import plan_batches
+    from mjx_reach.tools.bench import chunk_label
     from mjx_reach.training.parallel import MIN_REPLICATES_PER_DEVICE, padded_size
 
-    bench_dir = Path(docs).parent / BENCH
-    result = json.loads((bench_dir / "bench.json").read_text())
-    timed = json.loads((bench_dir / "sweep.json").read_text())
+    result, timed = _bench_record(docs), _bench_record(docs, "sweep.json")
     c = result["chunks"]
     share = c["batch"] // c["n_devices"]
     spec = load_spec(Path(docs).parent.parent / timed["sweep"]["spec"])
@@ -772,7 +775,7 @@ def bench_chunks_gain(docs: Path) -> str:
         + (
             "the runner's chunks are the fastest row of the table above."
             if fastest == str(c["runner_chunk"])
-            else f"the fastest row of the table above is {fastest}, not the runner's."
+            else f"the fastest row of the table above is {chunk_label(fastest)}, not the runner's."
         )
         + f" End to end, `{timed['sweep']['spec']}` gained {timed['sweep']['speedup']:.2f}x "
         f"(the targets' last row): its batches put {', '.join(str(n) for n in shares)} "
@@ -784,7 +787,7 @@ def bench_chunks_gain(docs: Path) -> str:
 
 def bench_readme(docs: Path) -> str:
     """README's paragraph on speed, from the committed bench run (``docs/bench/bench.json``)."""
-    result = json.loads((Path(docs).parent / BENCH / "bench.json").read_text())
+    result = _bench_record(docs)
     s, b = result["summary"], result["breakdown"]
     best_peer_one = max(result["peer"], key=lambda r: r["one_process"])
     best_one = max(result["training"], key=lambda r: r["one_device"])
@@ -814,11 +817,11 @@ def bench_readme(docs: Path) -> str:
 def suite_readme(docs: Path) -> str:
     """README's sentence on how long the set-up and the suite take, from the committed
     ``mjx-reach bench --suite`` run (``docs/bench/suite.json``)."""
-    from mjx_reach.tools.suite import BOUND_S, minutes
+    from mjx_reach.tools.suite import BOUND_S, counts_text, minutes
 
-    result = json.loads((Path(docs).parent / BENCH / "suite.json").read_text())
+    result = _bench_record(docs, "suite.json")
     s = result["suite"]
-    counts = ", ".join(f"{n} {outcome}" for outcome, n in s["counts"].items())
+    counts = counts_text(s["counts"])
     within = "within" if s["total_s"] <= BOUND_S else "over"
     return (
         f"On a fresh clone with an empty JAX cache, `{s['target']}` took "

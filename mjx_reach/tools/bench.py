@@ -1010,6 +1010,22 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+ALL_AT_ONCE = "None"
+"""The key of ``chunks``' row in which a device trains all its replicates at once (the
+JSON's keys are the chunk sizes as strings)."""
+
+
+def chunk_order(names) -> list[str]:
+    """``chunks``' keys in table order: all at once first, then by size (as strings they
+    would sort 16 before 8)."""
+    return sorted(names, key=lambda n: (n != ALL_AT_ONCE, 0 if n == ALL_AT_ONCE else int(n)))
+
+
+def chunk_label(name: str) -> str:
+    """``"all"`` for the row of a device's replicates all at once, else the chunk size."""
+    return "all" if name == ALL_AT_ONCE else name
+
+
 def _chunk_lines(result: dict) -> list[str]:
     if "chunks" not in result:  # runs from before the runner trained in chunks
         return []
@@ -1017,9 +1033,8 @@ def _chunk_lines(result: dict) -> list[str]:
     return [
         f"training at batch {c['batch']} on {c['n_devices']} devices, each device's replicates "
         f"at a time (alternating; the runner: {c['runner_chunk']}): "
-        + ", ".join(  # all at once first, then by size (the JSON's keys sort as strings)
-            f"{'all' if name == 'None' else name}: {c['best'][name]:,.0f} rs/s"
-            for name in sorted(c["best"], key=lambda n: (n != "None", int(n) if n != "None" else 0))
+        + ", ".join(
+            f"{chunk_label(name)}: {c['best'][name]:,.0f} rs/s" for name in chunk_order(c["best"])
         )
     ]
 

@@ -93,9 +93,14 @@ def time_fresh_clone(repository: Path | str = ".", target: str = "test") -> dict
     }
 
 
+def counts_text(counts: dict[str, int]) -> str:
+    """``{"passed": 477, "skipped": 1}`` -> ``"477 passed, 1 skipped"``."""
+    return ", ".join(f"{n} {outcome}" for outcome, n in counts.items())
+
+
 def format_suite(result: dict[str, Any]) -> str:
     s = result["suite"]
-    counts = ", ".join(f"{n} {outcome}" for outcome, n in s["counts"].items())
+    counts = counts_text(s["counts"])
     return (
         f"mjx-reach bench --suite, {result['date']}: {s['target']} on a fresh clone of "
         f"{s['commit'][:7]} with an empty JAX cache: {minutes(s['total_s'])} "
