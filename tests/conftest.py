@@ -16,3 +16,75 @@ from mjx_reach.world.env import World, WorldConfig  # noqa: E402
 @pytest.fixture(scope="session")
 def world() -> World:
     return World(WorldConfig())
+
+
+@pytest.fixture(scope="session")
+def smoke_results(tmp_path_factory):
+    """The smoke sweep's results (tests/tiny_sweeps.py): tests/test_report.py's."""
+    from tiny_sweeps import SMOKE, run_sweep_text
+
+    return run_sweep_text(tmp_path_factory, "smoke", SMOKE)
+
+
+@pytest.fixture(scope="session")
+def study_results(tmp_path_factory):
+    """The tiny study's results (tests/tiny_sweeps.py: rank and softmax, knock-outs,
+    variants, sequences), which tests/test_report.py and tests/test_gating_zoo.py read,
+    on one worker (``SHARED_PROGRAMS``), so it runs once."""
+    from tiny_sweeps import STUDY, run_sweep_text
+
+    return run_sweep_text(tmp_path_factory, "study", STUDY)
+
+
+# Two workers take the files in the order below (``--no-loadscope-reorder``), one file
+# (or group) at a time (``--dist loadgroup``). With an empty compilation cache, where the
+# time goes is compiling, and a program two files share is compiled once only if the
+# second starts after the first has written it to the persistent cache. So the two files
+# that first build the two families of test sweeps (1 and 4 experts with windows of 100
+# steps; 2 experts with windows of 25) start the two workers; the files with programs of
+# their own come next; the files that reuse the families' programs after those; the files
+# that run no JAX last, to fill the gaps.
+FIRST = ("test_report.py", "test_sweep.py")
+OWN_PROGRAMS = (
+    "test_train.py",
+    "test_geometry.py",
+    "test_world_search.py",
+    "test_world.py",
+    "test_linalg.py",
+    "test_agent.py",
+    "test_fusion.py",
+    "test_profile.py",
+    "test_reference.py",
+    "test_perception.py",
+    "test_gating.py",
+)
+REUSE_PROGRAMS = (
+    "test_agents.py",
+    "test_reproduce.py",
+    "test_gating_zoo.py",
+    "test_accommodation.py",
+    "test_interrupt.py",
+    "test_provenance.py",
+    "test_spec.py",
+    "test_bench.py",
+    "test_render.py",
+    "test_peer.py",
+    "test_analysis.py",
+)
+ORDER = {name: i for i, name in enumerate((*FIRST, *OWN_PROGRAMS, *REUSE_PROGRAMS))}
+# Files that share a sweep's results or programs run on one worker, in this order, the
+# second on the first's: the gating zoo's rows on the report's tiny study (one run of it);
+# the world search's tiny sweep on the programs of test_geometry.py's named sweep (the
+# same static world, 2 experts, windows of 25 steps).
+SHARED_PROGRAMS = {
+    "test_gating_zoo.py": "test_report.py",
+    "test_world_search.py": "test_geometry.py",
+}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: ORDER.get(item.path.name, len(ORDER)))  # stable: files stay whole
+    for item in items:
+        group = SHARED_PROGRAMS.get(item.path.name, item.path.name)
+        item.add_marker(pytest.mark.xdist_group(group))

@@ -335,15 +335,8 @@ def test_notebook_10_runs_on_the_zoo(zoo_results, monkeypatch):
 
 
 # ------------------------------------------------------------------ on the shared study
-@pytest.fixture(scope="module")
-def study_results(tmp_path_factory):
-    """tests/test_report.py's tiny study (rank and softmax, knock-outs, sequences): the same
-    shapes, so its compiled programs come from JAX's persistent cache."""
-    from test_report import STUDY, _run
-
-    return _run(tmp_path_factory, "study", STUDY)
-
-
+# study_results: tests/conftest.py (the report's tiny study: rank and softmax, knock-outs,
+# sequences), run once for this file and tests/test_report.py.
 def test_the_rows_on_a_rank_and_softmax_study(study_results):
     """The per-seed rows against the raw tables, the initial allocation against the
     package's separation table, and the sequential rows against continual's."""

@@ -217,16 +217,18 @@ name = "named"
 train_seconds = 2.5
 window_steps = 25
 seeds = 1
-experiments = [["left", "far_left"]]
+experiments = [["left", "h_a"]]
 n_experts = [2]
+max_batch = 4
 [conditions]
-far_left = { angle = 100 }
+h_a = { angle = 100 }
+h_b = { angle = 200 }
 [variants.as_named]
 trial_timeout = 4.0
 [variants.turned]
-angles = { far_left = 60 }
-[sequences.left-then-far]
-phases = [{ conditions = ["left"], seconds = 1.25 }, { conditions = ["far_left"], seconds = 1.25 }]
+angles = { h_a = 60 }
+[sequences.left-then-h_a]
+phases = [{ conditions = ["left"], seconds = 1.25 }, { conditions = ["h_a"], seconds = 1.25 }]
 [overrides]
 handle_distance = [0.04, 0.05]
 [generalisation]
@@ -234,6 +236,10 @@ angles = [0, 180, 45]
 [trajectories]
 seeds = [0]
 """
+# The world search's tiny sweep (tests/test_world_search.py) has the same static world
+# (conditions h_a and h_b after the paper's three), 2 experts, windows of 25 steps and
+# batches of 2 replicates per device: its 2-expert programs are these (tests/conftest.py
+# runs the two files on one worker, this one first).
 
 
 @pytest.fixture(scope="module")
@@ -252,19 +258,22 @@ def parse_spec_text(text):
 
 def test_named_conditions_and_geometries_share_one_batch(named_results):
     spec = parse_spec_text(NAMED)
-    assert spec.condition_names == ["left", "centre", "right", "far_left"]
+    assert spec.condition_names == ["left", "centre", "right", "h_a", "h_b"]
     batches = plan_batches(spec)
-    # two geometries x two experiments x two worlds (far_left at 100 and at 60 degrees)
-    assert len(batches) == 1 and batches[0].size == 8
+    # two geometries x two experiments x two worlds (h_a at 100 and at 60 degrees): one
+    # static shape, so one program, in batches of max_batch cells
+    assert len({c.static_key for b in batches for c in b.cells}) == 1
+    assert [b.size for b in batches] == [4, 4]
     world = World(batches[0].train_config(4.0).world)
-    assert world.condition_names == ("left", "centre", "right", "far_left")
-    params = stack_params(batches[0].cells, world)
-    assert params.layout.handle_pos.shape == (8, 4, 2)
+    assert world.condition_names == ("left", "centre", "right", "h_a", "h_b")
+    cells = tuple(c for b in batches for c in b.cells)
+    params = stack_params(cells, world)
+    assert params.layout.handle_pos.shape == (8, 5, 2)
     offset = np.asarray(params.layout.handle_pos[:, 3] - params.layout.cup_pos, np.float64)
     distances = np.linalg.norm(offset, axis=-1)
     np.testing.assert_allclose(sorted(set(np.round(distances, 6))), [0.04, 0.05], atol=1e-6)
     angles = np.degrees(np.arctan2(offset[:, 1], offset[:, 0]))
-    want = [60.0 if c.variant == "turned" else 100.0 for c in batches[0].cells]
+    want = [60.0 if c.variant == "turned" else 100.0 for c in cells]
     np.testing.assert_allclose(angles, want, atol=1e-4)
     # the canonical handles stay where they were in every world
     left = np.asarray(params.layout.handle_pos[:, 0] - params.layout.cup_pos)
@@ -272,13 +281,13 @@ def test_named_conditions_and_geometries_share_one_batch(named_results):
     cells = pd.read_parquet(named_results / "cells.parquet")
     assert (cells["status"] == "done").all()
     ev = pd.read_parquet(named_results / "eval.parquet")
-    assert set(ev["condition"]) == {"left", "centre", "right", "far_left"}
+    assert set(ev["condition"]) == {"left", "centre", "right", "h_a", "h_b"}
     trained = ev[ev["in_experiment"]].groupby("cell_id")["condition"].apply(set)
-    assert all(s == {"left", "far_left"} for s in trained)
+    assert all(s == {"left", "h_a"} for s in trained)
     curves = pd.read_parquet(named_results / "curves.parquet")
-    assert "condition_steps/far_left" in set(curves["metric"])
+    assert "condition_steps/h_a" in set(curves["metric"])
     traj = pd.read_parquet(named_results / "trajectories.parquet")
-    assert "far_left" in set(traj["condition"])
+    assert "h_a" in set(traj["condition"])
 
 
 def test_generalisation_at_a_trained_angle_is_the_test_itself(named_results):
@@ -296,7 +305,7 @@ def test_generalisation_at_a_trained_angle_is_the_test_itself(named_results):
     cells = pd.read_parquet(named_results / "cells.parquet").set_index("cell_id")
     turned = cells.loc[gen["cell_id"], "variant"].to_numpy() == "turned"
     at_0 = gen["angle"].to_numpy() == 0.0
-    # from the nearest trained handle: far_left at 60 (turned) or 100 degrees
+    # from the nearest trained handle: h_a at 60 (turned) or 100 degrees
     np.testing.assert_allclose(gen["from_trained"][at_0 & turned], 60.0, atol=0)
     np.testing.assert_allclose(gen["from_trained"][at_0 & ~turned], 100.0, atol=0)
 
@@ -310,17 +319,17 @@ def test_report_on_a_sweep_with_its_own_conditions(named_results, tmp_path):
 
     out = build_report(named_results, tmp_path / "report", agents=False)
     text = out.read_text() if out.is_file() else (out / "report.md").read_text()
-    assert "left+far_left" in text
+    assert "left+h_a" in text
     results = load_results(named_results)
     table = separation_table(results)
-    assert set(table["experiment"]) == {"left+far_left"}
+    assert set(table["experiment"]) == {"left+h_a"}
     assert table["seeds"].sum() == 4  # 2 distances x 2 worlds, one seed
-    # step 0's top expert of far_left: computed in the cell's world, so it may differ
+    # step 0's top expert of h_a: computed in the cell's world, so it may differ
     # between the worlds; each equals the one the cell's eye map gives (checked against
     # training's own initialisation in test_analysis)
-    cells = results.done[results.done["experiment"] == "left+far_left"]
+    cells = results.done[results.done["experiment"] == "left+h_a"]
     start = initial_allocation(cells)
-    assert list(start.columns) == ["left", "far_left"] and start.notna().all().all()
+    assert list(start.columns) == ["left", "h_a"] and start.notna().all().all()
 
 
 def test_arm_reach_check(world):

@@ -16,72 +16,8 @@ from mjx_reach.analysis import allocation, stats
 from mjx_reach.analysis.report import build_report
 from mjx_reach.cli import main as cli_main
 from mjx_reach.core.names import MODEL_OPTIONS
-from mjx_reach.sweep import SweepRun, load_spec
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-SMOKE = """
-name = "smoke"
-description = "one and two handles, 1 and 4 experts, 2 seeds, 20 s"
-train_seconds = 20.0
-window_steps = 100
-seeds = 2
-experiments = ["one", "two"]
-n_experts = [1, 4]
-gating = ["rank"]
-eval_every = 2
-max_batch = 4
-[trajectories]
-seeds = [0]
-"""
-
-STUDY = """
-name = "study"
-description = "every kind of study at once, tiny: variants, knock-outs, sequences"
-train_seconds = 10.0
-window_steps = 100
-seeds = 2
-experiments = ["one", "two"]
-n_experts = [1, 4]
-gating = ["rank", "softmax"]
-knockouts = true
-eval_every = 1
-max_batch = 4
-[variants.calibrated]
-noise_reading = "calibrated"
-[variants.literal-75]
-noise_reading = "literal"
-noise_max = 75
-[sequences.left-then-right]
-phases = [{ conditions = ["left"], seconds = 5.0 }, { conditions = ["right"], seconds = 5.0 }]
-[sequences.right-alone]  # as long as the others: one batch per number of experts
-phases = [{ conditions = ["right"], seconds = 10.0 }]
-[trajectories]
-seeds = [0]
-"""
-# Both specs have windows of 100 steps, 1 and 4 experts and batches of at most 4 cells,
-# so their compiled programs (one per number of experts) are shared through JAX's
-# persistent cache.
-
-
-def _run(tmp_path_factory, name: str, text: str) -> Path:
-    directory = tmp_path_factory.mktemp(name)
-    spec = directory / f"{name}.toml"
-    spec.write_text(text)
-    out = directory / "results"
-    SweepRun(load_spec(spec), text, out).run(progress=False)
-    return out
-
-
-@pytest.fixture(scope="session")
-def smoke_results(tmp_path_factory):
-    return _run(tmp_path_factory, "smoke", SMOKE)
-
-
-@pytest.fixture(scope="session")
-def study_results(tmp_path_factory):
-    return _run(tmp_path_factory, "study", STUDY)
 
 
 # ------------------------------------------------------------------ statistics

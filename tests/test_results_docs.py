@@ -15,11 +15,6 @@ DOCS = Path(__file__).resolve().parents[1] / "docs" / "results"
 TEXT = (DOCS / "README.md").read_text()
 
 
-def test_every_generated_block_matches_its_csvs():
-    stale = docs_tables.stale_blocks(DOCS, TEXT)
-    assert not stale, f"run: python -m mjx_reach.analysis.docs_tables docs/results ({stale})"
-
-
 def test_every_table_is_in_the_readme_once():
     own = set(docs_tables.TABLES) | set(docs_tables.PROSE)
     names = [m["name"] for m in docs_tables.BLOCK.finditer(TEXT) if m["name"] in own]
@@ -95,7 +90,6 @@ def test_a_block_that_disagrees_is_found_and_rewritten():
     assert wrong != TEXT
     assert docs_tables.stale_blocks(DOCS, wrong) == ["capacity"]
     assert docs_tables.rewrite(DOCS, wrong) == TEXT
-    assert docs_tables.main([str(DOCS), "--check"]) == 0
 
 
 def test_unknown_block_is_an_error():
@@ -135,11 +129,13 @@ def test_readme_results_section_names_no_untabled_figure():
         assert phrase not in flat, phrase
 
 
-def test_every_document_s_blocks_match_the_data():
-    """Every file the docs tables write (the model's searched defaults among them)."""
-    for path in docs_tables.documents(DOCS):
-        stale = docs_tables.stale_blocks(DOCS, path.read_text())
-        assert not stale, f"{path}: run python -m mjx_reach.analysis.docs_tables docs/results"
+def test_every_document_s_blocks_match_the_data(capsys):
+    """Every file the docs tables write (docs/results/README.md, the model's searched
+    defaults among them), by the command's own check, which names each stale block."""
+    code = docs_tables.main([str(DOCS), "--check"])
+    stale = capsys.readouterr().err
+    assert code == 0, f"{stale}: run python -m mjx_reach.analysis.docs_tables docs/results"
+    assert DOCS / "README.md" in docs_tables.documents(DOCS)
     assert DOCS.parent / "model.md" in docs_tables.documents(DOCS)
 
 

@@ -325,28 +325,36 @@ def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer
 
 
 # ------------------------------------------------------------------ knock-outs
-def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(trainer, right_handle_run):
+def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(
+    trainer, compiled, right_handle_run
+):
     """Softmax gates with one expert's gate weights far below the others' give that expert
     a gate of exactly 0: knocking it out leaves every test outcome as it was; knocking out
-    the expert that leads changes the gates and hands the lead to another."""
+    the expert that leads changes the gates and hands the lead to another. Both seeds at
+    once: the intact tests are the module's compiled program (softmax is a value), the
+    knock-outs one program of their own."""
     from mjx_reach.training.train import Knockout
 
     carry, _ = right_handle_run
-    agent = jax.tree.map(lambda x: x[0], carry.agent)
-    agent = agent._replace(actor_gate_weights=agent.actor_gate_weights.at[3].set(-1e4))
+    agent = carry.agent._replace(
+        actor_gate_weights=carry.agent.actor_gate_weights.at[:, 3].set(-1e4)
+    )
     params = Params(agent=agent_lib.AgentParams(gating_kind=agent_lib.SOFTMAX))
     experiment = experiment_mask(["right"])
-    evaluate = jax.jit(trainer.evaluate)
-    intact = evaluate(agent, params, experiment)
-    assert float(np.asarray(intact.actor_gates)[2, 3]) == 0.0
-    same = evaluate(agent, params, experiment, Knockout.removing(4, actor=3))
+    intact = compiled[2](agent, params, experiment)
+    assert np.all(np.asarray(intact.actor_gates)[:, 2, 3] == 0.0)
+    knocked = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, None, None, 0)))
+    gone = Knockout.removing(4, actor=3)
+    same = knocked(agent, params, experiment, jax.tree.map(lambda k: jnp.stack([k, k]), gone))
     for field in ("success", "touch_step", "cup_touch", "end_step"):
         assert np.array_equal(np.asarray(getattr(same, field)), np.asarray(getattr(intact, field)))
-    top = int(np.argmax(np.asarray(intact.actor_gates)[2]))
-    removed = evaluate(agent, params, experiment, Knockout.removing(4, actor=top))
-    gates = np.asarray(removed.actor_gates)[2]
-    assert gates[top] == 0.0 and gates.sum() == pytest.approx(1.0, abs=1e-6)
-    assert int(np.argmax(gates)) != top
+    tops = np.argmax(np.asarray(intact.actor_gates)[:, 2], axis=-1)
+    leaders = [Knockout.removing(4, actor=int(top)) for top in tops]
+    removed = knocked(agent, params, experiment, jax.tree.map(lambda *k: jnp.stack(k), *leaders))
+    gates = np.asarray(removed.actor_gates)[:, 2]
+    for seed, top in enumerate(tops):
+        assert gates[seed, top] == 0.0 and gates[seed].sum() == pytest.approx(1.0, abs=1e-6)
+        assert int(np.argmax(gates[seed])) != top
 
 
 def test_rank_gates_renormalise_over_the_survivors_by_hand():

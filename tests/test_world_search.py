@@ -21,7 +21,7 @@ train_seconds = 2.5
 window_steps = 25
 seeds = [7]
 experiments = [["h_a", "h_b"]]
-n_experts = [1, 4]
+n_experts = [1, 2]
 [conditions]
 h_a = { angle = 20 }
 h_b = { angle = 200 }
@@ -34,6 +34,9 @@ angles = { h_a = 300, h_b = 120 }
 handle_distance = 0.06
 angles = { h_a = 240, h_b = 300 }
 """
+# Two experts, not the search's four (the analysis reads any n_experts > 1 as the
+# multi-expert half): the tiny search then runs on the programs of
+# tests/test_geometry.py's named sweep, the same static world (tests/conftest.py).
 
 
 def test_pair_shape_by_hand():
