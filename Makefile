@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 INSTALL_LOG := $(VENV)/install.log
 
-.PHONY: demo test lint clean reproduce reproduce-check reproduce-plan
+.PHONY: demo test test-integration lint clean reproduce reproduce-check reproduce-plan
 
 # Reinstall when pyproject.toml is newer than the last install. The installer's output
 # goes to $(INSTALL_LOG); on failure its last lines are shown.
@@ -25,6 +25,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The heavier checks (pytest's integration marker): each is of modules `make test` already
+# exercises on smaller cases, with programs of its own to compile. CI runs them after
+# `make test`.
+test-integration: $(STAMP)
+	$(BIN)/python -m pytest -q -m integration
 
 reproduce: $(STAMP)
 	$(BIN)/python -m mjx_reach.reproduce run

@@ -184,6 +184,7 @@ def test_without_agents_and_missing_directories(tmp_path, capsys):
     assert "no such results directory" in capsys.readouterr().err
 
 
+@pytest.mark.integration  # the clip's trials are checked in make test (below); this encodes
 def test_watch_writes_a_video_of_the_trials(saved, tmp_path, capsys):
     import imageio.v3 as iio
 

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mjx_reach.core.fusion import materialised
 
@@ -37,6 +38,7 @@ def test_materialised_after_a_witness_is_bitwise_the_identity():
         assert np.array_equal(out.view(np.uint32), special.view(np.uint32))
 
 
+@pytest.mark.integration  # a training program of its own (3 experts), 35-40 s cold
 def test_the_training_loop_updates_the_large_buffers_in_place():
     """No step of the compiled training window copies a weight or trace array: the
     critic traces and critic gate weights used to be copied whole every step, because

@@ -92,6 +92,7 @@ def _limit_heavy_rollouts(world: World, steps: int = 120, batch: int = 24):
     return np.asarray(start.qpos, np.float64), eps, np.asarray(qpos), np.asarray(qvel)
 
 
+@pytest.mark.integration  # two worlds compiled and native MuJoCo converged: 45-55 s cold
 def test_world_is_the_same_physics_as_with_lapack_and_as_converged_mujoco(world):
     q0, eps, q_closed, v_closed = _limit_heavy_rollouts(world)
     _, _, q_lapack, v_lapack = _limit_heavy_rollouts(World(WorldConfig(closed_form_linalg=False)))

@@ -64,6 +64,7 @@ def test_attribute_sums_the_trace_by_part_and_skips_the_loops():
     assert [p["part"] for p in result["parts"]] == list(profile.PARTS)
 
 
+@pytest.mark.integration  # the bench's own program; make test parses a written-out HLO above
 def test_profile_of_a_small_window_charges_every_part(tmp_path, capsys):
     assert cli_main(["bench", "--profile", "--quick", "--batch", "2", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "profile.json").read_text())

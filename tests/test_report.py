@@ -302,7 +302,14 @@ STUDY_NOTEBOOKS = [p for p in NOTEBOOKS if p.stem not in ("09_accommodation", "1
 (tests/test_gating_zoo.py runs it)."""
 
 
-@pytest.mark.parametrize("path", STUDY_NOTEBOOKS, ids=lambda p: p.stem)
+@pytest.mark.parametrize(
+    "path",
+    [
+        p if p.stem == "01_paper_reproduction" else pytest.param(p, marks=pytest.mark.integration)
+        for p in STUDY_NOTEBOOKS
+    ],
+    ids=lambda p: p.stem,
+)  # the first in make test; every one in CI's integration tier (one kernel each, 10-20 s)
 def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
     """Each notebook runs on the study's results and shows what the package computes
     from them: the first cell's count of finished cells, every table named in
@@ -389,13 +396,24 @@ def test_a_saved_figure_is_the_same_bytes_every_time(tmp_path):
 @pytest.mark.parametrize(
     "fixture, expected, curves",
     [
-        ("smoke_results", {"claims.csv", "allocation_timeline.csv", "table1.csv"}, ()),
-        ("study_results", {"readings.csv", "knockouts.csv", "continual.csv"}, ()),
         # the paper study's rows keep the curves of Figs. 3 and 6 (sweeps/studies.toml)
         (
             "smoke_results",
             {"claims.csv", "table1.csv"},
             ("reward_sum", "actor_gate/", "critic_gate/", "steps"),
+        ),
+        # rows without curves, and the study's sections: CI's integration tier (20-60 s each)
+        pytest.param(
+            "smoke_results",
+            {"claims.csv", "allocation_timeline.csv", "table1.csv"},
+            (),
+            marks=pytest.mark.integration,
+        ),
+        pytest.param(
+            "study_results",
+            {"readings.csv", "knockouts.csv", "continual.csv"},
+            (),
+            marks=pytest.mark.integration,
         ),
     ],
 )

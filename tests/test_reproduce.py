@@ -505,26 +505,37 @@ def test_the_check_matches_its_own_run_and_names_the_first_difference(repo):
     assert "a: match" in failed.out
 
 
-def test_the_check_in_two_workers_merges_their_outcomes(repo):
-    """--jobs 2: the studies split over two worker processes, a study kept with the one
-    whose agents it starts from (b with a); their lines and outcomes merged into the one
-    summary, a difference in either worker's study named as in one process."""
-    root = repo.root
+def _studies_abd(root: Path) -> rp.Studies:
+    """a and b with their rows committed, and d: a's sweep again, reading a's rows."""
     for name in ("a", "b"):
         commit_rows(root, name)
     study_d = STUDY_A.replace('name = "a"', 'name = "d"').replace("results/a", "results/d")
     study_d += 'rows = "docs/results/a/data/a"\n'  # a's sweep again: its rows
     (root / "studies_abd.toml").write_text(TOP + STUDY_A + STUDY_B + study_d)
-    studies = rp.load_studies(root / "studies_abd.toml")
+    return rp.load_studies(root / "studies_abd.toml")
+
+
+def test_the_check_splits_its_studies_over_workers_keeping_their_dependencies(repo):
+    """--jobs 2: a study goes with the one whose agents it starts from (b with a)."""
     from mjx_reach.sweep import load_spec
 
-    with contextlib.chdir(root):  # where the sweeps' init_from are
+    studies = _studies_abd(repo.root)
+    with contextlib.chdir(repo.root):  # where the sweeps' init_from are
         specs = {n: load_spec(studies.by_name[n].sweep) for n in ("a", "b", "d")}
         rows = rp.estimate(studies, ["a", "b", "d"], ".", check=True)[0]
         groups = rp.check_groups(studies, ["a", "b", "d"], specs, rows, jobs=2)
         assert sorted(groups) == [["a", "b"], ["d"]]
         whole = rp.check_groups(studies, ["a", "b", "d"], specs, rows, jobs=1)
         assert whole == [["a", "b", "d"]]
+
+
+@pytest.mark.integration  # two worker processes, each starting JAX and tracing: 100 s cold
+def test_the_check_in_two_workers_merges_their_outcomes(repo):
+    """--jobs 2: the studies split over two worker processes; their lines and outcomes
+    merged into the one summary, a difference in either worker's study named as in one
+    process."""
+    root = repo.root
+    studies = _studies_abd(root)
     passed = checked(studies, root, jobs=2, record_times=True)
     assert passed.code == 0, passed.err
     for name in ("a", "b", "d"):

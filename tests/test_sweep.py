@@ -856,6 +856,7 @@ def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
     assert issubclass(checkpoint.CheckpointMismatchError, ResultsError)
 
 
+@pytest.mark.integration  # a trace program of its own; make test replays an experiment's cell
 def test_diagnose_traces_a_sequence_cell_through_its_phases(sequence_results):
     """The tracer is the training loop: on a left-then-right cell, the first phase's
     trials are all left and the second's all right, and every window's mean gates equal

@@ -1,10 +1,12 @@
 """The world search (issue 29): worlds as variants that move the sweep's own conditions,
-their refusals, the pattern's rule seed by seed, and the report end to end on a tiny
-search (two worlds, one seed, seconds of training)."""
+their refusals, the pattern's rule seed by seed, the committed report from its committed
+rows, and the report end to end on a tiny search (two worlds, one seed, seconds of
+training; CI's integration tier)."""
 
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -14,6 +16,8 @@ from mjx_reach.analysis import world_search as ws
 from mjx_reach.sweep import SpecError, SweepRun
 from mjx_reach.sweep.plan import plan_batches
 from mjx_reach.sweep.spec import parse_spec
+
+REPO = Path(__file__).resolve().parents[1]
 
 TINY = """
 name = "tiny_search"
@@ -182,6 +186,7 @@ def tiny_results(tmp_path_factory):
     return out
 
 
+@pytest.mark.integration  # its sweep compiles the 1-expert programs of a world of its own
 def test_the_report_of_a_tiny_search(tiny_results, tmp_path):
     report = ws.build([tiny_results], tmp_path, mechanism="wide", mechanism_dir=tiny_results)
     text = report.read_text()
@@ -210,6 +215,36 @@ def test_the_report_of_a_tiny_search(tiny_results, tmp_path):
     ws.build([data], again)
     for name in ("search_seeds.csv", "search_worlds.csv"):
         assert (again / name).read_bytes() == (tmp_path / name).read_bytes()
+
+
+def test_the_committed_report_s_tables_are_what_its_committed_rows_give(tmp_path):
+    """The world search's committed report against its committed per-seed rows: its
+    command in sweeps/studies.toml, run on the rows in place of the results, writes every
+    table byte for byte, the mechanism's left out (it reads saved agents, which are not
+    committed). This runs the report's code in make test; the tiny search above runs it
+    on a sweep's own results, mechanism included, in CI's integration tier."""
+    import contextlib
+
+    from mjx_reach.cli import main
+    from mjx_reach.reproduce import load_studies
+
+    studies = load_studies(REPO / "sweeps" / "studies.toml")
+    (command,) = [c for s in studies.study for c in s.commands if c.argv[1] == "world-search"]
+    rows = {s.results: s.rows for s in studies.study if s.rows}
+    argv, args = [], iter(command.argv[1:])
+    for arg in args:
+        if arg in ("--mechanism", "--mechanism-dir", "--out"):
+            next(args)
+            continue
+        argv.append(rows.get(arg, arg))
+    assert [a for a in argv if a.startswith("results/")] == []
+    with contextlib.chdir(REPO):
+        assert main([*argv, "--out", str(tmp_path)]) == 0
+    committed = REPO / "docs" / "results" / "world_search"
+    tables = sorted(p.name for p in tmp_path.glob("*.csv"))
+    assert {"search_worlds.csv", "confirmation_worlds.csv", "table1_paper_like.csv"} <= set(tables)
+    for name in tables:
+        assert (tmp_path / name).read_bytes() == (committed / name).read_bytes(), name
 
 
 def test_a_directory_that_is_no_search_is_refused(tmp_path, capsys):

@@ -830,7 +830,9 @@ def suite_readme(docs: Path) -> str:
         f"{minutes(s['tests_s'])} ({counts}), at commit `{s['commit'][:7]}`, "
         f"{result['date']}, on this {result['machine']['cpu_count']}-core CPU machine "
         "(`mjx-reach bench --suite --out docs/bench`; it clones `HEAD`). Slow cases "
-        "(full-length training, big sweeps) are left out: `.venv/bin/pytest -m slow`.\n"
+        "(full-length training, big sweeps) are left out: `.venv/bin/pytest -m slow`; so "
+        "are the heavier checks CI runs after it, each of modules the suite exercises on "
+        "smaller cases: `make test-integration`.\n"
     )
 
 
