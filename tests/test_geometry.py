@@ -256,7 +256,10 @@ def parse_spec_text(text):
     return parse_spec(tomllib.loads(text))
 
 
-def test_named_conditions_and_geometries_share_one_batch(named_results):
+def test_named_conditions_and_geometries_share_one_batch():
+    """The plan and the layouts, without running the sweep (make test); the sweep's
+    results are checked below, in CI's integration tier (the named world's programs are
+    its own: five conditions)."""
     spec = parse_spec_text(NAMED)
     assert spec.condition_names == ["left", "centre", "right", "h_a", "h_b"]
     batches = plan_batches(spec)
@@ -278,6 +281,10 @@ def test_named_conditions_and_geometries_share_one_batch(named_results):
     # the canonical handles stay where they were in every world
     left = np.asarray(params.layout.handle_pos[:, 0] - params.layout.cup_pos)
     np.testing.assert_allclose(left[:, 1], 0.0, atol=1e-7)
+
+
+@pytest.mark.integration
+def test_a_sweep_trains_and_tests_its_named_conditions(named_results):
     cells = pd.read_parquet(named_results / "cells.parquet")
     assert (cells["status"] == "done").all()
     ev = pd.read_parquet(named_results / "eval.parquet")
@@ -290,6 +297,7 @@ def test_named_conditions_and_geometries_share_one_batch(named_results):
     assert "h_a" in set(traj["condition"])
 
 
+@pytest.mark.integration
 def test_generalisation_at_a_trained_angle_is_the_test_itself(named_results):
     """The generalisation test runs the grid test's trials: at the left handle's angle
     (180) it gives exactly the final test's success on left."""
@@ -310,6 +318,7 @@ def test_generalisation_at_a_trained_angle_is_the_test_itself(named_results):
     np.testing.assert_allclose(gen["from_trained"][at_0 & ~turned], 100.0, atol=0)
 
 
+@pytest.mark.integration
 def test_report_on_a_sweep_with_its_own_conditions(named_results, tmp_path):
     """The report runs on conditions of the sweep's own (issue 29's found-on-the-way
     crash in initial_allocation), and its step-0 allocation is each world's own."""

@@ -302,14 +302,8 @@ STUDY_NOTEBOOKS = [p for p in NOTEBOOKS if p.stem not in ("09_accommodation", "1
 (tests/test_gating_zoo.py runs it)."""
 
 
-@pytest.mark.parametrize(
-    "path",
-    [
-        p if p.stem == "01_paper_reproduction" else pytest.param(p, marks=pytest.mark.integration)
-        for p in STUDY_NOTEBOOKS
-    ],
-    ids=lambda p: p.stem,
-)  # the first in make test; every one in CI's integration tier (one kernel each, 10-20 s)
+@pytest.mark.integration  # one kernel each, 10-20 s; make test runs notebook 09 (accommodation)
+@pytest.mark.parametrize("path", STUDY_NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs_against_study_results(path, study_results, monkeypatch):
     """Each notebook runs on the study's results and shows what the package computes
     from them: the first cell's count of finished cells, every table named in

@@ -277,6 +277,7 @@ def test_phases_index_and_progress_by_hand():
         phases_of([(["up"], 10)])
 
 
+@pytest.mark.integration  # a program of its own; tests/test_sweep.py checks it in a sweep
 def test_one_phase_equals_ordinary_training_bitwise(trainer, compiled):
     """A schedule of one phase (the run's conditions, for the whole run) is ordinary
     training: the carry after three windows is bitwise the same."""
