@@ -43,7 +43,7 @@ def study_results(tmp_path_factory):
 # that first build the two families of test sweeps (1 and 4 experts with windows of 100
 # steps; 2 experts with windows of 25) start the two workers; the files with programs of
 # their own come next; the files that reuse the families' programs after those; the files
-# that run no JAX last, to fill the gaps.
+# that run no JAX (and any file not named here) last, to fill the gaps.
 FIRST = ("test_report.py", "test_sweep.py")
 OWN_PROGRAMS = (
     "test_train.py",
