@@ -346,6 +346,8 @@ def _bench(args: argparse.Namespace) -> int:
             return _fail(str(err))
     if args.profile:
         return _profile(args)
+    if args.before and not args.suite:
+        return _fail("bench --before: only with --suite")
     if args.suite:
         return _suite(args)
     if args.sweep_only:
@@ -379,6 +381,8 @@ def _suite(args: argparse.Namespace) -> int:
     from mjx_reach.tools import bench, suite
 
     try:
+        # the commit before first, then HEAD, one after the other on the same machine
+        before = suite.time_fresh_clone(".", ref=args.before) if args.before else None
         timed = suite.time_fresh_clone(".")
     except suite.SuiteError as err:
         return _fail(f"bench --suite: {err}")
@@ -387,6 +391,8 @@ def _suite(args: argparse.Namespace) -> int:
         "machine": bench.machine(),
         "suite": timed,
     }
+    if before is not None:
+        result["before"] = before
     _print_and_write(result, suite.format_suite(result), args.out, "suite")
     return 0
 
@@ -748,6 +754,13 @@ def _add_bench(sub) -> None:
         action="store_true",
         help="instead: time `make test` on a fresh clone of HEAD with an empty JAX cache, "
         "install apart (suite.json, suite.txt)",
+    )
+    bench.add_argument(
+        "--before",
+        default=None,
+        metavar="REF",
+        help="with --suite: first time the same on a fresh clone of REF, in the same run "
+        "(this machine's speed drifts from hour to hour)",
     )
     bench.add_argument("--experts", type=int, default=4, help="number of experts")
     bench.add_argument(

@@ -93,6 +93,45 @@ def test_bench_suite_writes_its_record_and_fails_in_one_line(tmp_path, capsys, m
     assert (out / "suite.json").read_bytes() == before  # nothing written is lost
 
 
+def _commit(repo: Path, message: str) -> str:
+    subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "--quiet", "-am", message],
+        cwd=repo,
+        check=True,
+    )
+    return subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, check=True
+    ).stdout.strip()
+
+
+def test_before_times_the_other_commit_first_in_the_same_run(tmp_path, capsys, monkeypatch):
+    """--before REF: REF's suite is timed on its own fresh clone, then HEAD's; both in the
+    record and its line; an unknown REF is refused in one line, writing nothing."""
+    repo = _repository(tmp_path, 'echo "7 passed in 0.30s"')
+    first = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    (repo / "Makefile").write_text((repo / "Makefile").read_text().replace("7 passed", "5 passed"))
+    head = _commit(repo, "fewer tests")
+    monkeypatch.chdir(repo)
+    out = tmp_path / "out"
+    assert cli_main(["bench", "--suite", "--before", "HEAD~1", "--out", str(out)]) == 0
+    record = json.loads((out / "suite.json").read_text())
+    assert record["before"]["commit"] == first and record["before"]["counts"] == {"passed": 7}
+    assert record["suite"]["commit"] == head and record["suite"]["counts"] == {"passed": 5}
+    line = suite.format_suite(record)
+    assert f"; before, {first[:7]}: " in line and "7 passed" in line
+    assert (out / "suite.txt").read_text().strip() == line
+    capsys.readouterr()
+    before = (out / "suite.json").read_bytes()
+    assert cli_main(["bench", "--suite", "--before", "nowhere", "--out", str(out)]) == USER_ERROR
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mjx-reach: error: bench --suite: checkout") and "\n" not in err
+    assert (out / "suite.json").read_bytes() == before
+    assert cli_main(["bench", "--before", "HEAD~1"]) == USER_ERROR
+    assert "only with --suite" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("total, word", [(599.4, "within"), (600.0, "within"), (601.0, "over")])
 def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, total, word):
     from mjx_reach.analysis import docs_tables
@@ -114,3 +153,8 @@ def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, tota
     text = docs_tables.suite_readme(tmp_path / "results")
     assert f"**{suite.minutes(total)}**, {word} the project's bound of 10 min 0 s" in text
     assert "the tests " + suite.minutes(total - 60.0) in text and "`637eae3`" in text
+    assert "In the same run" not in text
+    record["before"] = {**record["suite"], "commit": "d3b3e9d" + "0" * 33, "total_s": 713.0}
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
+    text = docs_tables.suite_readme(tmp_path / "results")
+    assert "In the same run, just before, the suite of `d3b3e9d` took 11 min 53 s" in text

@@ -823,6 +823,14 @@ def suite_readme(docs: Path) -> str:
     s = result["suite"]
     counts = counts_text(s["counts"])
     within = "within" if s["total_s"] <= BOUND_S else "over"
+    before = ""
+    if "before" in result:
+        b = result["before"]
+        before = (
+            f" In the same run, just before, the suite of `{b['commit'][:7]}` took "
+            f"{minutes(b['total_s'])} (the tests {minutes(b['tests_s'])}; "
+            f"{counts_text(b['counts'])})."
+        )
     return (
         f"On a fresh clone with an empty JAX cache, `{s['target']}` took "
         f"**{minutes(s['total_s'])}**, {within} the project's bound of "
@@ -831,7 +839,7 @@ def suite_readme(docs: Path) -> str:
         f"{result['date']}, on this {result['machine']['cpu_count']}-core CPU machine "
         "(`mjx-reach bench --suite --out docs/bench`; it clones `HEAD`; this machine's "
         "speed drifts from hour to hour, so a change is timed against its parent in one "
-        "sitting). Slow cases "
+        f"run, `--before REF`).{before} Slow cases "
         "(full-length training, big sweeps) are left out: `.venv/bin/pytest -m slow`; so "
         "are the heavier checks CI runs after it, each of modules the suite exercises on "
         "smaller cases: `make test-integration`.\n"

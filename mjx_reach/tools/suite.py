@@ -58,10 +58,13 @@ def _run(step: str, command: list[str], cwd: Path, env: dict[str, str]) -> tuple
     return wall, output
 
 
-def time_fresh_clone(repository: Path | str = ".", target: str = "test") -> dict[str, Any]:
-    """Clone ``repository``'s ``HEAD``, install it and run ``make TARGET`` there with an
-    empty JAX cache; returns the commit, the install's and the suite's wall seconds and
-    the suite's counts. Raises :class:`SuiteError` naming the step that failed."""
+def time_fresh_clone(
+    repository: Path | str = ".", target: str = "test", ref: str = "HEAD"
+) -> dict[str, Any]:
+    """Clone ``repository``, check out ``ref`` (its ``HEAD`` by default), install it and
+    run ``make TARGET`` there with an empty JAX cache; returns the commit, the install's
+    and the suite's wall seconds and the suite's counts. Raises :class:`SuiteError`
+    naming the step that failed."""
     repository = Path(repository).resolve()
     with tempfile.TemporaryDirectory(prefix="mjx-reach-suite-") as scratch:
         clone, cache = Path(scratch) / "clone", Path(scratch) / "jax-cache"
@@ -74,6 +77,8 @@ def time_fresh_clone(repository: Path | str = ".", target: str = "test") -> dict
             repository,
             env,
         )
+        if ref != "HEAD":
+            _run("checkout", ["git", "checkout", "--quiet", ref], clone, env)
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=clone, capture_output=True, text=True, check=True
         ).stdout.strip()
@@ -98,15 +103,25 @@ def counts_text(counts: dict[str, int]) -> str:
     return ", ".join(f"{n} {outcome}" for outcome, n in counts.items())
 
 
-def format_suite(result: dict[str, Any]) -> str:
-    s = result["suite"]
-    counts = counts_text(s["counts"])
+def _timed_text(s: dict[str, Any]) -> str:
     return (
-        f"mjx-reach bench --suite, {result['date']}: {s['target']} on a fresh clone of "
-        f"{s['commit'][:7]} with an empty JAX cache: {minutes(s['total_s'])} "
-        f"(install {minutes(s['install_s'])}, tests {minutes(s['tests_s'])}: {counts}; "
+        f"{minutes(s['total_s'])} (install {minutes(s['install_s'])}, tests "
+        f"{minutes(s['tests_s'])}: {counts_text(s['counts'])}; "
         f"{s['cache_entries_written']} files written to the cache)"
     )
+
+
+def format_suite(result: dict[str, Any]) -> str:
+    """The record's line; with ``before`` (``bench --suite --before REF``), that commit's
+    suite, timed first in the same run."""
+    s = result["suite"]
+    line = (
+        f"mjx-reach bench --suite, {result['date']}: {s['target']} on a fresh clone of "
+        f"{s['commit'][:7]} with an empty JAX cache: {_timed_text(s)}"
+    )
+    if "before" in result:
+        line += f"; before, {result['before']['commit'][:7]}: {_timed_text(result['before'])}"
+    return line
 
 
 def minutes(seconds: float) -> str:
