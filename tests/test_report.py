@@ -442,6 +442,29 @@ def test_the_report_from_its_committed_rows_writes_the_same_tables(
         assert claims != (tmp_path / "from_results" / "claims.csv").read_bytes()
 
 
+def test_the_ablation_table_does_not_depend_on_the_process_s_hash_seed():
+    """The gating ablation's table from its committed rows, in two processes with other
+    string hash seeds, is the same to the byte: its learning-speed interval once
+    resampled the cells in the order of a set (4400 [4347, 4456] in one process,
+    [4350, 4453] in another)."""
+    import os
+
+    rows = REPO / "docs" / "results" / "gating_ablation" / "data" / "gating_ablation"
+    code = (
+        "import sys; from mjx_reach.analysis.report import ablation_table; "
+        "from mjx_reach.analysis.results import load_results; "
+        f"ablation_table(load_results({str(rows)!r})).to_csv(sys.stdout, index=False)"
+    )
+    tables = []
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        )
+        tables.append(done.stdout)
+    assert tables[0] == tables[1] and "seconds to half final touch rate" in tables[0]
+
+
 def _same_tables(tmp_path: Path, expected: set[str]) -> None:
     tables = sorted(p.name for p in (tmp_path / "from_results").glob("*.csv"))
     assert expected <= set(tables)

@@ -310,7 +310,9 @@ def ablation_table(results: Results) -> pd.DataFrame:
         for gating in RANK_AND_SOFTMAX:
             ids = set(group.loc[group["gating"] == gating, "cell_id"])
             row = {"experiment": experiment, "model": label, "condition": f"({gating})"}
-            s = stats.aggregate(speed.reindex(list(ids)).dropna())
+            # in the cells' sorted order: a set's order changes with the process's hash
+            # seed, and the bootstrap's draws with the order of what it resamples
+            s = stats.aggregate(speed.reindex(sorted(ids)).dropna())
             row["seconds to half final touch rate, IQM [CI]"] = (
                 f"{s.iqm:.0f} [{s.ci_low:.0f}, {s.ci_high:.0f}]" if s.n else "-"
             )
