@@ -20,6 +20,14 @@ $(STAMP): pyproject.toml
 	   || { tail -n 30 $(INSTALL_LOG); echo "install failed: see $(INSTALL_LOG)"; exit 1; }
 	@touch $(STAMP)
 
+# CI's second tier also checks the bootstrap against rliable's (tests/test_ci_method.py):
+# the test-only extra, installed on top of the first.
+STATS_STAMP := $(VENV)/.installed-stats-check
+$(STATS_STAMP): $(STAMP)
+	@( $(BIN)/python -m pip install -e '.[dev,stats-check]' ) >> $(INSTALL_LOG) 2>&1 \
+	   || { tail -n 30 $(INSTALL_LOG); echo "install failed: see $(INSTALL_LOG)"; exit 1; }
+	@touch $(STATS_STAMP)
+
 demo: $(STAMP)
 	@$(BIN)/mjx-reach demo
 
@@ -27,10 +35,10 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 # The heavier checks (pytest's integration marker): each is of modules `make test` already
-# exercises on smaller cases, with programs of its own to compile. CI runs them after
-# `make test`.
-test-integration: $(STAMP)
-	$(BIN)/python -m pytest -q -m integration
+# exercises on smaller cases, with programs of its own to compile, and the bootstrap
+# against rliable's. CI runs them after `make test`.
+test-integration: $(STATS_STAMP)
+	MJX_REACH_REQUIRE_RLIABLE=1 $(BIN)/python -m pytest -q -m integration
 
 reproduce: $(STAMP)
 	$(BIN)/python -m mjx_reach.reproduce run

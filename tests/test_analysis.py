@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reach.analysis import capacity, continual, knockouts, readings
+from mjx_reach.analysis import capacity, continual, knockouts, readings, stats
 from mjx_reach.analysis.results import Results
 
 MANIFEST = {"spec": {"world": {"control_period": 0.05}, "window_steps": 1000}}  # 50 s windows
@@ -415,3 +415,13 @@ def test_model_labels_and_pairs_from_columns():
         "4E rank rank_base=20",
     ]
     assert list(pair_label(cells)) == ["4E rank_base=2", "4E rank_base=2", "4E rank_base=20"]
+
+
+def test_an_unknown_bootstrap_method_is_refused_by_name():
+    for call in (
+        lambda: stats.bootstrap_ci([0.1, 0.5, 0.9], method="bca"),
+        lambda: stats.bootstrap_ci([0.5] * 4, method="bca"),
+        lambda: stats.aggregate([0.1, 0.5, 0.9], method="bca"),
+    ):
+        with pytest.raises(ValueError, match=r"'bca'.*'percentile', 'BCa'"):
+            call()

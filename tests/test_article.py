@@ -62,6 +62,30 @@ def test_the_typed_number_check_can_fail():
     assert not re.search(r"\d", prose_outside_blocks("eq. 10 and Fig. 6 in `sweeps/x2.toml`"))
 
 
+STUDY_RESULT = re.compile(
+    r"\b\d+ of (the )?\d+( fresh)? seeds|\b\d+/\d+ seeds"
+    r"|\d(\.\d+)? ?%? \[\d+(\.\d+)?, \d+(\.\d+)?\]|\bp = 0?\.\d"
+)
+"""A study's result as the reports write one (k of n seeds, an IQM with its interval, a
+p-value). The design documents keep their dated probes of the world's construction, but a
+result of a committed study they cite from the generated tables: typed, it drifts (in
+docs/world.md "12 of the 25 seeds" and "65.0 % [59.3, 70.2]" had once)."""
+
+
+@pytest.mark.parametrize(
+    "path", ["docs/world.md", "docs/model.md", "docs/architecture.md", "docs/bench/README.md"]
+)
+def test_the_design_documents_type_no_study_result(path):
+    text = docs_tables.BLOCK.sub("", (ROOT / path).read_text())
+    assert not [m.group(0) for m in STUDY_RESULT.finditer(text)]
+
+
+def test_the_study_result_check_can_fail():
+    typed = "separate two handles in 15 of 32 seeds; 12 of the 25 seeds; 65.0 % [59.3, 70.2]"
+    assert len(STUDY_RESULT.findall(typed)) == 3
+    assert not STUDY_RESULT.search("b = 6 gives 0.834; the cup at (0.0, 0.3) m; [0, 1]")
+
+
 @pytest.mark.parametrize(
     "verdicts, expected",
     [
@@ -201,3 +225,21 @@ def test_the_reproduction_table_gives_the_wall_time_of_the_sitting_that_ran_the_
     timed = article.reproduction(tmp_path)
     assert "The reproduce-check last took 13.0 min in 2 workers, 2 studies, at commit" in timed
     assert "`aaaaaaaaaaaa` on 2026-12-20T02:00:00Z (2 CPUs, x86_64)" in timed
+
+
+def test_the_discussion_lists_every_claim_that_does_not_hold_and_only_those():
+    text = article.discussion(DOCS)
+    failing, shown = text.split("What the paper shows in its one seed")[:2]
+    frame = article.claims(DOCS)
+    for _, row in frame.iterrows():
+        line = f"- {row['claim']} ("
+        if row["verdict"] == "does NOT hold":
+            assert line in failing and line not in shown
+        elif row["verdict"] == "holds":
+            assert line not in text
+        else:
+            assert line in shown and line not in failing
+    n_failed = int((frame["verdict"] == "does NOT hold").sum())
+    n_counted = int(frame["verdict"].isin(article.COUNTED).sum())
+    words = article._count_words(n_failed, n_counted, "claims that could fail")
+    assert f"{words} do not hold" in failing

@@ -24,11 +24,15 @@ import with pandas' private ``deprecate_kwarg(old, new)``, which pandas 3 turned
 ``deprecate_kwarg(klass, old, new)`` (arch 8 vendors its own, but renamed the
 ``random_state`` keyword that rliable 1.2 passes). The import below supplies the warning
 class for that one call when pandas has the new signature; nothing else is changed.
-rliable lives in the ``stats-check`` extra: without it this file is skipped, with it the
-default suite runs it.
+rliable lives in the ``stats-check`` extra, which ``make test-integration`` (CI's second
+tier) installs and then requires (``MJX_REACH_REQUIRE_RLIABLE=1``: a missing or broken
+rliable fails there instead of skipping, so this file cannot go unrun unnoticed); without
+the extra, ``make test`` skips it.
 """
 
+import importlib
 import inspect
+import os
 from pathlib import Path
 from unittest import mock
 
@@ -38,6 +42,8 @@ import pandas.util._decorators as pandas_decorators
 import pytest
 
 from mjx_reach.analysis import stats
+
+pytestmark = pytest.mark.integration
 
 
 def _deprecate_kwarg_for_arch_7(*args, **kwargs):
@@ -53,8 +59,12 @@ with mock.patch.object(
     "deprecate_kwarg",
     _deprecate_kwarg_for_arch_7 if _NEW_SIGNATURE else _pandas_deprecate_kwarg,
 ):
-    library = pytest.importorskip("rliable.library")
-    metrics = pytest.importorskip("rliable.metrics")
+    if os.environ.get("MJX_REACH_REQUIRE_RLIABLE") == "1":
+        library = importlib.import_module("rliable.library")
+        metrics = importlib.import_module("rliable.metrics")
+    else:
+        library = pytest.importorskip("rliable.library")
+        metrics = pytest.importorskip("rliable.metrics")
 
 REPO = Path(__file__).resolve().parents[1]
 GATING_ZOO = REPO / "docs" / "results" / "gating_zoo"
@@ -120,15 +130,11 @@ def test_the_default_is_rliables_interval_and_bca_the_narrow_one(values, bca, bc
 
 @pytest.fixture(scope="module")
 def final_success() -> pd.DataFrame:
-    """Per-seed final success of the gating study, in each cell's own conditions."""
-    ev = pd.read_parquet(
-        GATING_ZOO / "eval_final.parquet",
-        columns=["cell_id", "condition", "in_experiment", "success"],
-    )
-    cells = pd.read_parquet(
-        GATING_ZOO / "cells.parquet", columns=["cell_id", "experiment", "variant", "seed"]
-    )
-    return ev[ev["in_experiment"]].merge(cells, on="cell_id")
+    """Per-seed final success of the gating study, in each cell's own conditions, from its
+    committed per-seed rows."""
+    from mjx_reach.analysis.results import load_results
+
+    return load_results(GATING_ZOO / "data" / "gating_zoo").final_eval()
 
 
 @pytest.mark.parametrize(
@@ -155,13 +161,3 @@ def test_committed_cells_agree_with_rliable(final_success, model, experiment, co
     assert_within_noise(values, theirs)
     if ceiling:
         assert ci(values, method="BCa")[0] > ci(values, 0.94)[0] + GRID
-
-
-def test_an_unknown_method_is_refused_by_name():
-    for call in (
-        lambda: stats.bootstrap_ci([0.1, 0.5, 0.9], method="bca"),
-        lambda: stats.bootstrap_ci([0.5] * 4, method="bca"),
-        lambda: stats.aggregate([0.1, 0.5, 0.9], method="bca"),
-    ):
-        with pytest.raises(ValueError, match=r"'bca'.*'percentile', 'BCa'"):
-            call()

@@ -195,6 +195,60 @@ def abstract(docs: Path) -> str:
     return " ".join(lines) + "\n"
 
 
+PAIRED_CRITIC_STUDY = "critic_mix"
+"""The paired-critic option's study (not the paper): the discussion sets its separation of
+the two handles' actor experts beside eq. 10's."""
+
+
+def _claim_line(row: pd.Series) -> str:
+    return f"- {row['claim']} ({row['result']}): the paper {row['paper']}; ours {row['ours']}."
+
+
+def discussion(docs: Path) -> str:
+    """The discussion's lists, from the paper study's claims: what the paper's text says
+    the model does that it does not across seeds (the counted claims that do not hold);
+    what its one seed shows that we report as a fraction of seeds (the claims shown, not
+    counted); and, beside eq. 10's separation of two handles, the paired-critic option's
+    (not the paper), where its study is committed."""
+    frame = claims(docs)
+    failed = frame[frame["verdict"] == "does NOT hold"]
+    shown = frame[~frame["verdict"].isin(COUNTED)]
+    held = frame[frame["verdict"] == "holds"]
+    lines = [
+        "What the paper's text says the model does that, across seeds, it does not: "
+        f"{_count_words(len(failed), len(failed) + len(held), 'claims that could fail')} "
+        "do not hold.",
+        "",
+        *(_claim_line(row) for _, row in failed.iterrows()),
+        "",
+        "What the paper shows in its one seed, which we give as a fraction of seeds with no "
+        "threshold (so no verdict):",
+        "",
+        *(_claim_line(row) for _, row in shown.iterrows()),
+    ]
+    apart = frame[frame["claim"] == SEPARATION_CLAIM]
+    with_mix = Path(docs).resolve().parents[1] / _study(docs, PAIRED_CRITIC_STUDY)["report"]
+    with_mix = with_mix / "claims.csv"
+    if len(apart) and with_mix.exists():
+        other = pd.read_csv(with_mix, keep_default_na=False)
+        other = other[other["claim"] == SEPARATION_CLAIM]
+        if len(other):
+            a, o = apart.iloc[0], other.iloc[0]
+            lines += [
+                "",
+                "What the model does that the paper did not say: under eq. 10 the two "
+                "handles' actor experts end apart in "
+                f"{k_of_n(int(a['k']), int(a['n']))} seeds (what decides which: the "
+                "separation and timeline tables of docs/results/README.md section 3); with "
+                "the paired-critic option (not the "
+                "paper: the actor gate learns from the critic's posterior too) in "
+                f"{k_of_n(int(o['k']), int(o['n']))} (`{PAIRED_CRITIC_STUDY}/claims.csv`). "
+                "The studies beyond the paper (above) each judge a claim the paper made "
+                "without measuring it, or one it did not make.",
+            ]
+    return "\n".join(lines) + "\n"
+
+
 def _two_handle_success(eval_final: pd.DataFrame, cells: pd.DataFrame) -> pd.DataFrame:
     """[seed x condition] final success of the 4-expert rank cells of the two-handle
     experiment (their trained handles)."""
@@ -435,6 +489,7 @@ PROSE = {
     "article-abstract": abstract,
     "article-verdict-rule": verdict_rule,
     "article-representative": representative,
+    "article-discussion": discussion,
     "article-reproduction": reproduction,
 }
 """The article's blocks of sentences, by name."""
