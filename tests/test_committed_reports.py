@@ -58,7 +58,8 @@ def test_a_committed_report_is_what_its_committed_rows_give(step, tmp_path):
         assert main(argv) == 0, step.command
     tables = sorted(p.name for p in tmp_path.glob("*.csv"))
     assert tables, f"{step.command} wrote no table"
-    committed_tables = sorted(p.name for p in committed.glob("*.csv"))
+    others = {REPO / c.creates for s in STUDIES.study for c in s.commands}
+    committed_tables = sorted(p.name for p in committed.glob("*.csv") if p not in others)
     assert tables == committed_tables, step.command
     for name in tables:
         mine, theirs = (tmp_path / name).read_bytes(), (committed / name).read_bytes()
