@@ -425,3 +425,25 @@ def test_an_unknown_bootstrap_method_is_refused_by_name():
     ):
         with pytest.raises(ValueError, match=r"'bca'.*'percentile', 'BCa'"):
             call()
+
+
+def test_forward_transfer_s_interval_resamples_the_baseline_too():
+    """Issue 30: FT = (AUC - AUC_b) / (1 - AUC_b) with AUC_b near 1 moves a lot with the
+    baseline's seeds; the continual table's interval resamples them as well as the rows',
+    so it is wider than the interval that holds AUC_b at its mean, around the same IQM."""
+    baseline = (0.90, 0.97, 0.93, 0.95)
+    rows = pd.DataFrame(
+        {
+            "auc": [0.50, 0.62, 0.55, 0.71, 0.58, 0.66, 0.60, 0.52],
+            "phase_seconds": 100.0,
+            "baseline_aucs": [baseline] * 8,
+        }
+    )
+    both = continual.transfer_of(rows)
+    b = float(np.mean(baseline))
+    fixed = stats.aggregate((rows["auc"] - b) / (1 - b))
+    assert both.iqm == pytest.approx(fixed.iqm)
+    assert both.ci_low < fixed.ci_low - 0.5 and both.ci_high > fixed.ci_high + 0.5
+    one_seed = continual.transfer_of(rows.assign(baseline_aucs=[(b,)] * 8))
+    assert one_seed.iqm == pytest.approx(fixed.iqm)
+    assert one_seed.ci_high - one_seed.ci_low < both.ci_high - both.ci_low

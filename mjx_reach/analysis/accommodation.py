@@ -100,7 +100,13 @@ import pandas as pd  # noqa: E402
 from scipy import stats as scipy_stats  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
-from mjx_reach.analysis.continual import forward_transfer, parse_phases, phase_auc  # noqa: E402
+from mjx_reach.analysis.continual import (  # noqa: E402
+    forward_transfer,
+    parse_phases,
+    phase_auc,
+    pooled_transfer_interval,
+    transfer_interval,
+)
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
 from mjx_reach.analysis.plotting import iqm_errorbar  # noqa: E402
 from mjx_reach.analysis.results import (  # noqa: E402
@@ -757,95 +763,6 @@ def class_against_control(
             )
             out.append(row)
     return pd.DataFrame(out)
-
-
-# ------------------------------------------------------------------ forward transfer's interval
-def pooled_transfer_interval(
-    strata: list[tuple[np.ndarray, np.ndarray]],
-    confidence: float = 0.95,
-    n_resamples: int = 2000,
-    seed: int = 0,
-) -> stats.Aggregate:
-    """FT's IQM over the moved seeds of every stratum, and its percentile bootstrap
-    interval resampling the moved seeds and each stratum's baseline seeds independently.
-
-    A stratum is ``(moved AUCs, baseline AUCs)`` of one new handle: each moved seed's FT is
-    ``(AUC - AUC_b) / (1 - AUC_b)`` with ``AUC_b`` the mean of its stratum's baseline
-    seeds. Each resample draws as many moved seeds as there are, with replacement, from
-    all of them together (a seed keeps its stratum), and in every stratum as many baseline
-    seeds as it has (``scipy.stats.bootstrap``, unpaired samples); it recomputes each
-    ``AUC_b`` and the FTs, and takes their IQM. The moved seeds are one pool because how
-    many of them fall in each stratum is itself an outcome (the seeds of one recruitment
-    class, spread over the deltas): resampled within their strata, the interval would hold
-    those counts fixed and come out narrower than the one that holds the baselines fixed.
-    The interval is the resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2``
-    percentiles (``seed``: the same interval on every run). A resample whose ``AUC_b`` is
-    1 leaves FT undefined and is left out; a stratum whose baseline mean is 1 (or that has
-    no baseline seed) is left out altogether, as
-    :func:`~mjx_reach.analysis.continual.forward_transfer` leaves its FT NaN. Fewer than two
-    moved seeds: no interval (NaN), as :func:`mjx_reach.analysis.stats.bootstrap_ci`."""
-    kept = []
-    for moved, base in strata:
-        moved, base = np.asarray(moved, np.float64), np.asarray(base, np.float64)
-        moved, base = moved[np.isfinite(moved)], base[np.isfinite(base)]
-        if moved.size and base.size and base.mean() < 1.0:
-            kept.append((moved, base))
-    if not kept:
-        return stats.Aggregate(0, float("nan"), float("nan"), float("nan"), float("nan"))
-    ft = np.concatenate([(m - b.mean()) / (1.0 - b.mean()) for m, b in kept])
-    nan = float("nan")
-    if ft.size < 2:
-        return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), nan, nan)
-    moved_auc = np.concatenate([m for m, _ in kept])
-    stratum_of = np.concatenate([np.full(m.size, k) for k, (m, _) in enumerate(kept)])
-    bases = [b for _, b in kept]
-    # scipy resamples samples of two or more values; one value resamples to itself
-    varied = [k for k, b in enumerate(bases) if b.size >= 2]
-
-    def resampled_iqm(seeds, *resampled_bases, axis=-1):
-        drawn = list(bases)
-        for k, b in zip(varied, resampled_bases, strict=True):
-            drawn[k] = b
-        shape = np.broadcast_shapes(seeds.shape[:-1], *(b.shape[:-1] for b in resampled_bases))
-        # AUC_b of every stratum in every resample: [..., strata]
-        means = np.stack([np.broadcast_to(b.mean(axis=axis), shape) for b in drawn], axis=-1)
-        index = np.broadcast_to(seeds, (*shape, seeds.shape[-1])).astype(int)
-        auc = moved_auc[index]
-        b = np.take_along_axis(means, stratum_of[index], axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            values = np.where(b < 1.0, (auc - b) / (1.0 - b), np.nan)
-        return stats.interquartile_mean(values, axis=axis)
-
-    # the moved seeds are resampled as indices (each keeps its AUC and its stratum), every
-    # baseline on its own (paired=False); the percentiles are taken here, over the
-    # resamples whose every AUC_b is below 1
-    result = scipy_stats.bootstrap(
-        [np.arange(moved_auc.size, dtype=np.float64), *(bases[k] for k in varied)],
-        resampled_iqm,
-        n_resamples=n_resamples,
-        method="percentile",
-        paired=False,
-        vectorized=True,
-        random_state=np.random.default_rng(seed),
-    )
-    values = result.bootstrap_distribution
-    values = values[np.isfinite(values)]
-    low = high = nan
-    if values.size >= 2:
-        tail = 100 * (1 - confidence) / 2
-        low, high = (float(v) for v in np.percentile(values, [tail, 100 - tail]))
-    return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), low, high)
-
-
-def transfer_interval(
-    moved_auc, baseline_auc, confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0
-) -> stats.Aggregate:
-    """FT's n, mean, IQM and the percentile bootstrap interval of its IQM, resampling the
-    moved seeds (``moved_auc``) and the fresh baseline's seeds (``baseline_auc``, whose
-    mean is ``AUC_b``) independently: :func:`pooled_transfer_interval` of one stratum.
-    The interval that holds ``AUC_b`` fixed (``stats.aggregate`` of the FTs) is narrower,
-    the more so the nearer ``AUC_b`` is to 1."""
-    return pooled_transfer_interval([(moved_auc, baseline_auc)], confidence, n_resamples, seed)
 
 
 def _transfer(frame: pd.DataFrame, fresh: pd.DataFrame | None = None) -> stats.Aggregate:

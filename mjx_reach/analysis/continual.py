@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from scipy import stats as scipy_stats  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
@@ -118,9 +119,10 @@ def skill_rows(results: Results) -> pd.DataFrame:
     return frame
 
 
-def baseline_auc(results: Results, model: dict, condition: str, seconds: float) -> float:
-    """Mean over seeds of the AUC over ``[0, seconds]`` of the same model trained on
-    ``condition`` alone (a one-phase sequence or experiment of that condition)."""
+def baseline_aucs(results: Results, model: dict, condition: str, seconds: float) -> np.ndarray:
+    """``[seeds]`` AUC over ``[0, seconds]`` of the same model trained on ``condition``
+    alone (a one-phase sequence or experiment of that condition): the baseline's seeds,
+    which forward transfer's interval resamples (:func:`pooled_transfer_interval`)."""
     d = results.done
     keep = (d["conditions"] == condition) & (d["phases"].str.count(r"\|") == 0)
     # as long as the phase: its ability schedule is then the one a fresh start gets
@@ -129,14 +131,19 @@ def baseline_auc(results: Results, model: dict, condition: str, seconds: float) 
         keep &= d[key] == value
     ids = set(d.loc[keep, "cell_id"])
     if not ids:
-        return float("nan")
+        return np.array([])
     curves = success_curves(results)
     curves = curves[curves["cell_id"].isin(ids) & (curves["condition"] == condition)]
     aucs = [
         phase_auc(g["seconds"], g["success"], 0.0, seconds) for _, g in curves.groupby("cell_id")
     ]
-    aucs = [a for a in aucs if np.isfinite(a)]
-    return float(np.mean(aucs)) if aucs else float("nan")
+    return np.array([a for a in aucs if np.isfinite(a)], np.float64)
+
+
+def baseline_auc(results: Results, model: dict, condition: str, seconds: float) -> float:
+    """``AUC_b``: the mean over seeds of :func:`baseline_aucs` (NaN without a baseline)."""
+    aucs = baseline_aucs(results, model, condition, seconds)
+    return float(np.mean(aucs)) if aucs.size else float("nan")
 
 
 def transfer_rows(results: Results) -> pd.DataFrame:
@@ -144,19 +151,31 @@ def transfer_rows(results: Results) -> pd.DataFrame:
     skills = skill_rows(results)
     if skills.empty:
         return skills
-    cache: dict[tuple, float] = {}
+    cache: dict[tuple, np.ndarray] = {}
     baselines = []
     for _, row in skills.iterrows():
         key = (row["model"], row["condition"], row["phase_seconds"])
         if key not in cache:
             model = {k: row[k] for k in [*MODEL_KEYS, "model"]}
-            cache[key] = baseline_auc(results, model, row["condition"], row["phase_seconds"])
+            cache[key] = baseline_aucs(results, model, row["condition"], row["phase_seconds"])
         baselines.append(cache[key])
-    skills["baseline_auc"] = baselines
+    skills["baseline_auc"] = [float(np.mean(b)) if b.size else float("nan") for b in baselines]
+    skills["baseline_aucs"] = [tuple(b) for b in baselines]  # the baseline's seeds
     skills["forward_transfer"] = [
         forward_transfer(a, b) for a, b in zip(skills["auc"], skills["baseline_auc"], strict=True)
     ]
     return skills
+
+
+def transfer_of(rows: pd.DataFrame) -> stats.Aggregate:
+    """Forward transfer of the rows of :func:`transfer_rows` (one model and skill, any
+    seeds): the IQM of their FTs and its interval resampling the baseline's seeds as well
+    as the rows' (:func:`pooled_transfer_interval`, one stratum per phase length)."""
+    strata = [
+        (g["auc"].to_numpy(np.float64), np.asarray(g["baseline_aucs"].iloc[0], np.float64))
+        for _, g in rows.groupby("phase_seconds", sort=True)
+    ]
+    return pooled_transfer_interval(strata)
 
 
 def continual_table(results: Results) -> pd.DataFrame:
@@ -180,9 +199,7 @@ def continual_table(results: Results) -> pd.DataFrame:
                 "forgetting F (points), IQM [CI]": iqm_ci(
                     stats.aggregate(g["forgetting"]), n=False
                 ),
-                "forward transfer FT, IQM [CI]": iqm_ci(
-                    stats.aggregate(g["forward_transfer"].dropna()), 1.0, n=False, digits=2
-                ),
+                "forward transfer FT, IQM [CI]": iqm_ci(transfer_of(g), 1.0, n=False, digits=2),
                 "seeds": len(g),
             }
         )
@@ -251,3 +268,92 @@ def forgetting_figure(results: Results):
         ax.set_title(sequence, fontsize=9)
     fig.tight_layout()
     return fig
+
+
+# ------------------------------------------------------------------ forward transfer's interval
+def pooled_transfer_interval(
+    strata: list[tuple[np.ndarray, np.ndarray]],
+    confidence: float = 0.95,
+    n_resamples: int = 2000,
+    seed: int = 0,
+) -> stats.Aggregate:
+    """FT's IQM over the moved seeds of every stratum, and its percentile bootstrap
+    interval resampling the moved seeds and each stratum's baseline seeds independently.
+
+    A stratum is ``(moved AUCs, baseline AUCs)`` of one new handle: each moved seed's FT is
+    ``(AUC - AUC_b) / (1 - AUC_b)`` with ``AUC_b`` the mean of its stratum's baseline
+    seeds. Each resample draws as many moved seeds as there are, with replacement, from
+    all of them together (a seed keeps its stratum), and in every stratum as many baseline
+    seeds as it has (``scipy.stats.bootstrap``, unpaired samples); it recomputes each
+    ``AUC_b`` and the FTs, and takes their IQM. The moved seeds are one pool because how
+    many of them fall in each stratum is itself an outcome (the seeds of one recruitment
+    class, spread over the deltas): resampled within their strata, the interval would hold
+    those counts fixed and come out narrower than the one that holds the baselines fixed.
+    The interval is the resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2``
+    percentiles (``seed``: the same interval on every run). A resample whose ``AUC_b`` is
+    1 leaves FT undefined and is left out; a stratum whose baseline mean is 1 (or that has
+    no baseline seed) is left out altogether, as
+    :func:`~mjx_reach.analysis.continual.forward_transfer` leaves its FT NaN. Fewer than two
+    moved seeds: no interval (NaN), as :func:`mjx_reach.analysis.stats.bootstrap_ci`."""
+    kept = []
+    for moved, base in strata:
+        moved, base = np.asarray(moved, np.float64), np.asarray(base, np.float64)
+        moved, base = moved[np.isfinite(moved)], base[np.isfinite(base)]
+        if moved.size and base.size and base.mean() < 1.0:
+            kept.append((moved, base))
+    if not kept:
+        return stats.Aggregate(0, float("nan"), float("nan"), float("nan"), float("nan"))
+    ft = np.concatenate([(m - b.mean()) / (1.0 - b.mean()) for m, b in kept])
+    nan = float("nan")
+    if ft.size < 2:
+        return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), nan, nan)
+    moved_auc = np.concatenate([m for m, _ in kept])
+    stratum_of = np.concatenate([np.full(m.size, k) for k, (m, _) in enumerate(kept)])
+    bases = [b for _, b in kept]
+    # scipy resamples samples of two or more values; one value resamples to itself
+    varied = [k for k, b in enumerate(bases) if b.size >= 2]
+
+    def resampled_iqm(seeds, *resampled_bases, axis=-1):
+        drawn = list(bases)
+        for k, b in zip(varied, resampled_bases, strict=True):
+            drawn[k] = b
+        shape = np.broadcast_shapes(seeds.shape[:-1], *(b.shape[:-1] for b in resampled_bases))
+        # AUC_b of every stratum in every resample: [..., strata]
+        means = np.stack([np.broadcast_to(b.mean(axis=axis), shape) for b in drawn], axis=-1)
+        index = np.broadcast_to(seeds, (*shape, seeds.shape[-1])).astype(int)
+        auc = moved_auc[index]
+        b = np.take_along_axis(means, stratum_of[index], axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = np.where(b < 1.0, (auc - b) / (1.0 - b), np.nan)
+        return stats.interquartile_mean(values, axis=axis)
+
+    # the moved seeds are resampled as indices (each keeps its AUC and its stratum), every
+    # baseline on its own (paired=False); the percentiles are taken here, over the
+    # resamples whose every AUC_b is below 1
+    result = scipy_stats.bootstrap(
+        [np.arange(moved_auc.size, dtype=np.float64), *(bases[k] for k in varied)],
+        resampled_iqm,
+        n_resamples=n_resamples,
+        method="percentile",
+        paired=False,
+        vectorized=True,
+        random_state=np.random.default_rng(seed),
+    )
+    values = result.bootstrap_distribution
+    values = values[np.isfinite(values)]
+    low = high = nan
+    if values.size >= 2:
+        tail = 100 * (1 - confidence) / 2
+        low, high = (float(v) for v in np.percentile(values, [tail, 100 - tail]))
+    return stats.Aggregate(int(ft.size), float(ft.mean()), stats.iqm(ft), low, high)
+
+
+def transfer_interval(
+    moved_auc, baseline_auc, confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0
+) -> stats.Aggregate:
+    """FT's n, mean, IQM and the percentile bootstrap interval of its IQM, resampling the
+    moved seeds (``moved_auc``) and the fresh baseline's seeds (``baseline_auc``, whose
+    mean is ``AUC_b``) independently: :func:`pooled_transfer_interval` of one stratum.
+    The interval that holds ``AUC_b`` fixed (``stats.aggregate`` of the FTs) is narrower,
+    the more so the nearer ``AUC_b`` is to 1."""
+    return pooled_transfer_interval([(moved_auc, baseline_auc)], confidence, n_resamples, seed)

@@ -149,6 +149,9 @@ def sequential_rows(results: Results) -> pd.DataFrame:
                 "forgetting": float(first["forgetting"]),
                 "second_at_end": float(second["at_end"]),
                 "forward_transfer": float(second["forward_transfer"]),
+                # what FT's interval resamples: this seed's AUC and the baseline's seeds'
+                "second_auc": float(second["auc"]),
+                "baseline_aucs": " ".join(repr(float(a)) for a in second["baseline_aucs"]),
             }
         )
     return pd.DataFrame(rows)
@@ -230,6 +233,20 @@ def against_reference(seeds: pd.DataFrame, reference: str = REFERENCE) -> pd.Dat
     return pd.DataFrame(rows)
 
 
+def _transfer(rows: pd.DataFrame) -> stats.Aggregate:
+    """The second skill's forward transfer over the rows' seeds, its interval resampling
+    the baseline's seeds too (``continual.pooled_transfer_interval``, one stratum per
+    second skill); rows without the AUCs (hand-made tables) hold the baseline fixed."""
+    if "second_auc" not in rows or "baseline_aucs" not in rows:
+        return stats.aggregate(rows["forward_transfer"])
+    strata = []
+    for _, g in rows.groupby("second", sort=True):
+        text = g["baseline_aucs"].dropna().astype(str)
+        base = np.array(text.iloc[0].split(), float) if len(text) else np.array([])
+        strata.append((g["second_auc"].to_numpy(float), base))
+    return continual.pooled_transfer_interval(strata)
+
+
 def sequential_table(sequential: pd.DataFrame, reference: str = REFERENCE) -> pd.DataFrame:
     """Per sequence and model: the first skill at the switch and at the end, its
     forgetting, the second skill's forward transfer (IQM [95% CI]), and P(less forgetting
@@ -244,9 +261,7 @@ def sequential_table(sequential: pd.DataFrame, reference: str = REFERENCE) -> pd
                 "first at the switch %": iqm_ci(stats.aggregate(g["first_at_switch"]), n=False),
                 "first at the end %": iqm_ci(stats.aggregate(g["first_at_end"]), n=False),
                 "forgetting, points": iqm_ci(stats.aggregate(g["forgetting"]), n=False),
-                "forward transfer": iqm_ci(
-                    stats.aggregate(g["forward_transfer"]), 1.0, n=False, digits=2
-                ),
+                "forward transfer": iqm_ci(_transfer(g), 1.0, n=False, digits=2),
                 f"P(forgets less than {reference})": "-",
             }
             if model != reference and not ref.empty:
