@@ -21,8 +21,9 @@ with uncommitted changes (the results would come from code no commit holds) unle
 study's ``check_seeds`` (two seeds, every other axis of its sweep) rerun into a scratch
 directory and compared, bit for bit, with the committed per-seed rows of those seeds
 (its ``rows`` directory, ``docs/results/REPORT/data/NAME/*.parquet`` by default), but for
-the hand paths, which come within :data:`PATH_TOLERANCE_M` (smaller batches, other
-rounding of the float32 rollouts; measured and printed).
+the hand paths, which come within :data:`PATH_TOLERANCE_M`, and the tests' reported gates,
+within :data:`GATE_RELATIVE_TOLERANCE` of their size (smaller batches, other rounding of
+the final tests' float32 arithmetic; measured and printed).
 
 The sweeps run in this process, through the API ``mjx-reach sweep`` uses
 (:class:`mjx_reach.sweep.SweepRun` inside :func:`mjx_reach.core.interrupt.stop_on_signals`),
@@ -86,13 +87,39 @@ COMMAND_PROGRAMS = ("mjx-reach", "python")
 """What a ``commands`` entry may run: the package's command line or this Python."""
 CHECK_SCRATCH = "results/_check"
 """Where ``check`` reruns the check seeds (under ``results/``, which git ignores)."""
-PATH_TOLERANCE_M = 1e-5
+PATH_TOLERANCE_M = 1e-4
 """How far (metres) the check lets a rerun's hand paths (``trajectories.x``, ``.y``) lie
-from the committed ones; every other value is compared bit for bit. The check reruns two
-seeds in batches smaller than the sweep's, and XLA's CPU code for the final tests' float32
-rollouts differs with the batch size by a rounding that grows along the path: 2.1e-6 m at
-most in the paper study (its successes, gates and every other table equal to the bit)."""
-TOLERANT_COLUMNS = {"trajectories": ("x", "y")}
+from the committed ones. The check reruns two seeds in batches smaller than the sweep's,
+and XLA's CPU code for the final tests' float32 rollouts differs with the batch size by a
+rounding that grows along a trial: in the paper study's check at 0.2.0, 1.5e-5 m at most,
+in the two trials that run to the time-out (80 steps); 1e-6 m or less in the rest (stop
+35 had seen 2.1e-6 m with the rows of an earlier run). A tenth of a millimetre against a
+handle 4 cm from its neighbour: the touches, successes and times, which decide every
+result, are still compared bit for bit."""
+GATE_RELATIVE_TOLERANCE = 1e-5
+"""How far, relative to the larger of the two, the check lets a test's reported gates
+(``eval`` and ``generalisation``: ``actor_gates``, ``critic_gates``) lie from the committed
+ones. They are one noise-free forward pass at each condition's first test start, and a
+smaller batch rounds its gate logits otherwise; under softmax gating a gate moves then
+by about its own size times the logits' shift, so the tolerance is relative: 2.0e-6 at
+most in the gating ablation's check at 0.2.0 (31 float32 steps of a gate of 3e-4, one of
+a gate near 1), with the training itself bit for bit (every success, time and top expert
+equal at every test, and the gates no further apart at the last test than at the first).
+Rank gating's gates, set by the experts' ranks alone, come equal to the bit."""
+TOLERANT_COLUMNS: dict[str, dict[str, str]] = {
+    "trajectories": {"x": "metres", "y": "metres"},
+    "eval": {"actor_gates": "relative", "critic_gates": "relative"},
+    "generalisation": {"actor_gates": "relative", "critic_gates": "relative"},
+}
+"""The columns the check compares within a tolerance, by table, and the tolerance's unit:
+``metres`` within :data:`PATH_TOLERANCE_M`, ``relative`` within
+:data:`GATE_RELATIVE_TOLERANCE` of the larger value, element by element; every other
+column bit for bit."""
+TOLERANCE_TEXT = (
+    f"hand paths within {PATH_TOLERANCE_M:g} m, test gates within "
+    f"{GATE_RELATIVE_TOLERANCE:g} of their size"
+)
+"""The tolerances in words, as the check prints them."""
 FROM_ROWS = "from committed rows"
 """A study's state when an earlier sitting (another machine, whose ``results/`` is gone)
 ran its sweep and committed its rows: nothing is run, its reports are written from them."""
@@ -1655,7 +1682,7 @@ def check(
     matched = sum(1 for v in results.values() if v.startswith("match"))
     print(
         f"reproduce check: {matched} of {len(names)} studies match their committed rows "
-        f"(bit for bit, hand paths within {PATH_TOLERANCE_M:g} m); {len(failures)} failed"
+        f"(bit for bit, {TOLERANCE_TEXT}); {len(failures)} failed"
         + (f", {len(skipped)} without committed data skipped" if skipped else "")
         + f" in {_duration(time.time() - started)}",
         file=out,
@@ -1897,49 +1924,100 @@ def _check_study(
             column = frame["cell_id"]
             frame["cell_id"] = column.map(lambda v: ids.get(v, v)).astype(column.dtype)
     cells = set(ids.values())
-    paths = None
+    worst: dict[str, float] = {}
     for table, frame in committed.items():
         if table not in mine:
             return f"table {table!r}: the rerun gives no such table"
         rerun = mine[table]
-        tolerant = [c for c in TOLERANT_COLUMNS.get(table, ()) if c in frame and c in rerun]
+        tolerant = {
+            c: unit
+            for c, unit in TOLERANT_COLUMNS.get(table, {}).items()
+            if c in frame and c in rerun
+        }
         if tolerant:
-            paths, rerun = _within_tolerance(table, frame, rerun, tolerant, cells)
-            if isinstance(paths, Difference):
-                return str(paths)
+            gaps, rerun = _within_tolerance(table, frame, rerun, tolerant, cells)
+            if isinstance(gaps, Difference):
+                return str(gaps)
+            for unit, gap in gaps.items():
+                worst[unit] = max(worst.get(unit, 0.0), gap)
         difference = first_difference(table, frame, rerun, cells)
         if difference is not None:
             return str(difference)
-    within = "" if paths is None else f"; hand paths within {paths:.2g} m, all else bit for bit"
+    within = f"; {_tolerated(worst)}, all else bit for bit" if worst else ""
     return f"match ({len(cells)} cells, tables {', '.join(committed)}{within})"
 
 
-def _within_tolerance(
-    table: str, committed: pd.DataFrame, rerun: pd.DataFrame, columns: list[str], cells
-) -> tuple[float | Difference, pd.DataFrame]:
-    """The largest distance of the rerun's ``columns`` from the committed ones (rows
-    matched by their keys) and the rerun with those columns set to the committed values
-    where within :data:`PATH_TOLERANCE_M`, so that the rest is compared bit for bit; a
-    :class:`Difference` where one lies further."""
+def _gap(x, y, unit: str):
+    """Elementwise distance of two float arrays in ``unit`` (``metres``: absolute;
+    ``relative``: to the larger magnitude of the two, 0 where both are 0); NaN against
+    NaN is 0, NaN against a number infinite."""
     import numpy as np
 
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    gap = np.atleast_1d(np.abs(x - y))
+    if unit == "relative":
+        size = np.atleast_1d(np.maximum(np.abs(x), np.abs(y)))
+        gap = np.divide(gap, size, out=np.zeros_like(gap), where=gap > 0)
+    gap[np.atleast_1d(np.isnan(x) & np.isnan(y))] = 0.0
+    gap[np.atleast_1d(np.isnan(x) ^ np.isnan(y))] = np.inf
+    return gap.reshape(np.shape(x))
+
+
+def _row_gap(a, b, unit: str) -> float:
+    """The largest elementwise distance of two rows' arrays; infinite where their shapes
+    differ or they are not floats (for :func:`first_difference` to name)."""
+    import numpy as np
+
+    x, y = np.asarray(a), np.asarray(b)
+    if x.shape != y.shape or x.dtype.kind != "f" or y.dtype.kind != "f":
+        return float("inf")
+    return float(_gap(x, y, unit).max(initial=0.0))
+
+
+def _within_tolerance(
+    table: str, committed: pd.DataFrame, rerun: pd.DataFrame, columns: dict[str, str], cells
+) -> tuple[dict[str, float] | Difference, pd.DataFrame]:
+    """The largest distance of the rerun's tolerant ``columns`` (``{column: unit}``, as in
+    :data:`TOLERANT_COLUMNS`) from the committed ones, by unit (rows matched by their
+    keys), and the rerun with those columns set to the committed values where within the
+    tolerance, so that the rest is compared bit for bit; a :class:`Difference` where one
+    lies further. A column of arrays (the gates) is compared element by element; arrays
+    of another shape are a difference."""
+    import numpy as np
+
+    bound = {"metres": PATH_TOLERANCE_M, "relative": GATE_RELATIVE_TOLERANCE}
     c, r = _prepared(committed, cells), _prepared(rerun, cells)
     keys = [k for k in ROW_KEYS if k in c.columns and k in r.columns]
     if len(c) != len(r) or not c[keys].equals(r[keys]):
-        return 0.0, rerun  # the rows themselves differ: first_difference names them
-    worst = 0.0
-    for column in columns:
-        x = c[column].to_numpy(np.float64)
-        y = r[column].to_numpy(np.float64)
-        gap = np.abs(x - y)
-        far = np.flatnonzero(gap > PATH_TOLERANCE_M)
+        return {}, rerun  # the rows themselves differ: first_difference names them
+    worst: dict[str, float] = {}
+    for column, unit in columns.items():
+        if c[column].dtype.kind == "f" and r[column].dtype.kind == "f":  # one float a row
+            gap = _gap(c[column].to_numpy(), r[column].to_numpy(), unit)
+        else:  # an array a row (the gates): the largest gap of its elements
+            gap = np.array(
+                [_row_gap(a, b, unit) for a, b in zip(c[column], r[column], strict=True)]
+            )
+        far = np.flatnonzero(gap > bound[unit])
         if len(far):
             i = int(far[0])
             row = ", ".join(f"{k}={_show(c.at[i, k])}" for k in keys)
             return Difference(table, row, column, c.at[i, column], r.at[i, column]), rerun
-        worst = max(worst, float(gap.max(initial=0.0)))
+        worst[unit] = max(worst.get(unit, 0.0), float(gap.max(initial=0.0)))
         r[column] = c[column].to_numpy()
     return worst, r
+
+
+def _tolerated(worst: dict[str, float]) -> str:
+    """The largest tolerated distances of a study's check, in words."""
+    parts = []
+    if "metres" in worst:
+        gap = worst["metres"]
+        parts.append(f"hand paths within {gap:.2g} m" if gap else "hand paths equal")
+    if "relative" in worst:
+        gap = worst["relative"]
+        parts.append(f"test gates within {gap:.2g} of their size" if gap else "test gates equal")
+    return ", ".join(parts)
 
 
 # ==================================================================== command line

@@ -644,9 +644,9 @@ def test_check_only_selects_experiments_numbers_of_experts_and_gating_kinds():
 
 
 def test_hand_paths_may_differ_by_the_rollouts_rounding_and_no_more():
-    """The check's one tolerance: a rerun's hand paths within PATH_TOLERANCE_M of the
-    committed ones (the float32 rollouts of a smaller batch round otherwise); further is
-    a difference naming the row, and every other column stays bit for bit."""
+    """A rerun's hand paths within PATH_TOLERANCE_M of the committed ones (the float32
+    rollouts of a smaller batch round otherwise); further is a difference naming the
+    row, and every other column stays bit for bit."""
     committed = pd.DataFrame(
         {
             "cell_id": ["c", "c"],
@@ -658,13 +658,68 @@ def test_hand_paths_may_differ_by_the_rollouts_rounding_and_no_more():
             "success": [True, False],
         }
     )
-    near = committed.assign(x=committed["x"] + np.float32(2e-6))
-    worst, aligned = rp._within_tolerance("trajectories", committed, near, ["x", "y"], {"c"})
-    assert worst == pytest.approx(2e-6, rel=0.1)
+    columns = rp.TOLERANT_COLUMNS["trajectories"]
+    near = committed.assign(x=committed["x"] + np.float32(2e-5))
+    worst, aligned = rp._within_tolerance("trajectories", committed, near, columns, {"c"})
+    assert worst["metres"] == pytest.approx(2e-5, rel=0.1)
     assert rp.first_difference("trajectories", committed, aligned, {"c"}) is None
-    far = committed.assign(y=committed["y"] - np.float32(1e-3))
-    difference, _ = rp._within_tolerance("trajectories", committed, far, ["x", "y"], {"c"})
+    far = committed.assign(y=committed["y"] - np.float32(1.5 * rp.PATH_TOLERANCE_M))
+    difference, _ = rp._within_tolerance("trajectories", committed, far, columns, {"c"})
     assert "column 'y'" in str(difference) and "step=1" in str(difference)
     other = near.assign(success=[True, True])  # within tolerance on x, not elsewhere
-    _, aligned = rp._within_tolerance("trajectories", committed, other, ["x", "y"], {"c"})
+    _, aligned = rp._within_tolerance("trajectories", committed, other, columns, {"c"})
     assert "column 'success'" in str(rp.first_difference("trajectories", committed, aligned))
+
+
+def _gates(values) -> np.ndarray:
+    return np.asarray(values, np.float32)
+
+
+def test_relative_gap_by_hand():
+    gap = rp._gap(
+        np.array([1.0, 0.0, 2e-4, np.nan, np.nan]),
+        np.array([1.5, 0.0, 1e-4, np.nan, 1.0]),
+        "relative",
+    )
+    assert gap.tolist() == [pytest.approx(1 / 3), 0.0, pytest.approx(0.5), 0.0, np.inf]
+    assert rp._gap(np.array([0.1]), np.array([0.3]), "metres").tolist() == [pytest.approx(0.2)]
+
+
+def test_test_gates_may_differ_by_their_rounding_relative_to_their_size_and_no_more():
+    """The tests' reported gates (arrays per row) within GATE_RELATIVE_TOLERANCE of their
+    size, element by element, as the gating ablation's softmax gates came (a gate of
+    9.729797e-4 against 9.729793e-4: 4.8e-7 of it); further is a difference naming the row
+    and column, even on a gate too small to move a sum, and a success that differs is
+    still found bit for bit."""
+    gates = [[0.9985036850, 0.0009729798, 0.0001998632, 0.0003234871], [0.25, 0.25, 0.25, 0.25]]
+    committed = pd.DataFrame(
+        {
+            "cell_id": ["c", "c"],
+            "window": [80, 80],
+            "condition": ["left", "right"],
+            "success": [0.625, 0.328125],
+            "actor_gates": [_gates(g) for g in gates],
+            "critic_gates": [_gates(g) for g in gates],
+        }
+    )
+    columns = rp.TOLERANT_COLUMNS["eval"]
+    tol = rp.GATE_RELATIVE_TOLERANCE
+    measured = _gates([0.9985036850, 0.0009729793, 0.0001998632, 0.0003234868])
+    near = committed.assign(actor_gates=[measured, _gates(gates[1])])
+    worst, aligned = rp._within_tolerance("eval", committed, near, columns, {"c"})
+    assert 1e-7 < worst["relative"] < tol
+    assert rp.first_difference("eval", committed, aligned, {"c"}) is None
+    assert "of their size" in rp._tolerated(worst)
+    small = _gates(gates[1]).copy()
+    small[2] *= 1 + 3 * tol  # 7.5e-6 absolute: far inside any absolute bound on gates
+    far = committed.assign(critic_gates=[_gates(gates[0]), small])
+    difference, _ = rp._within_tolerance("eval", committed, far, columns, {"c"})
+    assert isinstance(difference, rp.Difference)
+    assert "column 'critic_gates'" in str(difference) and "condition='right'" in str(difference)
+    moved = near.assign(success=[0.625, 0.34375])
+    _, aligned = rp._within_tolerance("eval", committed, moved, columns, {"c"})
+    assert "column 'success'" in str(rp.first_difference("eval", committed, aligned, {"c"}))
+    # a shorter gate array is not tolerated: it is a difference
+    short = committed.assign(actor_gates=[_gates(gates[0][:3]), _gates(gates[1])])
+    difference, _ = rp._within_tolerance("eval", committed, short, columns, {"c"})
+    assert "column 'actor_gates'" in str(difference)
