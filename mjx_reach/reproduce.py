@@ -56,7 +56,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from graphlib import CycleError, TopologicalSorter
 from importlib import metadata
 from pathlib import Path, PurePosixPath
@@ -1570,6 +1570,7 @@ def check(
     from tqdm.auto import tqdm
 
     from mjx_reach.core import interrupt
+    from mjx_reach.core._cache import cache_state
     from mjx_reach.sweep import SpecError, load_spec
 
     out, err = out or sys.stdout, err or sys.stderr
@@ -1579,6 +1580,7 @@ def check(
     results: dict[str, str] = {}
     seconds: dict[str, float] = {}
     started = time.time()
+    cache = cache_state()  # before anything compiles: what the timing started from
     with contextlib.chdir(root):
         committed = {
             n: committed_rows(studies.by_name[n].rows_dir) if studies.by_name[n].rows_dir else {}
@@ -1620,7 +1622,8 @@ def check(
         for line in skipped:
             print(line, file=out)
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
-        groups = check_groups(studies, order, specs, rows, min(jobs, cores))
+        timed = timed_runs(Path(studies.docs) / CHECK_TIMES)
+        groups = check_groups(studies, order, specs, rows, min(jobs, cores), measured=timed)
         expected = {r.study: r.seconds for r in rows}
         if len(groups) > 1 and outcome_file is None and None not in expected.values():
             slowest = max(sum(expected[n] or 0.0 for n in g) for g in groups)
@@ -1692,7 +1695,7 @@ def check(
         path = root / studies.docs / CHECK_TIMES
         wall = time.time() - started
         commit = git_state(root).commit
-        _record_check_times(path, seconds, ran, len(groups) or 1, wall, commit)
+        _record_check_times(path, seconds, ran, len(groups) or 1, wall, commit, cache)
         print(f"reproduce check: the times -> {path}", file=out)
     return FAILED if failures else 0
 
@@ -1704,8 +1707,10 @@ def _record_check_times(
     jobs: int,
     wall: float,
     commit: str | None,
+    cache: str | None = None,
 ) -> None:
-    """Merge this check's measured studies into :data:`CHECK_TIMES` (atomically)."""
+    """Merge this check's measured studies into :data:`CHECK_TIMES` (atomically);
+    ``cache``: the compilation cache it started from (:func:`cache_state`)."""
     from mjx_reach.core.atomic import atomic_write_json
 
     try:
@@ -1724,6 +1729,7 @@ def _record_check_times(
             "date": _iso(time.time()),
             "machine": machine(),
             "jobs": jobs,
+            "compilation_cache": cache,
             "wall_seconds": round(wall, 3),
             "studies": dict(sorted(entries.items())),
         },
@@ -1736,14 +1742,19 @@ def check_groups(
     specs: dict[str, SweepSpec],
     rows: Sequence[Estimate],
     jobs: int,
+    measured: Collection[str] = (),
 ) -> list[list[str]]:
     """The studies of a check split into at most ``jobs`` groups of about equal work, in
     ``order`` within each: a study and every study that starts from its agents (its
-    ``init_from``, whose check run it needs) stay in one group. The work of a study is
-    its check's replicate-steps, its tests counted in (every ``eval_every`` windows and
-    the final one, of each of its conditions: the slot-streamed trials of a test cost
-    about as much as 40 training steps per trial, measured on the accommodation studies,
-    whose tests every 8 windows of 7 handles triple a check's time)."""
+    ``init_from``, whose check run it needs) stay in one group. Where every study is in
+    ``measured`` (the last recorded check timed it, :data:`CHECK_TIMES`), the work of a
+    study is its expected seconds (its ``rows``' estimate, at its own measured rate:
+    compiling included, which the replicate-steps leave out; the estimate below put the
+    three accommodation studies against the other 23 and the check took 20.1 min where
+    its studies summed to 21.8). Otherwise it is its check's replicate-steps, its tests
+    counted in (every ``eval_every`` windows and the final one, of each of its
+    conditions: the slot-streamed trials of a test cost about as much as 40 training
+    steps per trial)."""
     if jobs <= 1 or len(order) <= 1:
         return [list(order)] if order else []
     from mjx_reach.world.env import GRID_SIZE  # a test's trials per condition: the grid
@@ -1761,7 +1772,10 @@ def check_groups(
             component[root_of(n)] = root_of(source)
     left = {r.study: (r.remaining_steps or 0, r.replicate_steps or 0) for r in rows}
     work: dict[str, float] = {}
-    for n in order:
+    timed = {r.study: r.seconds for r in rows if r.study in measured and r.seconds is not None}
+    for n in order if all(n in timed for n in order) else ():
+        work[root_of(n)] = work.get(root_of(n), 0.0) + timed[n]
+    for n in order if not work else ():
         spec, trials = specs[n], 0
         for cell in spec.cells():
             period = cell.world.get("control_period", 0.05)
@@ -1944,7 +1958,8 @@ def _check_study(
         if difference is not None:
             return str(difference)
     within = f"; {_tolerated(worst)}, all else bit for bit" if worst else ""
-    return f"match ({len(cells)} cells, tables {', '.join(committed)}{within})"
+    cell_word = "cell" if len(cells) == 1 else "cells"
+    return f"match ({len(cells)} {cell_word}, tables {', '.join(committed)}{within})"
 
 
 def _gap(x, y, unit: str):

@@ -11,7 +11,7 @@ import pytest
 from notebook_runs import run_notebook, shown_text, shows_figure, table_rows
 
 from mjx_reach.analysis import accommodation as acc
-from mjx_reach.analysis import stats
+from mjx_reach.analysis import continual, stats
 from mjx_reach.analysis.results import load_results
 from mjx_reach.sweep import SweepRun, parse_spec
 from mjx_reach.sweep.spec import SpecError
@@ -507,7 +507,7 @@ def test_transfer_interval_resamples_the_baseline():
     assert acc.transfer_interval(moved, [1.0, 1.0]).n == 0
     assert np.isnan(acc.transfer_interval(moved[:1], base).ci_low)
     # pooled strata: each delta's own baseline
-    pooled = acc.pooled_transfer_interval([(moved, base), (moved, [0.95])])
+    pooled = continual.pooled_transfer_interval([(moved, base), (moved, [0.95])])
     assert pooled.n == 16 and pooled.iqm == pytest.approx(0.55)
     # strata far apart (FT 0.2 ... 0.9 at one delta, -1.5 ... -0.8 at another, as the
     # latent-duplication seeds of a near and a far move): how many seeds fall in each is an
@@ -518,7 +518,7 @@ def test_transfer_interval_resamples_the_baseline():
     strata = [(moved, base), (far, base)]
     ft_all = np.concatenate([(m - 0.95) / 0.05 for m, _ in strata])
     held = stats.aggregate(ft_all)
-    spread = acc.pooled_transfer_interval(strata)
+    spread = continual.pooled_transfer_interval(strata)
     assert spread.iqm == pytest.approx(held.iqm)
     assert spread.ci_low <= held.ci_low and spread.ci_high >= held.ci_high
     # the verdict and the tables use it

@@ -225,6 +225,11 @@ def test_the_reproduction_table_gives_the_wall_time_of_the_sitting_that_ran_the_
     timed = article.reproduction(tmp_path)
     assert "The reproduce-check last took 13.0 min in 2 workers, 2 studies, at commit" in timed
     assert "`aaaaaaaaaaaa` on 2026-12-20T02:00:00Z (2 CPUs, x86_64)" in timed
+    assert "compilation cache" not in timed  # a record that does not say
+    times["compilation_cache"] = "empty"
+    (tmp_path / "CHECK_TIMES.json").write_text(json.dumps(times))
+    cold = article.reproduction(tmp_path)
+    assert "2 studies, from an empty compilation cache (every program compiled), at" in cold
 
 
 def test_the_discussion_lists_every_claim_that_does_not_hold_and_only_those():

@@ -529,6 +529,34 @@ def test_the_check_splits_its_studies_over_workers_keeping_their_dependencies(re
         assert whole == [["a", "b", "d"]]
 
 
+def test_the_check_shares_its_studies_out_by_their_measured_times_where_it_has_them(repo):
+    """With every study timed by the last recorded check, the workers' shares balance the
+    measured seconds (compiling included), not the replicate-steps: d, measured ten times
+    the others, gets a worker of its own; one study untimed and the steps decide again."""
+    import dataclasses
+
+    from mjx_reach.sweep import load_spec
+
+    studies = _studies_abd(repo.root)
+    text = (repo.root / "studies_abd.toml").read_text()
+    study_e = text[text.index('[[study]]\nname = "d"') :].replace('name = "d"', 'name = "e"')
+    (repo.root / "studies_abde.toml").write_text(text + study_e.replace("results/d", "results/e"))
+    studies = rp.load_studies(repo.root / "studies_abde.toml")
+    names = ["a", "b", "d", "e"]
+    with contextlib.chdir(repo.root):
+        specs = {n: load_spec(studies.by_name[n].sweep) for n in names}
+        # a scratch no check filled (the repo is shared): each study's whole check to run
+        rows = rp.estimate(studies, names, ".", check=True, scratch="results/_unrun")[0]
+    by_steps = rp.check_groups(studies, names, specs, rows, jobs=2)
+    assert sorted(by_steps) == [["a", "b"], ["d", "e"]]
+    seconds = {"a": 1.0, "b": 1.0, "d": 10.0, "e": 1.0}
+    timed = [dataclasses.replace(r, seconds=seconds[r.study]) for r in rows]
+    by_time = rp.check_groups(studies, names, specs, timed, jobs=2, measured=names)
+    assert sorted(by_time) == [["a", "b", "e"], ["d"]]
+    partly = rp.check_groups(studies, names, specs, timed, jobs=2, measured=["a", "b", "d"])
+    assert sorted(partly) == [["a", "b"], ["d", "e"]]
+
+
 @pytest.mark.integration  # two worker processes, each starting JAX and tracing: 100 s cold
 def test_the_check_in_two_workers_merges_their_outcomes(repo):
     """--jobs 2: the studies split over two worker processes; their lines and outcomes
@@ -546,6 +574,7 @@ def test_the_check_in_two_workers_merges_their_outcomes(repo):
     # study whose scratch an earlier check completed ran nothing now: d at least ran)
     times = json.loads((root / "docs" / "results" / rp.CHECK_TIMES).read_text())
     assert times["jobs"] == 2 and times["wall_seconds"] > 0
+    assert times["compilation_cache"] in ("empty", "warm", "off")
     assert times["studies"]["d"]["replicate_steps_run"] == 800
     assert times["studies"]["d"]["wall_seconds"] > 0
     with contextlib.chdir(root):
@@ -723,3 +752,16 @@ def test_test_gates_may_differ_by_their_rounding_relative_to_their_size_and_no_m
     short = committed.assign(actor_gates=[_gates(gates[0][:3]), _gates(gates[1])])
     difference, _ = rp._within_tolerance("eval", committed, short, columns, {"c"})
     assert "column 'actor_gates'" in str(difference)
+
+
+def test_a_timing_says_which_compilation_cache_it_started_from(tmp_path, monkeypatch):
+    from mjx_reach.core._cache import cache_state
+
+    monkeypatch.setenv("MJX_REACH_CACHE_DIR", "off")
+    assert cache_state() == "off"
+    monkeypatch.setenv("MJX_REACH_CACHE_DIR", str(tmp_path / "absent"))
+    assert cache_state() == "empty"
+    (tmp_path / "absent").mkdir()
+    assert cache_state() == "empty"
+    (tmp_path / "absent" / "jit_train-0123").write_bytes(b"x")
+    assert cache_state() == "warm"

@@ -101,10 +101,11 @@ from scipy import stats as scipy_stats  # noqa: E402
 
 from mjx_reach.analysis import stats  # noqa: E402
 from mjx_reach.analysis.continual import (  # noqa: E402
+    baseline_text,
     forward_transfer,
     parse_phases,
     phase_auc,
-    pooled_transfer_interval,
+    stratified_transfer,
     transfer_interval,
 )
 from mjx_reach.analysis.format import iqm_ci  # noqa: E402
@@ -428,7 +429,7 @@ def seed_rows(study: Study) -> pd.DataFrame:
             "auc": auc,
             "baseline_auc": baseline,
             # the baseline's seeds, which FT's interval resamples (transfer_interval)
-            "baseline_aucs": " ".join(repr(float(x)) for x in base),
+            "baseline_aucs": baseline_text(base),
             "forward_transfer": forward_transfer(auc, baseline),
             "t85": time_to_criterion(p["seconds"], p["success"], t1, t1 + t2),
             "phase_seconds": t2,
@@ -772,15 +773,13 @@ def _transfer(frame: pd.DataFrame, fresh: pd.DataFrame | None = None) -> stats.A
     tables with only ``forward_transfer``) get the interval that holds the baseline fixed."""
     if "auc" not in frame or (fresh is None and "baseline_aucs" not in frame):
         return stats.aggregate(frame["forward_transfer"].dropna())
-    strata = []
-    for (model, new, t2), g in frame.groupby(["model", "new", "phase_seconds"], sort=True):
-        if fresh is not None:
-            base = _baseline(fresh, model, new, float(t2))
-        else:
-            text = g["baseline_aucs"].dropna().astype(str)
-            base = np.array(text.iloc[0].split(), float) if len(text) else np.array([])
-        strata.append((g["auc"].to_numpy(float), base))
-    return pooled_transfer_interval(strata)
+
+    def from_fresh(key) -> np.ndarray:
+        model, new, t2 = key
+        return _baseline(fresh, model, new, float(t2))
+
+    by = ["model", "new", "phase_seconds"]
+    return stratified_transfer(frame, by, baseline=None if fresh is None else from_fresh)
 
 
 def _ft_text(agg: stats.Aggregate) -> str:

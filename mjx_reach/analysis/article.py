@@ -76,8 +76,13 @@ def verdict(claim_verdicts: list[str]) -> str:
     return RE if held == len(counted) else NOT_RE if held == 0 else PARTLY
 
 
+def _root(docs: Path) -> Path:
+    """The repository's root, above its ``docs`` directory."""
+    return Path(docs).resolve().parents[1]
+
+
 def _studies_file(docs: Path) -> Path:
-    return Path(docs).resolve().parents[1] / "sweeps" / "studies.toml"
+    return _root(docs) / "sweeps" / "studies.toml"
 
 
 def _study(docs: Path, name: str) -> dict:
@@ -96,14 +101,19 @@ def _rows_dir(study: dict) -> str | None:
     return f"{study['report']}/data/{study['name']}" if study.get("report") else None
 
 
+def report_dir(docs: Path, name: str) -> Path:
+    """The report directory of study ``name``, as ``sweeps/studies.toml`` names it."""
+    return _root(docs) / _study(docs, name)["report"]
+
+
 def paper_report(docs: Path) -> Path:
-    """The report directory of :data:`PAPER_STUDY`, as ``sweeps/studies.toml`` names it."""
-    return Path(docs).resolve().parents[1] / _study(docs, PAPER_STUDY)["report"]
+    """The report directory of :data:`PAPER_STUDY`."""
+    return report_dir(docs, PAPER_STUDY)
 
 
 def paper_rows(docs: Path) -> Path:
     """Where the paper study's per-seed rows are committed."""
-    return Path(docs).resolve().parents[1] / _rows_dir(_study(docs, PAPER_STUDY))
+    return _root(docs) / _rows_dir(_study(docs, PAPER_STUDY))
 
 
 def claims(docs: Path) -> pd.DataFrame:
@@ -227,7 +237,7 @@ def discussion(docs: Path) -> str:
         *(_claim_line(row) for _, row in shown.iterrows()),
     ]
     apart = frame[frame["claim"] == SEPARATION_CLAIM]
-    with_mix = Path(docs).resolve().parents[1] / _study(docs, PAIRED_CRITIC_STUDY)["report"]
+    with_mix = report_dir(docs, PAIRED_CRITIC_STUDY)
     with_mix = with_mix / "claims.csv"
     if len(apart) and with_mix.exists():
         other = pd.read_csv(with_mix, keep_default_na=False)
@@ -280,7 +290,7 @@ def representative(docs: Path) -> str:
 
     data = paper_rows(docs)
     if not (data / "eval.parquet").exists():
-        where = data.relative_to(Path(docs).resolve().parents[1])
+        where = data.relative_to(_root(docs))
         return (
             f"(No committed per-seed rows of the paper study yet, `{where}`: the "
             "representative seed comes with the regeneration.)\n"
@@ -424,7 +434,13 @@ def _check_times(docs: Path) -> str:
     return (
         f"\nThe reproduce-check last took {times['wall_seconds'] / 60:.1f} min "
         + (f"in {times['jobs']} workers" if times.get("jobs", 1) > 1 else "in one process")
-        + f", {len(times.get('studies', {}))} studies, at commit "
+        + f", {len(times.get('studies', {}))} studies"
+        + {
+            "empty": ", from an empty compilation cache (every program compiled)",
+            "warm": ", with a warm compilation cache",
+            "off": ", with the compilation cache off",
+        }.get(str(times.get("compilation_cache")), "")
+        + ", at commit "
         f"`{str(times.get('commit'))[:12]}` on {times.get('date')}"
         + (f" ({where})" if where else "")
         + "; the next check's expected time is computed from it.\n"

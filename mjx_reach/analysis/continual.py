@@ -171,10 +171,38 @@ def transfer_of(rows: pd.DataFrame) -> stats.Aggregate:
     """Forward transfer of the rows of :func:`transfer_rows` (one model and skill, any
     seeds): the IQM of their FTs and its interval resampling the baseline's seeds as well
     as the rows' (:func:`pooled_transfer_interval`, one stratum per phase length)."""
-    strata = [
-        (g["auc"].to_numpy(np.float64), np.asarray(g["baseline_aucs"].iloc[0], np.float64))
-        for _, g in rows.groupby("phase_seconds", sort=True)
-    ]
+    return stratified_transfer(rows, "phase_seconds")
+
+
+def baseline_text(aucs) -> str:
+    """A baseline's per-seed AUCs as one cell of a per-seed table: space-separated
+    ``repr``s, which :func:`stored_baseline` reads back bit for bit."""
+    return " ".join(repr(float(a)) for a in aucs)
+
+
+def stored_baseline(cells: pd.Series) -> np.ndarray:
+    """A stratum's baseline AUCs from its rows' ``baseline_aucs`` (each row of a stratum
+    holds the same: a sequence, or :func:`baseline_text`'s text); empty without one."""
+    present = cells.dropna()
+    if present.empty:
+        return np.array([], np.float64)
+    first = present.iloc[0]
+    if isinstance(first, str):
+        return np.array(first.split(), np.float64)
+    return np.asarray(first, np.float64)
+
+
+def stratified_transfer(
+    rows: pd.DataFrame, by: str | list[str], auc: str = "auc", baseline=None
+) -> stats.Aggregate:
+    """Forward transfer over the rows' seeds, one stratum per group of ``by`` (its rows'
+    ``auc`` column against its baseline's seeds), by :func:`pooled_transfer_interval`.
+    The baseline of a stratum is ``baseline(key)`` where given, else the rows' own
+    ``baseline_aucs`` (:func:`stored_baseline`)."""
+    strata = []
+    for key, g in rows.groupby(by, sort=True):
+        base = stored_baseline(g["baseline_aucs"]) if baseline is None else baseline(key)
+        strata.append((g[auc].to_numpy(np.float64), base))
     return pooled_transfer_interval(strata)
 
 

@@ -151,7 +151,7 @@ def sequential_rows(results: Results) -> pd.DataFrame:
                 "forward_transfer": float(second["forward_transfer"]),
                 # what FT's interval resamples: this seed's AUC and the baseline's seeds'
                 "second_auc": float(second["auc"]),
-                "baseline_aucs": " ".join(repr(float(a)) for a in second["baseline_aucs"]),
+                "baseline_aucs": continual.baseline_text(second["baseline_aucs"]),
             }
         )
     return pd.DataFrame(rows)
@@ -239,12 +239,7 @@ def _transfer(rows: pd.DataFrame) -> stats.Aggregate:
     second skill); rows without the AUCs (hand-made tables) hold the baseline fixed."""
     if "second_auc" not in rows or "baseline_aucs" not in rows:
         return stats.aggregate(rows["forward_transfer"])
-    strata = []
-    for _, g in rows.groupby("second", sort=True):
-        text = g["baseline_aucs"].dropna().astype(str)
-        base = np.array(text.iloc[0].split(), float) if len(text) else np.array([])
-        strata.append((g["second_auc"].to_numpy(float), base))
-    return continual.pooled_transfer_interval(strata)
+    return continual.stratified_transfer(rows, "second", auc="second_auc")
 
 
 def sequential_table(sequential: pd.DataFrame, reference: str = REFERENCE) -> pd.DataFrame:

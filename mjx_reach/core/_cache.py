@@ -22,6 +22,18 @@ def cache_directory() -> Path | None:
     return Path(base) / "mjx_reach" / "jax"
 
 
+def cache_state() -> str:
+    """``off``, ``empty`` (no compiled program in it yet: a fresh machine's first run) or
+    ``warm``: what a timing should say it started from."""
+    directory = cache_directory()
+    if directory is None:
+        return "off"
+    try:
+        return "warm" if any(directory.iterdir()) else "empty"
+    except OSError:  # absent (or unreadable: the run will be uncached)
+        return "empty"
+
+
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent cache at :func:`cache_directory` (small compiles included)."""
     import jax  # here, so that reading this module (and the package) stays JAX-free
