@@ -16,7 +16,7 @@ results directories without them. JAX's persistent compilation cache
 (:mod:`mjx_reach.world._mjx`, which :mod:`mjx_reach.world.env` imports).
 """
 
-__version__ = "0.2.0"
+__version__ = "0.2.1"
 
 
 def __getattr__(name: str):
