@@ -64,8 +64,12 @@ MIN_REPLICATES_PER_DEVICE = 2
 without its batch dimension (matrix-vector products in place of matrix products, other
 fusions) and a replicate's arithmetic rounds differently, so that its training diverges
 from the same cell's in a larger batch (measured in the reproduce-check, issue 30: two
-cells on two devices gave other gates after one window). From two on, a cell's results
-do not depend on its batch (the committed sweeps ran 3 to 96 per device)."""
+cells on two devices gave other gates after one window). From two on, a cell's training
+does not depend on its batch (the committed sweeps ran 3 to 96 per device, and the
+reproduce-check reruns two seeds of each bit for bit), but the final tests' float32
+arithmetic still rounds with the batch: the hand paths by up to 1.5e-5 m, softmax's
+reported gates by up to 2.0e-6 of their size (``reproduce.PATH_TOLERANCE_M``,
+``reproduce.GATE_RELATIVE_TOLERANCE``)."""
 
 
 def padded_size(n: int, n_devices: int, min_per_device: int = 1) -> int:
