@@ -115,10 +115,21 @@ TOLERANT_COLUMNS: dict[str, dict[str, str]] = {
 ``metres`` within :data:`PATH_TOLERANCE_M`, ``relative`` within
 :data:`GATE_RELATIVE_TOLERANCE` of the larger value, element by element; every other
 column bit for bit."""
-TOLERANCE_TEXT = (
-    f"hand paths within {PATH_TOLERANCE_M:g} m, test gates within "
-    f"{GATE_RELATIVE_TOLERANCE:g} of their size"
-)
+TOLERANCES: dict[str, tuple[float, str, str]] = {
+    "metres": (PATH_TOLERANCE_M, "hand paths", "m"),
+    "relative": (GATE_RELATIVE_TOLERANCE, "test gates", "of their size"),
+}
+"""Each unit of :data:`TOLERANT_COLUMNS`: its bound, what it tolerates and the unit's
+words, which the check prints."""
+
+
+def _within_words(unit: str, gap: float, digits: str = ".2g") -> str:
+    """``hand paths within 1.5e-05 m``, ``test gates equal``: a tolerated gap in words."""
+    _, what, words = TOLERANCES[unit]
+    return f"{what} within {gap:{digits}} {words}" if gap else f"{what} equal"
+
+
+TOLERANCE_TEXT = ", ".join(_within_words(u, b, "g") for u, (b, _, _) in TOLERANCES.items())
 """The tolerances in words, as the check prints them."""
 FROM_ROWS = "from committed rows"
 """A study's state when an earlier sitting (another machine, whose ``results/`` is gone)
@@ -1773,9 +1784,11 @@ def check_groups(
     left = {r.study: (r.remaining_steps or 0, r.replicate_steps or 0) for r in rows}
     work: dict[str, float] = {}
     timed = {r.study: r.seconds for r in rows if r.study in measured and r.seconds is not None}
-    for n in order if all(n in timed for n in order) else ():
-        work[root_of(n)] = work.get(root_of(n), 0.0) + timed[n]
-    for n in order if not work else ():
+    by_time = all(n in timed for n in order)
+    for n in order:
+        if by_time:
+            work[root_of(n)] = work.get(root_of(n), 0.0) + timed[n]
+            continue
         spec, trials = specs[n], 0
         for cell in spec.cells():
             period = cell.world.get("control_period", 0.05)
@@ -1979,8 +1992,8 @@ def _gap(x, y, unit: str):
 
 
 def _row_gap(a, b, unit: str) -> float:
-    """The largest elementwise distance of two rows' arrays; infinite where their shapes
-    differ or they are not floats (for :func:`first_difference` to name)."""
+    """The largest elementwise distance of two rows' arrays; infinite (a difference)
+    where their shapes differ or they are not floats."""
     import numpy as np
 
     x, y = np.asarray(a), np.asarray(b)
@@ -2000,7 +2013,6 @@ def _within_tolerance(
     of another shape are a difference."""
     import numpy as np
 
-    bound = {"metres": PATH_TOLERANCE_M, "relative": GATE_RELATIVE_TOLERANCE}
     c, r = _prepared(committed, cells), _prepared(rerun, cells)
     keys = [k for k in ROW_KEYS if k in c.columns and k in r.columns]
     if len(c) != len(r) or not c[keys].equals(r[keys]):
@@ -2013,7 +2025,7 @@ def _within_tolerance(
             gap = np.array(
                 [_row_gap(a, b, unit) for a, b in zip(c[column], r[column], strict=True)]
             )
-        far = np.flatnonzero(gap > bound[unit])
+        far = np.flatnonzero(gap > TOLERANCES[unit][0])
         if len(far):
             i = int(far[0])
             row = ", ".join(f"{k}={_show(c.at[i, k])}" for k in keys)
@@ -2025,14 +2037,7 @@ def _within_tolerance(
 
 def _tolerated(worst: dict[str, float]) -> str:
     """The largest tolerated distances of a study's check, in words."""
-    parts = []
-    if "metres" in worst:
-        gap = worst["metres"]
-        parts.append(f"hand paths within {gap:.2g} m" if gap else "hand paths equal")
-    if "relative" in worst:
-        gap = worst["relative"]
-        parts.append(f"test gates within {gap:.2g} of their size" if gap else "test gates equal")
-    return ", ".join(parts)
+    return ", ".join(_within_words(unit, worst[unit]) for unit in TOLERANCES if unit in worst)
 
 
 # ==================================================================== command line

@@ -140,12 +140,6 @@ def baseline_aucs(results: Results, model: dict, condition: str, seconds: float)
     return np.array([a for a in aucs if np.isfinite(a)], np.float64)
 
 
-def baseline_auc(results: Results, model: dict, condition: str, seconds: float) -> float:
-    """``AUC_b``: the mean over seeds of :func:`baseline_aucs` (NaN without a baseline)."""
-    aucs = baseline_aucs(results, model, condition, seconds)
-    return float(np.mean(aucs)) if aucs.size else float("nan")
-
-
 def transfer_rows(results: Results) -> pd.DataFrame:
     """:func:`skill_rows` with the baseline AUC and the forward transfer of each row."""
     skills = skill_rows(results)
