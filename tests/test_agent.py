@@ -261,17 +261,20 @@ def test_one_expert_is_a_plain_linear_actor_critic(kind):
 
 
 def test_init_breaks_gate_symmetry_and_any_expert_count_runs():
+    # jitted: op by op, the four sizes compiled some 250 small programs
+    init = jax.jit(agent_lib.init, static_argnums=0)
+    step = jax.jit(agent_lib.step)
     for e in (1, 2, 4, 7):
         config = agent_lib.AgentConfig(n_experts=e)
         params = agent_lib.AgentParams()
-        state = agent_lib.init(config, params, jax.random.key(e))
+        state = init(config, params, jax.random.key(e))
         assert state.actor_weights.shape == (e, 2, 2205) and state.critic_gate_weights.shape == (
             e,
             441,
         )
         p = np.asarray(state.actor_gate_weights @ jnp.ones(441))
         assert len(np.unique(p)) == e  # distinct potentials: no rank ties
-        s, a, info = agent_lib.step(
+        s, a, info = step(
             params,
             state,
             _obs(jax.random.key(0)),

@@ -143,15 +143,16 @@ def test_stochastic_gates_draw_from_the_replicate_key():
     )
     trainer = Trainer(config)
     mask = experiment_mask(["left", "right"])
-    a = trainer.draw_steps(jax.random.key(1), Params(), mask, 5)
-    b = trainer.draw_steps(jax.random.key(1), Params(), mask, 5)
-    c = trainer.draw_steps(jax.random.key(2), Params(), mask, 5)
+    draw_steps = jax.jit(trainer.draw_steps, static_argnums=3)  # op by op: some 70 programs
+    a = draw_steps(jax.random.key(1), Params(), mask, 5)
+    b = draw_steps(jax.random.key(1), Params(), mask, 5)
+    c = draw_steps(jax.random.key(2), Params(), mask, 5)
     np.testing.assert_array_equal(a.gate_noise, b.gate_noise)
     assert not np.array_equal(np.asarray(a.gate_noise), np.asarray(c.gate_noise))
     assert a.gate_noise.shape == (5, 2, 4)
     # the other draws are the ones the default program makes
     default = Trainer(TrainConfig(train_seconds=1.0, window_steps=5))
-    d = default.draw_steps(jax.random.key(1), Params(), mask, 5)
+    d = jax.jit(default.draw_steps, static_argnums=3)(jax.random.key(1), Params(), mask, 5)
     assert d.gate_noise is None
     np.testing.assert_array_equal(a.noise, d.noise)
 

@@ -352,7 +352,7 @@ def test_a_jax_user_can_vmap_over_layouts(world):
     """Two geometries in one vmapped reset: each replicate's handle is its own."""
     layouts = [world.layout(GeometryParams(handle_distance=d)) for d in (0.03, 0.06)]
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *layouts)
-    states = jax.vmap(world.reset, in_axes=(None, 0, None, 0))(
+    states = jax.jit(jax.vmap(world.reset, in_axes=(None, 0, None, 0)))(
         world_params(), jax.random.split(jax.random.key(0), 2), 2, stacked
     )
     np.testing.assert_allclose(np.asarray(states.handle_pos)[:, 0], [0.07, 0.10], atol=1e-6)

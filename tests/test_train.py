@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask
+from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask, single_phase
+
+
+def trained_on(conditions):
+    """The one-phase schedule of ``conditions``: what the module's compiled programs take,
+    so that they, and the phase tests' schedules of two phases, share one program each
+    (a bare mask is another pytree, so another program; tests/test_sweep.py checks
+    that a one-phase schedule trains as the bare mask does)."""
+    return single_phase(experiment_mask(conditions))
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +47,7 @@ def _run(compiled, trainer, keys, experiment, params=None):
 @pytest.fixture(scope="module")
 def right_handle_run(trainer, compiled):
     keys = jax.random.split(jax.random.key(42), 2)
-    return _run(compiled, trainer, keys, experiment_mask(["right"]))
+    return _run(compiled, trainer, keys, trained_on(["right"]))
 
 
 def test_the_agent_learns_to_touch_a_single_handle(trainer, compiled, right_handle_run):
@@ -47,7 +55,7 @@ def test_the_agent_learns_to_touch_a_single_handle(trainer, compiled, right_hand
     success on that handle rises by at least 25 percentage points above the untrained
     agent's (measured: 6% -> about 70%), and handle touches per window at least double."""
     init, _, evaluate = compiled
-    experiment = experiment_mask(["right"])
+    experiment = trained_on(["right"])
     keys = jax.random.split(jax.random.key(42), 2)
     untrained = evaluate(init(keys, Params(), experiment).agent, Params(), experiment)
     carry, metrics = right_handle_run
@@ -75,7 +83,7 @@ def test_window_metrics_are_consistent(trainer, right_handle_run):
 def test_training_is_bitwise_deterministic_and_seeds_differ(trainer, compiled, right_handle_run):
     keys = jax.random.split(jax.random.key(42), 2)
     init, window, _ = compiled
-    params, experiment = Params(), experiment_mask(["right"])
+    params, experiment = Params(), trained_on(["right"])
     carry = init(keys, params, experiment)
     for _ in range(3):
         carry, _ = window(carry, params, experiment)
@@ -91,7 +99,7 @@ def test_training_is_bitwise_deterministic_and_seeds_differ(trainer, compiled, r
 def test_two_handle_experiment_draws_both_conditions(trainer, compiled):
     keys = jax.random.split(jax.random.key(0), 2)
     init, window, evaluate = compiled
-    experiment = experiment_mask(["left", "right"])
+    experiment = trained_on(["left", "right"])
     carry = init(keys, Params(), experiment)
     carry, m = window(carry, Params(), experiment)
     steps = np.asarray(m.condition_steps)
@@ -133,7 +141,13 @@ def _plain_evaluation(trainer, agent_state, params):
     return jax.vmap(per_start)(grid, jnp.arange(3, dtype=jnp.int32))
 
 
-@pytest.mark.parametrize("slots", [pytest.param(7, marks=pytest.mark.slow), 32])
+# The oracle is a program of its own (a plain scan over the 192 trials, 26 s of a cold
+# suite's tracing and compiling): CI's integration tier runs it; every sweep of make test
+# runs the streamed evaluation itself.
+@pytest.mark.parametrize(
+    "slots",
+    [pytest.param(7, marks=pytest.mark.slow), pytest.param(32, marks=pytest.mark.integration)],
+)
 def test_streamed_evaluation_equals_running_every_trial_alone(
     trainer, compiled, right_handle_run, slots
 ):
@@ -144,7 +158,7 @@ def test_streamed_evaluation_equals_running_every_trial_alone(
     ``evaluate`` (both runs at once; the first is compared), which compiles no program."""
     carry, _ = right_handle_run
     agent_state = jax.tree.map(lambda x: x[0], carry.agent)
-    experiment = experiment_mask(["right"])
+    experiment = trained_on(["right"])
     if slots == trainer.config.eval_slots:
         both = compiled[2](carry.agent, Params(), experiment)
         streamed = jax.tree.map(lambda x: x[0], both)
@@ -341,7 +355,7 @@ def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(
         actor_gate_weights=carry.agent.actor_gate_weights.at[:, 3].set(-1e4)
     )
     params = Params(agent=agent_lib.AgentParams(gating_kind=agent_lib.SOFTMAX))
-    experiment = experiment_mask(["right"])
+    experiment = trained_on(["right"])
     intact = compiled[2](agent, params, experiment)
     assert np.all(np.asarray(intact.actor_gates)[:, 2, 3] == 0.0)
     knocked = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, None, None, 0)))

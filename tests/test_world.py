@@ -89,8 +89,9 @@ def test_resets_are_random_and_never_touch(world):
 def test_test_grid_is_regular_and_starts_clear_of_the_cup(world):
     grid = world.test_grid()
     assert grid.shape == (3, 64, 2)
+    touch_gaps = jax.jit(jax.vmap(world.touch_gaps, in_axes=(0, None)))  # one program
     for c in range(3):
-        gaps = jax.vmap(world.touch_gaps, in_axes=(0, None))(jnp.asarray(grid[c], jnp.float32), c)
+        gaps = touch_gaps(jnp.asarray(grid[c], jnp.float32), jnp.int32(c))
         assert np.all(np.asarray(gaps[0]) >= world.config.grid_clearance - 1e-6)
         assert np.all(np.asarray(gaps[1]) >= world.config.grid_clearance - 1e-6)
         moved = world.grid_moved[c]
@@ -241,10 +242,13 @@ def test_planar_kinematics_equal_the_mjx_kinematics(world):
         jax.random.key(3), (500, 2), jnp.float32, world.joint_low, world.joint_high
     )
     mjx_hand = jax.jit(jax.vmap(world.hand_position))(q)
-    assert np.allclose(world.planar_hand_position(q), mjx_hand, atol=1e-6)
+    assert np.allclose(jax.jit(world.planar_hand_position)(q), mjx_hand, atol=1e-6)
+    # jitted, the condition traced: op by op they compiled some 170 small programs
+    touch_gaps = jax.jit(jax.vmap(world.touch_gaps, in_axes=(0, None)))
+    planar_touch_gaps = jax.jit(world.planar_touch_gaps)
     for c in range(3):
-        a = jax.vmap(world.touch_gaps, in_axes=(0, None))(q, c)
-        b = world.planar_touch_gaps(q, c)
+        a = touch_gaps(q, jnp.int32(c))
+        b = planar_touch_gaps(q, jnp.int32(c))
         assert np.allclose(a[0], b[0], atol=1e-6) and np.allclose(a[1], b[1], atol=1e-6)
 
 
@@ -255,7 +259,7 @@ def test_untrained_hand_position_is_worked_out_by_hand_and_sits_at_the_cup(world
     # 0.040 m touch distance (docs/world.md).
     hand = world.untrained_hand_position
     assert hand == pytest.approx([0.06429, 0.28304], abs=2e-5)
-    mjx_hand = np.asarray(world.hand_position(jnp.asarray([0.65, 1.2], jnp.float32)))
+    mjx_hand = np.asarray(jax.jit(world.hand_position)(jnp.asarray([0.65, 1.2], jnp.float32)))
     assert np.allclose(hand, mjx_hand, atol=1e-6)
     gap_cup = np.linalg.norm(hand - world.cup_pos[:2]) - world.hand_radius - world.cup_radius
     assert gap_cup == pytest.approx(0.0010, abs=1e-4)
