@@ -1,6 +1,7 @@
 """Training one replicate: invariants, determinism, and a small seeded learning test."""
 
 import dataclasses
+import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -8,105 +9,141 @@ import numpy as np
 import pytest
 
 from mjx_reach import agent as agent_lib
-from mjx_reach.training.train import Params, TrainConfig, Trainer, experiment_mask, single_phase
+from mjx_reach.sweep import parse_spec, plan_batches
+from mjx_reach.sweep.plan import batch_inputs, max_trial_seconds
+from mjx_reach.sweep.runner import compiled_for
+from mjx_reach.training.parallel import shard_replicates
+from mjx_reach.training.train import Knockout, Params, TrainConfig, Trainer, experiment_mask
+
+# Four replicates (seeds 42 and 43 on the right handle, then on the left and right), 4
+# experts, windows of 100 steps, 2 a device: the smoke sweep's batch of 4 experts
+# (tests/tiny_sweeps.py), so this module runs on the sweep runner's own compiled programs
+# (init, window, tests, knock-outs) and a cold suite compiles them once for both.
+SPEC = """
+name = "train"
+train_seconds = 300.0
+window_steps = 100
+seeds = [42, 43]
+experiments = ["one", "two"]
+n_experts = [4]
+gating = ["rank"]
+max_batch = 4
+"""
+RIGHT_ONLY = np.array([True, True, False, False])
+"""Which of the four replicates train on the right handle alone (the rest on two)."""
+TENTH = 6
+"""Windows in a tenth of the 60-window run (1000 control steps)."""
 
 
-def trained_on(conditions):
-    """The one-phase schedule of ``conditions``: what the module's compiled programs take,
-    so that they, and the phase tests' schedules of two phases, share one program each
-    (a bare mask is another pytree, so another program; tests/test_sweep.py checks
-    that a one-phase schedule trains as the bare mask does)."""
-    return single_phase(experiment_mask(conditions))
+class Batch:
+    """The module's batch: its programs (``fns``: the runner's, for this static config)
+    and inputs ([4] keys, params, phases, placed over the devices)."""
+
+    def __init__(self):
+        spec = parse_spec(tomllib.loads(SPEC))
+        (batch,) = plan_batches(spec)
+        assert [c.experiment == "one" for c in batch.cells] == RIGHT_ONLY.tolist()
+        self.devices = jax.local_devices()
+        self.fns = compiled_for(batch.train_config(max_trial_seconds(spec)), self.devices)
+        self.trainer = self.fns.trainer
+        self.keys, self.params, self.phases = self.place(
+            batch_inputs(batch, len(self.devices), self.trainer.world)
+        )
+
+    def place(self, tree):
+        return shard_replicates(tree, self.devices)
+
+    def run(self, windows=None, phases=None, params=None):
+        """(final carry, metrics [4, windows, ...]) of ``windows`` windows (all of them by
+        default) from a fresh start."""
+        phases = self.phases if phases is None else phases
+        params = self.params if params is None else params
+        carry = self.fns.init(self.keys, params, phases)
+        metrics = []
+        for _ in range(self.trainer.config.n_windows if windows is None else windows):
+            carry, m = self.fns.window(carry, params, phases)  # donates the carry
+            metrics.append(jax.tree.map(np.asarray, m))
+        return carry, jax.tree.map(lambda *xs: np.stack(xs, 1), *metrics)
+
+    def evaluate(self, agent, params=None, knockout=None):
+        params = self.params if params is None else params
+        extra = () if knockout is None else (knockout,)
+        return self.fns.evaluate(agent, params, self.phases, *extra)
 
 
 @pytest.fixture(scope="module")
-def trainer(world):
-    config = TrainConfig(agent=agent_lib.AgentConfig(n_experts=4), train_seconds=300.0)
-    return Trainer(config, world)
+def batch():
+    return Batch()
+
+
+@pytest.fixture(scope="module")
+def trainer(batch):
+    return batch.trainer
 
 
 @pytest.fixture(scope="module")
 def compiled(trainer):
+    """One device's plain ``jit(vmap(...))`` programs of the trainer, at the MJCF's
+    geometry (``Params()``): only CI's integration tier's tests here use them."""
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
     window = jax.jit(jax.vmap(trainer.run_window, in_axes=(0, None, None)))
     evaluate = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, None, None)))
     return init, window, evaluate
 
 
-def _run(compiled, trainer, keys, experiment, params=None):
-    params = params or Params()
-    init, window, _ = compiled
-    carry = init(keys, params, experiment)
-    metrics = []
-    for _ in range(trainer.config.n_windows):
-        carry, m = window(carry, params, experiment)
-        metrics.append(jax.tree.map(np.asarray, m))
-    return carry, jax.tree.map(lambda *xs: np.stack(xs, 1), *metrics)
-
-
 @pytest.fixture(scope="module")
-def right_handle_run(trainer, compiled):
-    keys = jax.random.split(jax.random.key(42), 2)
-    return _run(compiled, trainer, keys, trained_on(["right"]))
+def trained(batch):
+    """The whole 300 s run of the four replicates."""
+    return batch.run()
 
 
-def test_the_agent_learns_to_touch_a_single_handle(trainer, compiled, right_handle_run):
+def test_the_agent_learns_to_touch_a_single_handle(batch, trained):
     """300 s of simulated training on the right handle, 2 seeds, 4 experts: noise-free test
     success on that handle rises by at least 25 percentage points above the untrained
-    agent's (measured: 6% -> about 70%), and handle touches per window at least double."""
-    init, _, evaluate = compiled
-    experiment = trained_on(["right"])
-    keys = jax.random.split(jax.random.key(42), 2)
-    untrained = evaluate(init(keys, Params(), experiment).agent, Params(), experiment)
-    carry, metrics = right_handle_run
-    trained = evaluate(carry.agent, Params(), experiment)
-    before = np.asarray(untrained.success)[:, 2].mean(-1)
-    after = np.asarray(trained.success)[:, 2].mean(-1)
+    agent's, and handle touches in the run's last tenth are at least twice its first's."""
+    untrained = batch.evaluate(batch.fns.init(batch.keys, batch.params, batch.phases).agent)
+    carry, metrics = trained
+    tests = batch.evaluate(carry.agent)
+    before = np.asarray(untrained.success)[RIGHT_ONLY, 2].mean(-1)
+    after = np.asarray(tests.success)[RIGHT_ONLY, 2].mean(-1)
     assert np.all(after >= before + 0.25), (before, after)
-    touches = metrics.handle_touches
-    assert np.all(touches[:, -1] >= 2 * touches[:, 0]), touches
+    touches = metrics.handle_touches[RIGHT_ONLY]
+    first, last = touches[:, :TENTH].sum(1), touches[:, -TENTH:].sum(1)
+    assert np.all(last >= 2 * first), touches
 
 
-def test_window_metrics_are_consistent(trainer, right_handle_run):
-    carry, m = right_handle_run
+def test_window_metrics_are_consistent(trainer, trained):
+    carry, m = trained
     steps = trainer.config.total_steps
-    assert int(carry.step[0]) == steps
+    assert np.all(np.asarray(carry.step) == steps)
     assert np.all(m.steps.sum(1) == steps)
     assert np.all(m.handle_touches + m.cup_touches + m.timeouts == m.trials_ended)
     assert np.allclose(m.reward_sum, m.handle_touches - 0.2 * m.cup_touches, atol=1e-3)
     # one handle: every step is a right-handle step; gates sum to one per step
-    assert np.all(m.condition_steps[..., 2] == m.steps) and np.all(m.condition_steps[..., :2] == 0)
-    assert np.allclose(m.actor_gate_sum[..., 2, :].sum(-1), m.steps, rtol=1e-4)
+    right = m.condition_steps[RIGHT_ONLY]
+    assert np.all(right[..., 2] == m.steps[RIGHT_ONLY]) and np.all(right[..., :2] == 0)
+    gate_sum = m.actor_gate_sum[RIGHT_ONLY][..., 2, :].sum(-1)
+    assert np.allclose(gate_sum, m.steps[RIGHT_ONLY], rtol=1e-4)
     assert np.all(m.weights_finite)
 
 
-def test_training_is_bitwise_deterministic_and_seeds_differ(trainer, compiled, right_handle_run):
-    keys = jax.random.split(jax.random.key(42), 2)
-    init, window, _ = compiled
-    params, experiment = Params(), trained_on(["right"])
-    carry = init(keys, params, experiment)
-    for _ in range(3):
-        carry, _ = window(carry, params, experiment)
-    again = init(keys, params, experiment)
-    for _ in range(3):
-        again, _ = window(again, params, experiment)
+def test_training_is_bitwise_deterministic_and_seeds_differ(batch):
+    carry, _ = batch.run(windows=3)
+    again, _ = batch.run(windows=3)
     for a, b in zip(jax.tree.leaves(carry.agent), jax.tree.leaves(again.agent), strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b))
     w = np.asarray(carry.agent.actor_weights)
-    assert not np.array_equal(w[0], w[1])
+    assert not np.array_equal(w[0], w[1])  # seeds 42 and 43, the same handle
 
 
-def test_two_handle_experiment_draws_both_conditions(trainer, compiled):
-    keys = jax.random.split(jax.random.key(0), 2)
-    init, window, evaluate = compiled
-    experiment = trained_on(["left", "right"])
-    carry = init(keys, Params(), experiment)
-    carry, m = window(carry, Params(), experiment)
-    steps = np.asarray(m.condition_steps)
+def test_two_handle_experiment_draws_both_conditions(batch, trained):
+    carry, m = trained
+    steps = m.condition_steps[~RIGHT_ONLY][:, :TENTH].sum(1)  # the first 1000 steps
     assert np.all(steps[:, 1] == 0) and np.all(steps[:, 0] > 100) and np.all(steps[:, 2] > 100)
-    ev = evaluate(carry.agent, Params(), experiment)
-    assert ev.success.shape == (2, 3, 64) and ev.hand_path.shape == (2, 3, 64, 80, 2)
-    assert np.asarray(ev.in_experiment).tolist() == [[True, False, True]] * 2
+    ev = batch.evaluate(carry.agent)
+    assert ev.success.shape == (4, 3, 64) and ev.hand_path.shape == (4, 3, 64, 80, 2)
+    one, two = [False, False, True], [True, False, True]
+    assert np.asarray(ev.in_experiment).tolist() == [one, one, two, two]
     assert np.allclose(np.asarray(ev.actor_gates).sum(-1), 1.0, atol=1e-5)
     ts = np.asarray(ev.touch_step)
     assert np.all((ts == -1) == ~np.asarray(ev.success))
@@ -148,19 +185,18 @@ def _plain_evaluation(trainer, agent_state, params):
     "slots",
     [pytest.param(7, marks=pytest.mark.slow), pytest.param(32, marks=pytest.mark.integration)],
 )
-def test_streamed_evaluation_equals_running_every_trial_alone(
-    trainer, compiled, right_handle_run, slots
-):
+def test_streamed_evaluation_equals_running_every_trial_alone(trainer, compiled, trained, slots):
     """``evaluate`` streams the 192 test trials through a few slots; every trial's outcome,
     length and touch step equal those of the plain scan, and its hand path to 1e-6 m (a
     differently batched forward pass rounds differently). 7 slots: the queue does not
-    divide evenly. The trainer's own slots are tested with the module's compiled
-    ``evaluate`` (both runs at once; the first is compared), which compiles no program."""
-    carry, _ = right_handle_run
-    agent_state = jax.tree.map(lambda x: x[0], carry.agent)
-    experiment = trained_on(["right"])
+    divide evenly. The agent is the first replicate of the module's run."""
+    carry, _ = trained
+    agent_state = jax.tree.map(lambda x: np.asarray(x)[0], carry.agent)
+    experiment = experiment_mask(["right"])
     if slots == trainer.config.eval_slots:
-        both = compiled[2](carry.agent, Params(), experiment)
+        both = compiled[2](
+            jax.tree.map(lambda x: np.asarray(x)[:2], carry.agent), Params(), experiment
+        )
         streamed = jax.tree.map(lambda x: x[0], both)
     else:
         config = dataclasses.replace(trainer.config, eval_slots=slots)
@@ -313,7 +349,7 @@ def test_one_phase_equals_ordinary_training_bitwise(trainer, compiled):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer, compiled):
+def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(batch):
     """Two phases (left for the first window, then right): the first window's trials are
     all left, the second's all right; with the ability per phase, A at the start of the
     second phase is back at ability_start. The module's compiled programs run it (a
@@ -321,14 +357,13 @@ def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer
     from mjx_reach.agent import noise
     from mjx_reach.training.train import phases_of
 
-    init, window, _ = compiled
+    trainer = batch.trainer
     steps, total = trainer.config.window_steps, trainer.config.total_steps
     phases = phases_of([(["left"], steps), (["right"], total - steps)], ability_per_phase=True)
-    keys = jax.random.split(jax.random.key(0), 2)
-    carry = init(keys, Params(), phases)
-    carry, first = window(carry, Params(), phases)
-    carry, second = window(carry, Params(), phases)
-    first, second = np.asarray(first.condition_steps), np.asarray(second.condition_steps)
+    _, metrics = batch.run(
+        windows=2, phases=batch.place(jax.tree.map(lambda x: np.stack([x] * 4), phases))
+    )
+    first, second = metrics.condition_steps[:, 0], metrics.condition_steps[:, 1]
     assert np.all(first[:, 0] == steps) and np.all(first[:, 2] == 0)
     # the second window may finish the last left trial (at most one trial's timeout)
     # before the first right one starts
@@ -340,32 +375,32 @@ def test_phases_switch_the_conditions_and_the_ability_restarts_per_phase(trainer
 
 
 # ------------------------------------------------------------------ knock-outs
-def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(
-    trainer, compiled, right_handle_run
-):
+def test_knocking_out_an_expert_whose_gate_is_zero_changes_nothing(batch, trained):
     """Softmax gates with one expert's gate weights far below the others' give that expert
     a gate of exactly 0: knocking it out leaves every test outcome as it was; knocking out
-    the expert that leads changes the gates and hands the lead to another. Both seeds at
-    once: the intact tests are the module's compiled program (softmax is a value), the
-    knock-outs one program of their own."""
-    from mjx_reach.training.train import Knockout
-
-    carry, _ = right_handle_run
-    agent = carry.agent._replace(
-        actor_gate_weights=carry.agent.actor_gate_weights.at[:, 3].set(-1e4)
+    the expert that leads changes the gates and hands the lead to another. Every replicate
+    at once, on the sweep runner's programs: the intact tests (softmax is a value) and the
+    knock-outs'."""
+    carry, _ = trained
+    weights = np.asarray(carry.agent.actor_gate_weights).copy()
+    weights[:, 3] = -1e4
+    agent = batch.place(carry.agent._replace(actor_gate_weights=weights))
+    softmax = np.full(4, agent_lib.SOFTMAX, np.int32)
+    params = batch.place(
+        batch.params._replace(agent=batch.params.agent._replace(gating_kind=softmax))
     )
-    params = Params(agent=agent_lib.AgentParams(gating_kind=agent_lib.SOFTMAX))
-    experiment = trained_on(["right"])
-    intact = compiled[2](agent, params, experiment)
+    intact = batch.evaluate(agent, params)
     assert np.all(np.asarray(intact.actor_gates)[:, 2, 3] == 0.0)
-    knocked = jax.jit(jax.vmap(trainer.evaluate, in_axes=(0, None, None, 0)))
-    gone = Knockout.removing(4, actor=3)
-    same = knocked(agent, params, experiment, jax.tree.map(lambda k: jnp.stack([k, k]), gone))
+
+    def knockouts(each):
+        return batch.place(jax.tree.map(lambda *k: np.stack(k), *each))
+
+    same = batch.evaluate(agent, params, knockouts([Knockout.removing(4, actor=3)] * 4))
     for field in ("success", "touch_step", "cup_touch", "end_step"):
         assert np.array_equal(np.asarray(getattr(same, field)), np.asarray(getattr(intact, field)))
     tops = np.argmax(np.asarray(intact.actor_gates)[:, 2], axis=-1)
     leaders = [Knockout.removing(4, actor=int(top)) for top in tops]
-    removed = knocked(agent, params, experiment, jax.tree.map(lambda *k: jnp.stack(k), *leaders))
+    removed = batch.evaluate(agent, params, knockouts(leaders))
     gates = np.asarray(removed.actor_gates)[:, 2]
     for seed, top in enumerate(tops):
         assert gates[seed, top] == 0.0 and gates[seed].sum() == pytest.approx(1.0, abs=1e-6)
