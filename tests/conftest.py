@@ -46,7 +46,6 @@ def study_results(tmp_path_factory):
 # that run no JAX (and any file not named here) last, to fill the gaps.
 FIRST = ("test_report.py", "test_sweep.py")
 OWN_PROGRAMS = (
-    "test_train.py",
     "test_geometry.py",
     "test_world_search.py",
     "test_world.py",
@@ -59,6 +58,7 @@ OWN_PROGRAMS = (
     "test_gating.py",
 )
 REUSE_PROGRAMS = (
+    "test_train.py",  # on the smoke sweep's programs of 4 experts
     "test_agents.py",
     "test_reproduce.py",
     "test_gating_zoo.py",
