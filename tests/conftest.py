@@ -8,9 +8,27 @@ import jax  # noqa: E402
 # before JAX creates its backends.
 jax.config.update("jax_num_cpu_devices", 2)
 
+import time  # noqa: E402
+
 import pytest  # noqa: E402
 
+from mjx_reach.tools import compile_log  # noqa: E402
 from mjx_reach.world.env import World, WorldConfig  # noqa: E402
+
+# Where the suite's time goes (``mjx-reach bench --suite`` sets MJX_REACH_COMPILE_LOG):
+# every process logs the programs each test traces and compiles.
+COMPILE_LOG = compile_log.start_from_environment()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    if COMPILE_LOG is None:
+        yield
+        return
+    COMPILE_LOG.test_started(item.nodeid)
+    started = time.perf_counter()
+    yield
+    COMPILE_LOG.test_finished(item.nodeid, time.perf_counter() - started)
 
 
 @pytest.fixture(scope="session")

@@ -27,6 +27,7 @@ def test_every_table_is_in_the_readme_once():
         "bench-chunks",
         "bench-chunks-prose",
         "bench-chunks-gain",
+        "suite-files",
     }
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
 

@@ -3,7 +3,9 @@ The real suite is far too long for a test; here the clone is of a tiny repositor
 Makefile stands in for the package's, so every step of the timing runs for real."""
 
 import json
+import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -158,3 +160,111 @@ def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, tota
     (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
     text = docs_tables.suite_readme(tmp_path / "results")
     assert "In the same run, just before, the suite of `d3b3e9d` took 11 min 53 s" in text
+
+
+# ------------------------------------------------------------------ where the time goes
+def test_the_compile_log_by_hand(tmp_path):
+    """Events fed by hand, two workers: a miss and a hit (the hit's event comes just
+    before its duration), tracing, a test's seconds, a compile outside any test."""
+    from mjx_reach.tools import compile_log
+
+    with open(tmp_path / "compiles_gw0.jsonl", "w") as out:
+        log = compile_log.CompileLog(out)
+        log.on_duration(compile_log._COMPILE, 0.5, fun_name="jit(collect)")  # outside a test
+        log.test_started("tests/test_a.py::test_one")
+        log.on_duration(compile_log._TRACE[0], 1.5, fun_name="window")
+        log.on_duration(compile_log._COMPILE, 12.0, fun_name="jit(window)")
+        log.on_event(compile_log._CACHE_HIT)
+        log.on_duration(compile_log._COMPILE, 0.1, fun_name="jit(init)")
+        log.on_duration("/jax/some/other_event", 9.0)  # not counted
+        log.test_finished("tests/test_a.py::test_one", 20.0)
+    with open(tmp_path / "compiles_gw1.jsonl", "w") as out:
+        log = compile_log.CompileLog(out)
+        log.test_started("tests/test_b.py::test_two[x]")
+        log.on_duration(compile_log._COMPILE, 3.0, fun_name="jit(step)")
+        log.test_finished("tests/test_b.py::test_two[x]", 4.0)
+        log.test_started("tests/test_a.py::test_three")
+        log.test_finished("tests/test_a.py::test_three", 1.0)
+    rows = compile_log.summarise(tmp_path)
+    assert rows == [
+        {"file": "tests/test_a.py", "tests_s": 21.0, "compiled": 1, "compile_s": 12.0,
+         "cache_hits": 1, "trace_s": 1.5},
+        {"file": "tests/test_b.py", "tests_s": 4.0, "compiled": 1, "compile_s": 3.0,
+         "cache_hits": 0, "trace_s": 0.0},
+        {"file": "<outside a test>", "tests_s": 0.0, "compiled": 1, "compile_s": 0.5,
+         "cache_hits": 0, "trace_s": 0.0},
+    ]  # fmt: skip
+    table = compile_log.format_files(rows, top=2).splitlines()
+    assert len(table) == 3 and table[1].endswith("tests/test_a.py")
+    assert compile_log.summarise(tmp_path / "absent") == []  # a commit without the log
+
+
+def test_the_compile_log_sees_jax_compile_and_its_cache(tmp_path):
+    """In a fresh process with the log on, a program never compiled before is a miss;
+    the same program in a second process, from the persistent cache, a hit."""
+    from mjx_reach.tools import compile_log
+
+    script = (
+        "import jax, jax.numpy as jnp, numpy as np\n"
+        "from mjx_reach.core._cache import enable_compilation_cache\n"
+        "from mjx_reach.tools import compile_log\n"
+        "enable_compilation_cache()\n"
+        "log = compile_log.start_from_environment()\n"
+        "log.test_started('tests/test_x.py::test_x')\n"
+        "x = np.arange(7.0, dtype=np.float32)\n"
+        "jax.jit(lambda x: jnp.sin(x) * 1.2345678)(x).block_until_ready()\n"
+        "log.test_finished('tests/test_x.py::test_x', 1.0)\n"
+    )
+    env = {
+        **{k: v for k, v in os.environ.items() if k != "PYTEST_XDIST_WORKER"},  # "main"
+        compile_log.ENV: str(tmp_path / "log"),
+        "MJX_REACH_CACHE_DIR": str(tmp_path / "cache"),
+        "JAX_PLATFORMS": "cpu",
+    }
+    for _ in range(2):
+        subprocess.run([sys.executable, "-c", script], env=env, check=True)
+    (row,) = [r for r in compile_log.summarise(tmp_path / "log") if r["file"] != "<outside a test>"]
+    assert row["file"] == "tests/test_x.py" and row["tests_s"] == 2.0
+    assert row["compiled"] == 1 and row["cache_hits"] == 1
+    lines = (tmp_path / "log" / "compiles_main.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    (miss,) = [r for r in records if r["kind"] == "compiled"]
+    assert miss["program"] == "jit(<lambda>)" and miss["seconds"] > 0
+    assert {r["kind"] for r in records} == {"compiled", "cache_hit", "traced", "test"}
+
+
+def test_the_record_names_where_the_suite_spent_its_time():
+    rows = [
+        {"file": "tests/test_a.py", "tests_s": 21.0, "compiled": 1, "compile_s": 12.0,
+         "cache_hits": 1, "trace_s": 1.5},
+    ]  # fmt: skip
+    timed = {"commit": "abcdef0123", "target": "make test", "install_s": 60.0,
+             "tests_s": 400.0, "total_s": 460.0, "pytest_s": 399.0, "counts": {"passed": 3},
+             "cache_entries_written": 7}  # fmt: skip
+    result = {"date": "d", "suite": {**timed, "files": rows}, "before": {**timed, "files": []}}
+    text = suite.format_suite(result)
+    assert "Where abcdef0's suite spent its time" in text and text.endswith("tests/test_a.py")
+    result["suite"]["files"] = []  # a commit without the log: the line alone
+    assert "\n" not in suite.format_suite(result)
+
+
+def test_the_docs_table_of_the_suite_s_files_by_hand(tmp_path):
+    from mjx_reach.analysis.docs_tables import suite_files
+
+    rows = [
+        {"file": f"tests/test_{c}.py", "tests_s": t, "compiled": n, "compile_s": s,
+         "cache_hits": h, "trace_s": 1.25}
+        for c, t, n, s, h in (
+            ("a", 300.4, 7, 98.6, 2), ("b", 20.0, 3, 1.5, 0), ("c", 10.0, 1, 0.5, 4)
+        )
+    ]  # fmt: skip
+    (tmp_path / "bench").mkdir()
+    record = {"suite": {"files": rows}}
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
+    table = suite_files(tmp_path / "results", top=1)
+    assert table.iloc[0].tolist() == ["test_a.py", "300", "7", "99", "2", "1"]
+    # the rest summed: 30 s of tests, 4 programs compiled in 2 s, 4 from the cache
+    assert table.iloc[1].tolist() == ["the other 2 files", "30", "4", "2", "4", "2"]
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps({"suite": {}}))
+    with pytest.raises(ValueError, match="no files: rerun mjx-reach bench --suite"):
+        suite_files(tmp_path / "results")

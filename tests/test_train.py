@@ -46,6 +46,7 @@ class Batch:
         self.devices = jax.local_devices()
         self.fns = compiled_for(batch.train_config(max_trial_seconds(spec)), self.devices)
         self.trainer = self.fns.trainer
+        assert self.trainer.config.n_windows == 10 * TENTH
         self.keys, self.params, self.phases = self.place(
             batch_inputs(batch, len(self.devices), self.trainer.world)
         )

@@ -718,6 +718,36 @@ def bench_chunks(docs: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def suite_files(docs: Path, top: int = 12) -> pd.DataFrame:
+    """Where the committed ``mjx-reach bench --suite`` run's suite spent its time, by test
+    file, the most first (``files`` of ``docs/bench/suite.json``,
+    :func:`mjx_reach.tools.compile_log.summarise`); the rest of the files summed in a
+    last row."""
+    files = _bench_record(docs, "suite.json")["suite"].get("files") or []
+    if not files:
+        raise ValueError("docs/bench/suite.json has no files: rerun mjx-reach bench --suite")
+    columns = {
+        "tests_s": "its tests (s, both workers)",
+        "compiled": "programs compiled",
+        "compile_s": "compiling (s)",
+        "cache_hits": "from the cache",
+        "trace_s": "tracing and lowering (s)",
+    }
+    rest = files[top:]
+    shown = files[:top] + (
+        [{"file": f"the other {len(rest)} files", **{k: sum(r[k] for r in rest) for k in columns}}]
+        if rest
+        else []
+    )
+    rows = []
+    for r in shown:
+        row = {"test file": r["file"].removeprefix("tests/")}
+        for key, label in columns.items():
+            row[label] = f"{r[key]:,.0f}" if isinstance(r[key], float) else f"{r[key]:,}"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def bench_chunks_prose(docs: Path) -> str:
     """docs/bench/README.md's account of the runner's chunks, before their table, from
     the committed bench run (``bench.json``)."""
@@ -894,6 +924,7 @@ TABLES: dict[str, Callable[[Path], pd.DataFrame]] = {
     "bench-targets": bench_targets,
     "bench-targets-2026-12-18": functools.partial(bench_targets, run="bench_2026-12-18T0007.json"),
     "bench-chunks": bench_chunks,
+    "suite-files": suite_files,
 }
 """Every generated table block of docs/results/README.md, by name."""
 

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mjx_reach.tools import compile_log
+
 BOUND_S = 600.0
 """The project's bound on a fresh clone's ``make test`` with an empty JAX cache, install
 included: 10 minutes on this 2-core machine (issue 27 asks for 8)."""
@@ -71,6 +73,8 @@ def time_fresh_clone(
         cache.mkdir()
         env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST_", "VIRTUAL"))}
         env["MJX_REACH_CACHE_DIR"] = str(cache)
+        log = Path(scratch) / "compile-log"
+        env[compile_log.ENV] = str(log)  # tests/conftest.py logs where the time goes
         _run(
             "clone",
             ["git", "clone", "--quiet", "--no-hardlinks", str(repository), str(clone)],
@@ -86,6 +90,7 @@ def time_fresh_clone(
         tests_s, output = _run("suite", ["make", target], clone, env)
         counts, pytest_s = pytest_counts(output)
         compiled = sum(1 for _ in cache.rglob("*") if _.is_file())
+        files = compile_log.summarise(log)  # none from a commit without the log
     return {
         "commit": commit,
         "target": f"make {target}",
@@ -95,6 +100,7 @@ def time_fresh_clone(
         "pytest_s": pytest_s,
         "counts": counts,
         "cache_entries_written": compiled,
+        "files": files,
     }
 
 
@@ -121,6 +127,11 @@ def format_suite(result: dict[str, Any]) -> str:
     )
     if "before" in result:
         line += f"; before, {result['before']['commit'][:7]}: {_timed_text(result['before'])}"
+    if s.get("files"):
+        line += (
+            f"\n\nWhere {s['commit'][:7]}'s suite spent its time, by test file (its tests' "
+            "seconds summed over the workers):\n" + compile_log.format_files(s["files"])
+        )
     return line
 
 
