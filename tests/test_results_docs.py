@@ -51,6 +51,7 @@ def test_the_bench_readme_states_the_committed_run():
     text = (DOCS.parent / "bench" / "README.md").read_text()
     names = [m["name"] for m in docs_tables.BLOCK.finditer(text)]
     assert names == [
+        "suite-files",
         "bench-targets",
         "bench-chunks-prose",
         "bench-chunks",
