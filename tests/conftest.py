@@ -28,7 +28,7 @@ def pytest_runtest_protocol(item, nextitem):
     COMPILE_LOG.test_started(item.nodeid)
     started = time.perf_counter()
     yield
-    COMPILE_LOG.test_finished(item.nodeid, time.perf_counter() - started)
+    COMPILE_LOG.test_finished(time.perf_counter() - started)
 
 
 @pytest.fixture(scope="session")

@@ -177,14 +177,14 @@ def test_the_compile_log_by_hand(tmp_path):
         log.on_event(compile_log._CACHE_HIT)
         log.on_duration(compile_log._COMPILE, 0.1, fun_name="jit(init)")
         log.on_duration("/jax/some/other_event", 9.0)  # not counted
-        log.test_finished("tests/test_a.py::test_one", 20.0)
+        log.test_finished(20.0)
     with open(tmp_path / "compiles_gw1.jsonl", "w") as out:
         log = compile_log.CompileLog(out)
         log.test_started("tests/test_b.py::test_two[x]")
         log.on_duration(compile_log._COMPILE, 3.0, fun_name="jit(step)")
-        log.test_finished("tests/test_b.py::test_two[x]", 4.0)
+        log.test_finished(4.0)
         log.test_started("tests/test_a.py::test_three")
-        log.test_finished("tests/test_a.py::test_three", 1.0)
+        log.test_finished(1.0)
     rows = compile_log.summarise(tmp_path)
     assert rows == [
         {"file": "tests/test_a.py", "tests_s": 21.0, "compiled": 1, "compile_s": 12.0,
@@ -213,7 +213,7 @@ def test_the_compile_log_sees_jax_compile_and_its_cache(tmp_path):
         "log.test_started('tests/test_x.py::test_x')\n"
         "x = np.arange(7.0, dtype=np.float32)\n"
         "jax.jit(lambda x: jnp.sin(x) * 1.2345678)(x).block_until_ready()\n"
-        "log.test_finished('tests/test_x.py::test_x', 1.0)\n"
+        "log.test_finished(1.0)\n"
     )
     env = {
         **{k: v for k, v in os.environ.items() if k != "PYTEST_XDIST_WORKER"},  # "main"

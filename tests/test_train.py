@@ -1,4 +1,5 @@
-"""Training one replicate: invariants, determinism, and a small seeded learning test."""
+"""Training: invariants, determinism, and a small seeded learning test, on the sweep
+runner's compiled programs (a batch of four replicates)."""
 
 import dataclasses
 import tomllib

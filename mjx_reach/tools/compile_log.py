@@ -42,7 +42,8 @@ class CompileLog:
     def test_started(self, nodeid: str) -> None:
         self._test = nodeid
 
-    def test_finished(self, nodeid: str, seconds: float) -> None:
+    def test_finished(self, seconds: float) -> None:
+        """The running test took ``seconds``; what follows is outside a test."""
         self._write("test", seconds, "")
         self._test = _OUTSIDE
 
