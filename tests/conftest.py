@@ -57,11 +57,15 @@ def study_results(tmp_path_factory):
 # Two workers take the files in the order below (``--no-loadscope-reorder``), one file
 # (or group) at a time (``--dist loadgroup``). With an empty compilation cache, where the
 # time goes is compiling, and a program two files share is compiled once only if the
-# second starts after the first has written it to the persistent cache. So the two files
-# that first build the two families of test sweeps (1 and 4 experts with windows of 100
-# steps; 2 experts with windows of 25) start the two workers; the files with programs of
-# their own come next; the files that reuse the families' programs after those; the files
-# that run no JAX (and any file not named here) last, to fill the gaps.
+# second starts after the first has written it to the persistent cache. Every test sweep
+# has one shape (windows of 100 steps, batches of 4 cells: tests/tiny_sweeps.py), so the
+# two files that build its programs start the two workers, each compiling its own share
+# while the other compiles the rest: test_report.py's smoke sweep first trains its
+# 1-expert batch, while test_sweep.py's tiny sweep (4 experts, knock-outs) compiles the
+# 4-expert programs that the smoke sweep's second batch then reads from the cache. The
+# files with programs of their own come next; the files that reuse the sweeps' programs
+# after those; the files that run no JAX (and any file not named here) last, to fill the
+# gaps.
 FIRST = ("test_report.py", "test_sweep.py")
 OWN_PROGRAMS = (
     "test_geometry.py",
@@ -93,7 +97,7 @@ ORDER = {name: i for i, name in enumerate((*FIRST, *OWN_PROGRAMS, *REUSE_PROGRAM
 # Files that share a sweep's results or programs run on one worker, in this order, the
 # second on the first's: the gating zoo's rows on the report's tiny study (one run of it);
 # the world search's tiny sweep on the programs of test_geometry.py's named sweep (the
-# same static world, 2 experts, windows of 25 steps).
+# same static world, 2 experts, windows of 25 steps; both in CI's integration tier).
 SHARED_PROGRAMS = {
     "test_gating_zoo.py": "test_report.py",
     "test_world_search.py": "test_geometry.py",

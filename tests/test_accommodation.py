@@ -18,23 +18,23 @@ from mjx_reach.sweep.spec import SpecError
 
 REPO = Path(__file__).resolve().parents[1]
 
-# The shapes of the other test sweeps (2 experts, windows of 25 steps, batches of 4, the
+# The shapes of the other test sweeps (4 experts, windows of 100 steps, batches of 4, the
 # paper's world): the compiled programs are shared. The move is right -> left (180 deg).
 HEAD = """
 name = "{name}"
-window_steps = 25
+window_steps = 100
 seeds = 2
 knockouts = true
 checkpoint_every = 1
 eval_every = 1
 max_batch = 4
 {top}
-[models.2E-rank]
-n_experts = 2
+[models.4E-rank]
+n_experts = 4
 gating = "rank"
 
-[models.2E-softmax]
-n_experts = 2
+[models.4E-softmax]
+n_experts = 4
 gating = "softmax"
 
 [trajectories]
@@ -43,21 +43,21 @@ seeds = []
 FIRST = """
 [sequences.alone-right]
 ability = "phase"
-phases = [{ conditions = ["right"], seconds = 2.5 }]
+phases = [{ conditions = ["right"], seconds = 10.0 }]
 
 [sequences.alone-left]
 ability = "phase"
-phases = [{ conditions = ["left"], seconds = 2.5 }]
+phases = [{ conditions = ["left"], seconds = 10.0 }]
 """
 MOVED = """
 [sequences.d180]
 ability = "phase"
-phases = [{ conditions = ["right"], seconds = 2.5 }, { conditions = ["left"], seconds = 2.5 }]
+phases = [{ conditions = ["right"], seconds = 10.0 }, { conditions = ["left"], seconds = 10.0 }]
 """
 CONTROL = """
 [sequences.d000-run]
 ability = "run"
-phases = [{ conditions = ["right"], seconds = 2.5 }, { conditions = ["right"], seconds = 2.5 }]
+phases = [{ conditions = ["right"], seconds = 10.0 }, { conditions = ["right"], seconds = 10.0 }]
 """
 
 
@@ -82,10 +82,10 @@ def stages(tmp_path_factory):
 def test_models_axis_names_each_model(stages):
     first, _, _ = stages
     cells = load_results(first).cells
-    assert sorted(cells["model"]) == ["2E-rank"] * 4 + ["2E-softmax"] * 4
+    assert sorted(cells["model"]) == ["4E-rank"] * 4 + ["4E-softmax"] * 4
     assert set(zip(cells["variant"], cells["gating"], strict=True)) == {
-        ("2E-rank", "rank"),
-        ("2E-softmax", "softmax"),
+        ("4E-rank", "rank"),
+        ("4E-softmax", "softmax"),
     }
     text = (REPO / "sweeps" / "accommodation_first.toml").read_text()
     spec = parse_spec(tomllib.loads(text))
@@ -162,7 +162,7 @@ def test_seed_rows_read_both_stages(stages):
         gates = final[(final["cell_id"] == source) & (final["condition"] == "right")]
         assert row["old_top"] == int(np.argmax(gates["actor_gates"].iloc[-1]))
         assert row["forgetting"] == pytest.approx(row["old_at_switch"] - row["old_at_end"])
-    # the baseline: the same model's fresh 'left' runs, AUC over [0, 2.5 s], mean of seeds
+    # the baseline: the same model's fresh 'left' runs, AUC over [0, 10 s], mean of seeds
     fresh = acc.fresh_rows(study.first)
     assert len(fresh) == 8 and set(fresh["condition"]) == {"left", "right"}
     for _, row in rows.iterrows():

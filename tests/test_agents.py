@@ -16,10 +16,10 @@ from mjx_reach.sweep import agent_files as agents_lib
 BASE = """
 name = "{name}"
 train_seconds = {seconds}
-window_steps = 25
+window_steps = 100
 seeds = 2
 experiments = {experiments}
-n_experts = [2]
+n_experts = [4]
 gating = ["rank"]
 checkpoint_every = 1
 {extra}
@@ -28,7 +28,7 @@ seeds = []
 """
 
 
-def sweep(tmp_path: Path, name: str, seconds=2.5, experiments='["one", "two"]', extra=""):
+def sweep(tmp_path: Path, name: str, seconds=10.0, experiments='["one", "two"]', extra=""):
     text = BASE.format(name=name, seconds=seconds, experiments=experiments, extra=extra)
     import tomllib
 
@@ -40,7 +40,7 @@ def sweep(tmp_path: Path, name: str, seconds=2.5, experiments='["one", "two"]', 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("agents")
-    return sweep(tmp, "saved", seconds=5.0, extra="save_every = 2\nknockouts = true")
+    return sweep(tmp, "saved", seconds=20.0, extra="save_every = 2\nknockouts = true")
 
 
 def test_every_finished_replicate_is_saved_with_its_config_and_code(saved):
@@ -61,19 +61,19 @@ def test_every_finished_replicate_is_saved_with_its_config_and_code(saved):
         "carry.agent.critic_gate_weights",
     } <= names
     assert meta["window"] == 4 and meta["cell_id"] == files[0].stem
-    assert meta["cell"]["n_experts"] in (1, 2) and meta["cell"]["seed"] in (0, 1)
+    assert meta["cell"]["n_experts"] == 4 and meta["cell"]["seed"] in (0, 1)
     assert meta["code"]["source_digest"]
 
 
 def test_load_agents_selects_and_checks(saved):
-    loaded = mjx_reach.load_agents(saved, experiment="two", n_experts=2)
+    loaded = mjx_reach.load_agents(saved, experiment="two", n_experts=4)
     assert len(loaded) == 2 and {a.cell.seed for a in loaded} == {0, 1}
     agent = loaded[0]
-    assert agent.carry.agent.actor_weights.shape[:2] == (2, 2)
-    assert int(agent.carry.step) == 100 and agent.window == 4
+    assert agent.carry.agent.actor_weights.shape[:2] == (4, 2)
+    assert int(agent.carry.step) == 400 and agent.window == 4
     assert agent.params["noise_reading"] == "calibrated" and agent.cell.gating == "rank"
     snap = mjx_reach.load_agents(saved, window=2, cell_id=agent.cell_id)[0]
-    assert int(snap.carry.step) == 50
+    assert int(snap.carry.step) == 200
     assert not np.array_equal(snap.carry.agent.actor_weights, agent.carry.agent.actor_weights)
 
 
@@ -95,7 +95,7 @@ def test_a_damaged_or_foreign_agent_file_is_one_clear_error(saved, tmp_path):
 
     copy = tmp_path / "copy"
     shutil.copytree(saved, copy)
-    cell_id = pd.read_parquet(copy / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    cell_id = pd.read_parquet(copy / "cells.parquet").query("n_experts == 4")["cell_id"].iloc[0]
     path = agents_lib.agent_path(copy, cell_id)
     arrays, meta = agents_lib.read_agent_file(path)
     arrays["carry.agent.actor_weights"] = arrays["carry.agent.actor_weights"][:1]
@@ -132,7 +132,7 @@ def test_retest_reproduces_the_sweeps_tests_exactly(saved, tmp_path, capsys):
 
 def test_retest_on_untrained_conditions_and_expert_indices(saved, tmp_path):
     out = tmp_path / "t.parquet"
-    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 4")["cell_id"].iloc[0]
     assert (
         cli_main(
             [
@@ -153,7 +153,7 @@ def test_retest_on_untrained_conditions_and_expert_indices(saved, tmp_path):
     table = pd.read_parquet(out)
     assert list(table["condition"]) == ["centre", "a135"]
     assert list(table["angle"]) == [270.0, 135.0] and not table["trained"].any()
-    assert (table["removed_actor_expert"] == 1).all() and (table["actor_expert"] == 0).all()
+    assert (table["removed_actor_expert"] == 1).all() and (table["actor_expert"] != 1).all()
 
 
 @pytest.mark.parametrize(
@@ -188,7 +188,7 @@ def test_without_agents_and_missing_directories(tmp_path, capsys):
 def test_watch_writes_a_video_of_the_trials(saved, tmp_path, capsys):
     import imageio.v3 as iio
 
-    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 2")["cell_id"].iloc[0]
+    cell_id = pd.read_parquet(saved / "cells.parquet").query("n_experts == 4")["cell_id"].iloc[0]
     out = tmp_path / "clip.gif"
     code = cli_main(
         [
@@ -250,12 +250,12 @@ def test_watch_clip_matches_the_test(saved):
     of the same starts (a touch ends each trial on the handle)."""
     from mjx_reach.trained.watch import rollout_clip
 
-    agent = mjx_reach.load_agents(saved, experiment="one", n_experts=2, seed=0)[0]
+    agent = mjx_reach.load_agents(saved, experiment="one", n_experts=4, seed=0)[0]
     clip = rollout_clip(agent, "right", starts=64)
     tested = pd.read_parquet(saved / "eval.parquet")
     final = tested[(tested["cell_id"] == agent.cell_id) & (tested["condition"] == "right")]
     assert clip.outcome.count("handle") == int(final["n_success"].iloc[-1])
-    assert clip.qpos.shape[1] == 2 and clip.actor_gates.shape[1] == 2
+    assert clip.qpos.shape[1] == 2 and clip.actor_gates.shape[1] == 4
 
 
 def test_training_from_a_snapshot_ends_with_the_uninterrupted_agent(saved, tmp_path):
@@ -265,7 +265,7 @@ def test_training_from_a_snapshot_ends_with_the_uninterrupted_agent(saved, tmp_p
     out = sweep(
         tmp_path,
         "continued",
-        seconds=5.0,
+        seconds=20.0,
         extra=f'init_from = "{saved}"\ninit_window = 2\nknockouts = true',
     )
     ref_cells = pd.read_parquet(saved / "cells.parquet")
@@ -306,19 +306,19 @@ def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path
 
     text = BASE.format(
         name="r",
-        seconds=2.5,
+        seconds=10.0,
         experiments='["two"]',
         extra=f'init_from = "{saved}"\ninit_schedules = "restart"\ninit_experiment = "one"',
     )
     spec = parse_spec(tomllib.loads(text))
-    batch = [b for b in plan_batches(spec) if b.cells[0].n_experts == 2][0]
+    batch = [b for b in plan_batches(spec) if b.cells[0].n_experts == 4][0]
     config = batch.train_config(4.0)
     trainer = Trainer(config)
     keys, params, phases = batch_inputs(batch, 1, trainer.world)
-    fresh = jax.vmap(trainer.init)(keys, params, phases)
-    carry, first = initial_carry(spec, list(batch.cells), fresh, config.total_steps, 25)
+    fresh = jax.jit(jax.vmap(trainer.init))(keys, params, phases)
+    carry, first = initial_carry(spec, list(batch.cells), fresh, config.total_steps, 100)
     assert first == 0 and (np.asarray(carry.step) == 0).all()
-    source = mjx_reach.load_agents(saved, experiment="one", n_experts=2, seed=0)[0]
+    source = mjx_reach.load_agents(saved, experiment="one", n_experts=4, seed=0)[0]
     np.testing.assert_array_equal(carry.agent.actor_weights[0], source.carry.agent.actor_weights)
     np.testing.assert_array_equal(carry.agent.actor_traces, fresh.agent.actor_traces)
 
@@ -337,7 +337,7 @@ def test_init_from_bad_sources_are_refused_in_one_line(
     saved, tmp_path, capsys, experiments, extra, words
 ):
     spec = tmp_path / "init.toml"
-    body = BASE.format(name="i", seconds=5.0, experiments=experiments, extra=extra)
+    body = BASE.format(name="i", seconds=20.0, experiments=experiments, extra=extra)
     spec.write_text(body.replace("{saved}", str(saved)).replace("{tmp}", str(tmp_path)))
     out = tmp_path / "out"
     assert cli_main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
@@ -352,7 +352,7 @@ def test_init_from_an_agent_of_another_shape_names_the_cell(saved, tmp_path, cap
     copy = tmp_path / "copy"
     shutil.copytree(saved, copy)
     cells = pd.read_parquet(copy / "cells.parquet")
-    target = cells.query("n_experts == 2 and experiment == 'two' and seed == 0")["cell_id"].item()
+    target = cells.query("n_experts == 4 and experiment == 'two' and seed == 0")["cell_id"].item()
     path = agents_lib.agent_path(copy, target)
     arrays, meta = agents_lib.read_agent_file(path)
     arrays["carry.agent.critic_weights"] = arrays["carry.agent.critic_weights"][:, :10]
@@ -361,7 +361,7 @@ def test_init_from_an_agent_of_another_shape_names_the_cell(saved, tmp_path, cap
     spec.write_text(
         BASE.format(
             name="i",
-            seconds=5.0,
+            seconds=20.0,
             experiments='["two"]',
             extra=f'init_from = "{copy}"\ninit_schedules = "restart"',
         )

@@ -71,6 +71,9 @@ def reference_rows(out: Path) -> pd.DataFrame:
     return rows[["cell", "window", "condition", "variable", "value", "table"]]
 
 
+# CI's integration tier: the reference was written with 2 experts in windows of 25 steps,
+# programs that no other test sweep compiles (they all share 4 experts in windows of 100).
+@pytest.mark.integration
 def test_the_default_geometry_is_bitwise_the_world_before_it(tmp_path):
     """A small sweep at the default geometry gives, to the last bit, the success counts,
     touch times, rewards and gates that the code before the geometry change gave."""

@@ -262,7 +262,7 @@ def _assert_stopped_cleanly(code, stderr, signum, argv, out, spec):
 
 
 def test_sigint_stops_a_sweep_at_a_checkpoint(tmp_path):
-    spec = write_spec(tmp_path, seconds=10.0)
+    spec = write_spec(tmp_path, seconds=40.0)
     out = tmp_path / "out"
     proc, argv = _start(spec, out)  # with the progress bar, as at a terminal
     code, _, stderr = _stop_after_first_checkpoint(proc, out, signal.SIGINT)
@@ -271,7 +271,7 @@ def test_sigint_stops_a_sweep_at_a_checkpoint(tmp_path):
 
 @pytest.mark.slow  # the whole tiny sweep twice more: the resumed run and the reference
 def test_sigterm_then_the_printed_command_equals_an_uninterrupted_run(tmp_path):
-    spec = write_spec(tmp_path, seconds=10.0)
+    spec = write_spec(tmp_path, seconds=40.0)
     out = tmp_path / "out"
     proc, argv = _start(spec, out, "--quiet")
     code, _, stderr = _stop_after_first_checkpoint(proc, out, signal.SIGTERM)
@@ -294,7 +294,7 @@ def test_dask_executor_stops_at_the_workers_next_window(tmp_path, capfd):
     terminal's Ctrl-C reaches them too) checkpoint their batches after the current window
     and stop: every checkpoint whole, no traceback."""
     pytest.importorskip("distributed")
-    spec = write_spec(tmp_path, seconds=10.0)
+    spec = write_spec(tmp_path, seconds=40.0)
     out = tmp_path / "dask"
     run = SweepRun(load_spec(spec), spec.read_text(), out)
 

@@ -19,16 +19,16 @@ from mjx_reach.sweep.store import ResultsError
 
 SPEC = """
 name = "prov"
-train_seconds = 2.5
-window_steps = 25
+train_seconds = 10.0
+window_steps = 100
 seeds = 2
 experiments = ["one", "two"]
-n_experts = [2]
+n_experts = [4]
 checkpoint_every = 1
 max_batch = 4
 """
-# Four cells of 2 experts in windows of 25 steps: the batch shape of test_sweep's tiny
-# sweep, so the compiled program is shared through JAX's persistent cache.
+# Four cells of 4 experts in windows of 100 steps: the batch shape of the other test
+# sweeps (tests/tiny_sweeps.py), so the compiled programs are shared.
 
 OTHER_CODE = {"commit": "0" * 40, "dirty": False, "source_digest": "f" * 64}
 

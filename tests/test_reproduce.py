@@ -33,11 +33,11 @@ RATE = 100.0  # replicate-steps/s of the scratch repository's benchmark
 
 SWEEP = """
 name = "{name}"
-train_seconds = 5.0
-window_steps = 25
+train_seconds = 20.0
+window_steps = 100
 seeds = 2
 experiments = ["one", "two"]
-n_experts = [2]
+n_experts = [4]
 gating = ["rank", "softmax"]
 checkpoint_every = 2
 eval_every = 2
@@ -197,20 +197,20 @@ def test_the_estimate_is_printed_first_and_is_steps_over_throughput(repo):
         rp.load_studies(repo.root / "studies_abc.toml"), None, repo.root
     )
     entries = repo.first.record["studies"]
-    assert entries["a"]["replicate_steps_run"] == 800  # all of a's sweep, run from nothing
+    assert entries["a"]["replicate_steps_run"] == 3200  # all of a's sweep, run from nothing
     assert "replicate_steps_run" not in entries["c"]  # it failed: no rate of its own
     runs = rp.timed_runs(repo.root / "docs" / "results" / rp.RECORD)
-    assert sorted(runs) == ["a", "b"] and runs["a"][0] == 800
+    assert sorted(runs) == ["a", "b"] and runs["a"][0] == 3200
     pooled = sum(s for s, _ in runs.values()) / sum(t for _, t in runs.values())
     assert rate == pytest.approx(pooled)
     assert about.startswith("the measured rates of docs/results/REPRODUCTION.json: 2 studies'")
     a = {r.study: r for r in rows}["a"]
-    assert (a.cells, a.replicate_steps) == (8, 8 * 100)  # 8 cells, 5 s of 0.05 s steps
+    assert (a.cells, a.replicate_steps) == (8, 8 * 400)  # 8 cells, 20 s of 0.05 s steps
     assert a.remaining_steps == 0 and a.state == "done"  # after the run
     assert {r.study: r for r in rows}["c"].state.startswith("sweep file error")
     table = repo.first.out.splitlines()
-    assert table[2].split() == ["a", "8", "800", "800", "8", "s", "to", "run"]
-    assert "total: 1,600 replicate-steps to run, 16 s (without c" in repo.first.out
+    assert table[2].split() == ["a", "8", "3,200", "3,200", "32", "s", "to", "run"]
+    assert "total: 6,400 replicate-steps to run, 64 s (without c" in repo.first.out
 
 
 def test_a_study_is_expected_at_its_own_measured_rate_and_others_at_the_pooled_one(tmp_path):
@@ -575,7 +575,7 @@ def test_the_check_in_two_workers_merges_their_outcomes(repo):
     times = json.loads((root / "docs" / "results" / rp.CHECK_TIMES).read_text())
     assert times["jobs"] == 2 and times["wall_seconds"] > 0
     assert times["compilation_cache"] in ("empty", "warm", "off")
-    assert times["studies"]["d"]["replicate_steps_run"] == 800
+    assert times["studies"]["d"]["replicate_steps_run"] == 3200
     assert times["studies"]["d"]["wall_seconds"] > 0
     with contextlib.chdir(root):
         about = rp.estimate(studies, ["a", "b", "d"], ".", check=True)[2]

@@ -27,18 +27,21 @@ train_seconds = {seconds}
 window_steps = {window}
 seeds = 2
 experiments = ["one", "two"]
-n_experts = [2]
+n_experts = [4]
 gating = ["rank", "softmax"]
 checkpoint_every = {ckpt}
 eval_every = {eval_every}
 max_batch = 4
+knockouts = true
 {extra}
 [trajectories]
 seeds = [1]
 """
 
 
-def write_spec(tmp_path, name="tiny.toml", seconds=5.0, window=25, ckpt=2, eval_every=2, extra=""):
+def write_spec(
+    tmp_path, name="tiny.toml", seconds=20.0, window=100, ckpt=2, eval_every=2, extra=""
+):
     path = tmp_path / name
     path.write_text(
         TINY.format(seconds=seconds, window=window, ckpt=ckpt, eval_every=eval_every, extra=extra)
@@ -372,14 +375,14 @@ def test_results_directory_schema(tiny_results):
 
     curves = t["curves"]
     assert list(curves.columns) == ["cell_id", "window", "step", "metric", "value"]
-    n_windows = 100 // 25
+    n_windows = 400 // 100
     per_cell = curves.groupby("cell_id")["window"].nunique()
     assert (per_cell == n_windows).all()
     metrics = set(curves["metric"])
     assert {"reward_sum", "handle_touches", "cup_touches", "trials_ended", "timeouts"} <= metrics
     assert "actor_gate/right/0" in metrics and "critic_gate/left/1" in metrics
     steps = curves[curves["metric"] == "steps"].groupby("cell_id")["value"].sum()
-    assert (steps == 100).all()
+    assert (steps == 400).all()
 
     ev = t["eval"]
     assert set(ev["window"]) == {2, 4}  # eval_every = 2 windows, and the final one
@@ -387,7 +390,7 @@ def test_results_directory_schema(tiny_results):
     final = ev[ev["window"] == 4]
     assert final["n_starts"].eq(64).all() and final["success"].between(0, 1).all()
     assert all(np.isclose(sum(g), 1.0) for g in final["actor_gates"])
-    assert final["actor_expert"].between(0, 1).all()
+    assert final["actor_expert"].between(0, 3).all()
 
     traj = t["trajectories"]
     assert set(traj.columns) >= {"cell_id", "condition", "start", "step", "x", "y", "success"}
@@ -403,8 +406,8 @@ def test_results_directory_schema(tiny_results):
 
 def test_rank_and_softmax_cells_share_a_batch_and_each_gets_its_own_gates(tiny_results):
     """The tiny sweep's first batch holds rank and softmax cells (gating is traced): the
-    rank cells' final gates are exactly eq. 1's for two experts with b = 6 (6/7, 1/7),
-    the softmax cells' are not."""
+    rank cells' final gates are exactly eq. 1's for four experts with b = 6 (216, 36, 6
+    and 1 over 259: 0.834, 0.139, 0.023, 0.004), the softmax cells' are not."""
     _, out = tiny_results
     cells = pd.read_parquet(out / "cells.parquet")
     first = cells[cells["batch_id"] == cells["batch_id"].iloc[0]]
@@ -413,7 +416,7 @@ def test_rank_and_softmax_cells_share_a_batch_and_each_gets_its_own_gates(tiny_r
     final = ev[ev["window"] == ev["window"].max()]
     for _, row in final.iterrows():
         gates = np.sort(np.asarray(row["actor_gates"]))
-        rank_pattern = np.allclose(gates, [1 / 7, 6 / 7], atol=1e-6)
+        rank_pattern = np.allclose(gates, np.array([1, 6, 36, 216]) / 259, atol=1e-6)
         assert rank_pattern == (row["gating"] == "rank"), (row["gating"], gates)
 
 
@@ -566,7 +569,7 @@ def test_divergent_replicate_is_flagged_and_the_others_finish(tmp_path):
     """A huge critic learning rate blows the weights up at the first non-zero TD error,
     i.e. at the first touch (weights start at 0, so every value is 0 until a reward).
     Exactly the eta = 1e9 cells that touched something are flagged; the rest finish."""
-    spec = write_spec(tmp_path, extra="[overrides]\neta_critic_expert = [0.06, 1e9]\n", seconds=5.0)
+    spec = write_spec(tmp_path, extra="[overrides]\neta_critic_expert = [0.06, 1e9]\n")
     spec_text = spec.read_text().replace('gating = ["rank", "softmax"]', 'gating = ["rank"]')
     spec.write_text(spec_text)
     out = tmp_path / "div"
@@ -583,7 +586,7 @@ def test_divergent_replicate_is_flagged_and_the_others_finish(tmp_path):
     assert should_diverge.sum() >= 1, "no eta = 1e9 replicate touched anything; lengthen the run"
     assert ((cells["status"] == "diverged") == should_diverge).all()
     diverged = cells[should_diverge]
-    assert diverged["diverged_step"].notna().all() and (diverged["diverged_step"] < 100).all()
+    assert diverged["diverged_step"].notna().all() and (diverged["diverged_step"] < 400).all()
     healthy = cells[~should_diverge]
     assert (healthy["status"] == "done").all() and healthy["diverged_step"].isna().all()
     ev = pd.read_parquet(out / "eval.parquet")
@@ -632,8 +635,8 @@ def test_diagnose_replays_the_sweep_replicate_exactly(tiny_results):
         for c in load_spec(spec_path).cells()
         if c.experiment == "two" and c.gating == "rank" and c.seed == 0
     )
-    trace = trace_cell(cell, steps=25)
-    assert trace.gates.shape == (25, 2) and trace.expert_actions.shape == (25, 2, 2)
+    trace = trace_cell(cell, steps=100)  # the first window
+    assert trace.gates.shape == (100, 4) and trace.expert_actions.shape == (100, 4, 2)
     np.testing.assert_allclose(trace.gates.sum(-1), 1.0, rtol=1e-5)
     np.testing.assert_allclose(trace.responsibility.sum(-1), 1.0, rtol=1e-5)
     curves = pd.read_parquet(out / "curves.parquet")
@@ -642,13 +645,13 @@ def test_diagnose_replays_the_sweep_replicate_exactly(tiny_results):
         mask = trace.condition == c
         if not mask.any():
             continue
-        for k in range(2):
+        for k in range(4):
             logged = first.loc[first["metric"] == f"actor_gate/{condition}/{k}", "value"].item()
             assert trace.gates[mask, k].mean() == pytest.approx(logged, rel=1e-5)
-    table = summarise(trace, block=10)
-    assert list(table["steps"].unique()) == ["0-10", "10-20", "20-25"]
+    table = summarise(trace, block=30)
+    assert list(table["steps"].unique()) == ["0-30", "30-60", "60-90", "90-100"]
     assert (table[["distance_0", "distance_1", "executed_to_posture"]] >= 0).all().all()
-    assert table["n"].sum() == 25
+    assert table["n"].sum() == 100
 
 
 def test_diagnose_command(capsys):
@@ -658,20 +661,20 @@ def test_diagnose_command(capsys):
             "--experiment",
             "one",
             "--experts",
-            "2",
+            "4",
             "--seconds",
-            "5",
+            "20",
             "--window-steps",
-            "25",
+            "100",
             "--steps",
-            "25",  # the replay test's length: the same traced program
+            "100",  # the replay test's length: the same traced program
             "--block",
-            "10",
+            "30",
         ]
     )
     assert code == 0
     printed = capsys.readouterr().out
-    assert "top_expert" in printed and "0-10" in printed and "right" in printed
+    assert "top_expert" in printed and "0-30" in printed and "right" in printed
     assert cli_main(["diagnose", "--set", "nonsense=1", "--steps", "5"]) == 2
     assert "nonsense" in capsys.readouterr().err
 
@@ -679,21 +682,21 @@ def test_diagnose_command(capsys):
 # ------------------------------------------------------------------ sequences, knock-outs
 SEQUENCES = """
 name = "seq"
-window_steps = 25
+window_steps = 100
 seeds = 2
-n_experts = [2]
+n_experts = [4]
 gating = ["rank", "softmax"]
 experiments = [["right"]]
-train_seconds = 5.0
+train_seconds = 20.0
 knockouts = true
 checkpoint_every = 1
 max_batch = 4
 
 [sequences.right-only]
-phases = [{conditions = ["right"], seconds = 5.0}]
+phases = [{conditions = ["right"], seconds = 20.0}]
 
 [sequences.left-then-right]
-phases = [{conditions = ["left"], seconds = 2.5}, {conditions = ["right"], seconds = 2.5}]
+phases = [{conditions = ["left"], seconds = 10.0}, {conditions = ["right"], seconds = 10.0}]
 """
 
 
@@ -714,7 +717,7 @@ def test_a_one_phase_sequence_equals_the_experiment_bitwise(sequence_results):
     t = tables(out)
     cells = t["cells"].set_index("cell_id")
     assert set(cells.loc[cells["experiment"] == "left-then-right", "phases"]) == {
-        "left:2.5|right:2.5"
+        "left:10|right:10"
     }
     for name in ("curves", "eval"):
         frame = t[name].merge(cells[["experiment", "gating", "seed"]], on="cell_id")
@@ -730,7 +733,7 @@ def test_a_one_phase_sequence_equals_the_experiment_bitwise(sequence_results):
 
 
 def test_sequences_are_tested_at_the_start_and_every_phase_end(sequence_results):
-    """Tests after window 0 (untrained), 2 (the end of the 2.5 s left phase: 50 steps),
+    """Tests after window 0 (untrained), 2 (the end of the 10 s left phase: 200 steps),
     and the final one (4); the left phase's windows draw only left trials."""
     _, out = sequence_results
     t = tables(out)
@@ -739,7 +742,7 @@ def test_sequences_are_tested_at_the_start_and_every_phase_end(sequence_results)
     curves = t["curves"][t["curves"]["cell_id"].isin(seq)]
     steps = curves.pivot_table(index=["cell_id", "window"], columns="metric", values="value")
     first = steps.xs(0, level="window")
-    assert (first["condition_steps/left"] == 25).all() and (
+    assert (first["condition_steps/left"] == 100).all() and (
         first["condition_steps/right"] == 0
     ).all()
     last = steps.xs(3, level="window")
@@ -790,8 +793,8 @@ def test_resume_across_a_phase_boundary_equals_the_uninterrupted_run(
 
 def test_every_run_length_shares_one_init_program_and_gets_its_own_carry():
     """The runner compiles one ``init`` per static config, not per run length: the carry
-    it gives a run of 5 s is bit for bit the carry of a program built for 5 s, and a run
-    of 2.5 s of the same config uses the very same program (issue 27: fewer programs)."""
+    it gives a run of 20 s is bit for bit the carry of a program built for 20 s, and a run
+    of 10 s of the same config uses the very same program (issue 27: fewer programs)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -802,9 +805,9 @@ def test_every_run_length_shares_one_init_program_and_gets_its_own_carry():
 
     devices = jax.local_devices()
     config = TrainConfig(
-        agent=TrainConfig().agent.__class__(n_experts=2), train_seconds=5.0, window_steps=25
+        agent=TrainConfig().agent.__class__(n_experts=4), train_seconds=20.0, window_steps=100
     )
-    short = dataclasses.replace(config, train_seconds=2.5)
+    short = dataclasses.replace(config, train_seconds=10.0)
     fns, fns_short = compiled_for(config, devices), compiled_for(short, devices)
     assert fns.init_any_length is fns_short.init_any_length
     n = 2 * len(devices)
@@ -820,7 +823,7 @@ def test_every_run_length_shares_one_init_program_and_gets_its_own_carry():
             a, b = jax.random.key_data(a), jax.random.key_data(b)
         assert a.sharding == b.sharding and np.array_equal(np.asarray(a), np.asarray(b)), path
     assert set(np.asarray(carry.total_steps)) == {config.total_steps}
-    assert set(np.asarray(fns_short.init(keys, params, phases).total_steps)) == {50}
+    assert set(np.asarray(fns_short.init(keys, params, phases).total_steps)) == {200}
 
 
 def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
@@ -870,15 +873,15 @@ def test_diagnose_traces_a_sequence_cell_through_its_phases(sequence_results):
         for c in load_spec(spec_path).cells()
         if c.experiment == "left-then-right" and c.gating == "rank" and c.seed == 1
     )
-    trace = trace_cell(cell, steps=100)
-    later = trace.condition[50:]
-    assert set(trace.condition[:50]) == {0} and 2 in later
+    trace = trace_cell(cell, steps=400)
+    later = trace.condition[200:]
+    assert set(trace.condition[:200]) == {0} and 2 in later
     # the trial in progress at the boundary ends on the left; every later trial is right
     assert set(later[np.argmax(later == 2) :]) == {2}
     curves = pd.read_parquet(out / "curves.parquet")
     mine = curves[curves["cell_id"] == cell.cell_id]
     for window in range(4):
-        steps = slice(25 * window, 25 * window + 25)
+        steps = slice(100 * window, 100 * window + 100)
         for c in set(trace.condition[steps].tolist()):
             name = ("left", "centre", "right")[c]
             chosen = mine[(mine["window"] == window) & (mine["metric"] == f"actor_gate/{name}/0")]

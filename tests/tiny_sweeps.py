@@ -45,9 +45,11 @@ phases = [{ conditions = ["right"], seconds = 10.0 }]
 [trajectories]
 seeds = [0]
 """
-# Both specs have windows of 100 steps, 1 and 4 experts and batches of at most 4 cells,
-# so their compiled programs (one per number of experts) are shared through JAX's
-# persistent cache.
+# Every test sweep of make test has this shape: windows of 100 steps (5 s), 1 or 4
+# experts and batches of 4 cells (2 a device) in the paper's world, so that the sweeps
+# of every file share one set of compiled programs per number of experts (init, window,
+# tests, knock-out tests, a clip's trial), in this process and through JAX's persistent
+# cache (issue 27: compiling is most of a cold make test).
 
 
 def run_sweep_text(tmp_path_factory, name: str, text: str) -> Path:
