@@ -60,12 +60,12 @@ def study_results(tmp_path_factory):
 # second starts after the first has written it to the persistent cache. Every test sweep
 # has one shape (windows of 100 steps, batches of 4 cells: tests/tiny_sweeps.py), so the
 # two files that build its programs start the two workers, each compiling its own share
-# while the other compiles the rest: test_report.py's smoke sweep first trains its
-# 1-expert batch, while test_sweep.py's tiny sweep (4 experts, knock-outs) compiles the
-# 4-expert programs that the smoke sweep's second batch then reads from the cache. The
-# files with programs of their own come next; the files that reuse the sweeps' programs
-# after those; the files that run no JAX (and any file not named here) last, to fill the
-# gaps.
+# while the other compiles the rest: test_report.py's smoke sweep trains its 1-expert
+# batch first, while test_sweep.py's first sweep (sequences of 4 experts, with knock-outs)
+# compiles the 4-expert programs (init, window, tests, knock-out tests), which the smoke
+# sweep's second batch and the study after it then read from the cache. The files with
+# programs of their own come next; the files that reuse the sweeps' programs after those;
+# the files that run no JAX (and any file not named here) last, to fill the gaps.
 FIRST = ("test_report.py", "test_sweep.py")
 OWN_PROGRAMS = (
     "test_geometry.py",

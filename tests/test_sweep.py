@@ -32,7 +32,6 @@ gating = ["rank", "softmax"]
 checkpoint_every = {ckpt}
 eval_every = {eval_every}
 max_batch = 4
-knockouts = true
 {extra}
 [trajectories]
 seeds = [1]
@@ -302,8 +301,10 @@ def test_unreadable_sweep_files_are_refused_in_one_line(tmp_path, capsys, kind):
     assert not out.exists()
 
 
-def test_bad_spec_leaves_existing_results_untouched(tiny_results, tmp_path, capsys):
-    _, out = tiny_results
+def test_bad_spec_leaves_existing_results_untouched(sequence_results, tmp_path, capsys):
+    # the first sweep of this file: the sequences' (below), with knock-outs, so that this
+    # worker compiles the knock-out tests early and test_report.py's study reads them
+    _, out = sequence_results
     before = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.rglob("*") if p.is_file()}
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n[overrides]\nlam = -1")
@@ -461,25 +462,45 @@ def test_a_cell_gives_the_same_results_in_a_batch_of_two_as_in_one_of_eight(tiny
         pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
 
 
-def test_training_a_device_s_replicates_in_chunks_changes_no_result(
-    tiny_results, tmp_path, monkeypatch
-):
+def test_training_a_device_s_replicates_in_chunks_changes_no_result(tmp_path):
     """The runner trains each device's replicates CPU_CHUNK at a time (issue 27: they stay
-    in cache). The tiny sweep's 4 replicates per device in chunks of 2 give its rows bit
-    for bit, hand paths included (the tests run unchunked)."""
-    from mjx_reach.training import parallel
+    in cache). The tiny sweep's 8 replicates, 4 a device in chunks of 2 (``lax.map`` over
+    two chunks), end a window with every array of the carry and every window metric bit
+    for bit those of the same replicates trained 2 a device at once (the sweep's own
+    batches of 4 and their program; the tests never run in chunks)."""
+    from mjx_reach.sweep.plan import batch_inputs, max_trial_seconds
+    from mjx_reach.sweep.runner import compiled_for
+    from mjx_reach.training.parallel import chunk_size, replicate_map, shard_replicates
 
-    monkeypatch.setattr(parallel, "CPU_CHUNK", 2)
-    assert parallel.default_chunk(jax.local_devices()) == 2
-    spec_path, whole = tiny_results
-    run_sweep(spec_path, tmp_path / "chunked")
-    part, full = tables(tmp_path / "chunked"), tables(whole)
-    for name in ("cells", "curves", "eval", "trajectories", "knockouts"):
-        mine, theirs = part[name], full[name]
-        if name == "cells":  # where and when it ran: not results
-            drop = [c for c in mine.columns if c.startswith(("wall", "started"))]
-            mine, theirs = mine.drop(columns=drop), theirs.drop(columns=drop)
-        pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
+    devices = jax.local_devices()
+    spec = load_spec(write_spec(tmp_path))
+    batches = plan_batches(spec)
+    assert [b.size for b in batches] == [4, 4] and len(devices) == 2
+    fns = compiled_for(batches[0].train_config(max_trial_seconds(spec)), devices)
+
+    def is_key(x):
+        return jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+    def host(tree):
+        return jax.tree.map(lambda x: np.asarray(jax.random.key_data(x) if is_key(x) else x), tree)
+
+    starts, ends = [], []
+    for batch in batches:  # 2 a device, all at once: the tiny sweep's own window program
+        inputs = shard_replicates(batch_inputs(batch, len(devices), fns.trainer.world), devices)
+        carry = fns.init(*inputs)
+        keys = jax.tree.map(is_key, carry)
+        starts.append(host((carry, *inputs[1:])))
+        ends.append(host(fns.window(carry, *inputs[1:])))
+    # batch 0's replicates on device 0 and batch 1's on device 1: 4 a device, 2 at a time
+    assert chunk_size(4, 2) == 2
+    joined = jax.tree.map(lambda a, b: np.concatenate([a, b]), *starts)
+    carry = jax.tree.map(lambda k, x: jax.random.wrap_key_data(x) if k else x, keys, joined[0])
+    in_chunks = replicate_map(fns.trainer.run_window, devices, donate=True, chunk=2)
+    chunked = host(in_chunks(*shard_replicates((carry, *joined[1:]), devices)))
+    alone = jax.tree.map(lambda a, b: np.concatenate([a, b]), *ends)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(alone)]
+    for path, a, b in zip(paths, jax.tree.leaves(chunked), jax.tree.leaves(alone), strict=True):
+        assert np.array_equal(a, b), path
 
 
 def test_a_device_s_replicates_run_in_equal_chunks_near_the_wanted_size():
