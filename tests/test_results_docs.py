@@ -84,14 +84,19 @@ def test_the_bench_readme_states_the_committed_run():
 def test_a_block_that_disagrees_is_found_and_rewritten():
     """Change one figure of a generated block: the check names the block, and a rewrite
     restores the CSVs' value."""
-    block = TEXT.split("<!-- generated: capacity -->", 1)[1].split("<!-- end -->", 1)[0]
-    row = next(line for line in block.splitlines() if re.search(r"\| \d+\.\d \[", line))
+    # the README's capacity block and the prose around it (the whole README's blocks are
+    # checked below, once: each rendering reads the CSVs again)
+    start = TEXT.index("<!-- generated: capacity -->")
+    end = TEXT.index("<!-- end -->", start) + len("<!-- end -->")
+    text = "Some prose.\n\n" + TEXT[start:end] + "\n\nMore prose.\n"
+    row = next(line for line in text.splitlines() if re.search(r"\| \d+\.\d \[", line))
     number = re.search(r"(\d+\.\d) \[", row).group(1)
     altered = row.replace(f"{number} [", f"{float(number) + 0.1:.1f} [", 1)
-    wrong = TEXT.replace(row, altered, 1)
-    assert wrong != TEXT
+    wrong = text.replace(row, altered, 1)
+    assert wrong != text
+    assert docs_tables.stale_blocks(DOCS, text) == []
     assert docs_tables.stale_blocks(DOCS, wrong) == ["capacity"]
-    assert docs_tables.rewrite(DOCS, wrong) == TEXT
+    assert docs_tables.rewrite(DOCS, wrong) == text
 
 
 def test_unknown_block_is_an_error():

@@ -13,7 +13,6 @@ a sweep's condition reproduces the sweep's success exactly (tested).
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import jax
@@ -21,15 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjx_reach.sweep.plan import Batch, stack_params
+from mjx_reach.sweep.plan import Batch, batch_inputs
+from mjx_reach.sweep.runner import compiled_for
 from mjx_reach.trained.agents import AgentError, SavedAgent, load_agents
-from mjx_reach.training.evaluate import Knockout, generalisation_tests
-from mjx_reach.training.parallel import (
-    MIN_REPLICATES_PER_DEVICE,
-    padded_size,
-    replicate_map,
-    shard_replicates,
-)
+from mjx_reach.training.evaluate import Knockout
+from mjx_reach.training.parallel import shard_replicates
 from mjx_reach.world.geometry import angle_name
 
 NETWORKS = ("actor", "critic", "both")
@@ -76,14 +71,6 @@ def parse_knockout(text: str, n_experts: int) -> tuple[str, str | list[int]]:
     return network, experts
 
 
-@functools.cache
-def _tester(config, devices: tuple):
-    from mjx_reach.training.train import Trainer
-
-    trainer = Trainer(config)
-    return trainer, replicate_map(functools.partial(generalisation_tests, trainer), devices)
-
-
 def retest(
     results_dir: str | Path,
     conditions: list[str] | None = None,
@@ -108,66 +95,50 @@ def retest(
 def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd.DataFrame:
     cells = tuple(a.cell for a in group)
     timeout = max(c.resolved()["params"]["trial_timeout"] for c in cells)
-    config = Batch("retest", cells).train_config(timeout)
-    trainer, test = _tester(config, devices)
-    world = trainer.world
+    batch = Batch("retest", cells)
+    # The sweep's own compiled tests (and knock-out tests), with the handles to test in
+    # place of the trained ones: a re-test of the trained conditions is the sweep's test
+    # itself, and with a warm compilation cache nothing is compiled.
+    fns = compiled_for(batch.train_config(timeout), devices)
+    world = fns.trainer.world
     wanted = [conditions or list(c.conditions) for c in cells]
     resolved = [
         [parse_condition(name, c) for name in names] for names, c in zip(wanted, cells, strict=True)
     ]
-    n_tests = max(len(r) for r in resolved)
-    # every cell gets the same number of test handles (the program's shape): pad with the
-    # cell's first, and drop the copies from the table
+    # The program tests as many handles as the world has conditions (C): the handles go in
+    # C at a time, each cell's padded with its first, the copies dropped from the table.
+    per_call = world.n_conditions
+    n_tests = -(-max(len(r) for r in resolved) // per_call) * per_call
     padded = [r + [r[0]] * (n_tests - len(r)) for r in resolved]
-    layouts = [
-        world.layout(c.geometry, [angle for _, angle in r])
-        for c, r in zip(cells, padded, strict=True)
-    ]
-    n = padded_size(len(cells), len(devices), MIN_REPLICATES_PER_DEVICE)
+    _, params, phases = batch_inputs(batch, len(devices), world)
+    n = params.agent.gating_kind.shape[0]
     pad = list(range(len(cells))) + [len(cells) - 1] * (n - len(cells))
     stack = lambda xs: jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *xs)  # noqa: E731
     agent_state = shard_replicates(stack([group[i].carry.agent for i in pad]), devices)
-    params = shard_replicates(
-        jax.tree.map(lambda x: x[np.asarray(pad)], stack_params(cells, world)), devices
-    )
-    layout = shard_replicates(stack([layouts[i] for i in pad]), devices)
-    n_experts = config.agent.n_experts
-
-    intact = jax.device_get(test(agent_state, params, layout))
+    phases = shard_replicates(phases, devices)
+    n_experts = fns.trainer.config.agent.n_experts
+    for text in knockouts:  # every knock-out checked before any test runs
+        parse_knockout(text, n_experts)
+    parts = []
+    for first in range(0, n_tests, per_call):
+        layout = stack(
+            [
+                world.layout(cells[i].geometry, [a for _, a in padded[i][first : first + per_call]])
+                for i in pad
+            ]
+        )
+        tested = shard_replicates(params._replace(layout=layout), devices)
+        parts.append(
+            _knockout_results(fns, agent_state, tested, phases, knockouts, n, per_call, n_experts)
+        )
     rows = []
     for text in knockouts:
-        network, which = parse_knockout(text, n_experts)
-        if network == "none":
-            result, removed_actor, removed_critic = intact, None, None
-        else:
-            keep_actor = np.ones((n, n_tests, n_experts), bool)
-            keep_critic = np.ones((n, n_tests, n_experts), bool)
-            top_actor = np.argmax(intact.actor_gates, -1)  # [n, K]
-            top_critic = np.argmax(intact.critic_gates, -1)
-            removed_actor = np.full((n, n_tests), -1)
-            removed_critic = np.full((n, n_tests), -1)
-            for net, keep, top, removed in (
-                ("actor", keep_actor, top_actor, removed_actor),
-                ("critic", keep_critic, top_critic, removed_critic),
-            ):
-                if network not in (net, "both"):
-                    continue
-                if which == "top":
-                    keep[np.arange(n)[:, None], np.arange(n_tests)[None, :], top] = False
-                    removed[:] = top
-                else:
-                    keep[:, :, which] = False
-                    removed[:] = which[0] if len(which) == 1 else -2
-            knockout = shard_replicates(
-                Knockout(jnp.asarray(keep_actor), jnp.asarray(keep_critic)), devices
-            )
-            result = jax.device_get(test(agent_state, params, layout, knockout))
+        calls = [part[text] for part in parts]
+        success, actor_gates, critic_gates, removed_actor, removed_critic = (
+            np.concatenate(arrays, axis=1) for arrays in zip(*calls, strict=True)
+        )
         for i, (agent, cell) in enumerate(zip(group, cells, strict=True)):
             for k, (label, angle) in enumerate(resolved[i]):
-                success = np.asarray(result.success[i, k])
-                removed = [
-                    -1 if r is None else int(r[i, k]) for r in (removed_actor, removed_critic)
-                ]
                 rows.append(
                     {
                         "cell_id": cell.cell_id,
@@ -181,17 +152,55 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
                         "angle": angle,
                         "trained": label in cell.conditions,
                         "knockout": text,
-                        "removed_actor_expert": -1
-                        if removed_actor is None
-                        else int(removed_actor[i, k]),
-                        "removed_critic_expert": -1
-                        if removed_critic is None
-                        else int(removed_critic[i, k]),
-                        "success": float(success.mean()),
-                        "n_success": int(success.sum()),
-                        "n_starts": int(success.size),
-                        "actor_expert": int(np.argmax(result.actor_gates[i, k])),
-                        "critic_expert": int(np.argmax(result.critic_gates[i, k])),
+                        "removed_actor_expert": int(removed_actor[i, k]),
+                        "removed_critic_expert": int(removed_critic[i, k]),
+                        "success": float(success[i, k].mean()),
+                        "n_success": int(success[i, k].sum()),
+                        "n_starts": int(success[i, k].size),
+                        "actor_expert": int(np.argmax(actor_gates[i, k])),
+                        "critic_expert": int(np.argmax(critic_gates[i, k])),
                     }
                 )
     return pd.DataFrame(rows)
+
+
+def _knockout_results(fns, agent_state, params, phases, knockouts, n, n_tests, n_experts):
+    """``{knockout: (success [n, K, 64], actor gates [n, K, E], critic gates [n, K, E],
+    removed actor expert [n, K], removed critic expert [n, K])}`` of the K handles of
+    ``params.layout``; a removed expert is -1 where none was, -2 where several were."""
+    intact = jax.device_get(fns.evaluate(agent_state, params, phases))
+    none = np.full((n, n_tests), -1)
+    out = {}
+    for text in knockouts:
+        network, which = parse_knockout(text, n_experts)
+        if network == "none":
+            result, removed_actor, removed_critic = intact, none, none
+        else:
+            keep_actor = np.ones((n, n_tests, n_experts), bool)
+            keep_critic = np.ones((n, n_tests, n_experts), bool)
+            removed_actor, removed_critic = none.copy(), none.copy()
+            for net, keep, gates, removed in (
+                ("actor", keep_actor, intact.actor_gates, removed_actor),
+                ("critic", keep_critic, intact.critic_gates, removed_critic),
+            ):
+                if network not in (net, "both"):
+                    continue
+                if which == "top":  # the expert on top in the intact test, per handle
+                    top = np.argmax(gates, -1)  # [n, K]
+                    keep[np.arange(n)[:, None], np.arange(n_tests)[None, :], top] = False
+                    removed[:] = top
+                else:
+                    keep[:, :, which] = False
+                    removed[:] = which[0] if len(which) == 1 else -2
+            knockout = shard_replicates(
+                Knockout(jnp.asarray(keep_actor), jnp.asarray(keep_critic)), fns.devices
+            )
+            result = jax.device_get(fns.evaluate(agent_state, params, phases, knockout))
+        out[text] = (
+            np.asarray(result.success),
+            np.asarray(result.actor_gates),
+            np.asarray(result.critic_gates),
+            removed_actor,
+            removed_critic,
+        )
+    return out

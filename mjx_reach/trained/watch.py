@@ -21,11 +21,13 @@ from mjx_reach.world.env import HANDLE_REWARD
 
 
 def trainer_for(cell):
+    """The trainer of ``cell``'s static config, one per config (the rollouts' programs are
+    cached by it)."""
     from mjx_reach.sweep.plan import Batch
-    from mjx_reach.trained.retest import _tester
+    from mjx_reach.sweep.runner import compiled_for
 
     config = Batch("watch", (cell,)).train_config(cell.resolved()["params"]["trial_timeout"])
-    return _tester(config, tuple(jax.local_devices()[:1]))[0]
+    return compiled_for(config, jax.local_devices()[:1]).trainer
 
 
 @functools.cache
