@@ -27,6 +27,7 @@ def test_every_table_is_in_the_readme_once():
         "bench-chunks",
         "bench-chunks-prose",
         "bench-chunks-gain",
+        "suite-target",
         "suite-files",
     }
     assert sorted(names) == sorted((set(docs_tables.TABLES) | set(docs_tables.PROSE)) - elsewhere)
@@ -51,6 +52,7 @@ def test_the_bench_readme_states_the_committed_run():
     text = (DOCS.parent / "bench" / "README.md").read_text()
     names = [m["name"] for m in docs_tables.BLOCK.finditer(text)]
     assert names == [
+        "suite-target",
         "suite-files",
         "bench-targets",
         "bench-chunks-prose",

@@ -162,6 +162,23 @@ def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, tota
     assert "In the same run, just before, the suite of `d3b3e9d` took 11 min 53 s" in text
 
 
+@pytest.mark.parametrize("total, word", [(479.4, "met"), (480.0, "met"), (481.0, "not met")])
+def test_the_bench_readme_says_whether_the_suite_meets_issue_27_s_target(tmp_path, total, word):
+    from mjx_reach.analysis import docs_tables
+
+    (tmp_path / "bench").mkdir()
+    run = {"commit": "637eae3443742dc0ccccbae7d8180df7615c19c0", "total_s": total}
+    record = {"date": "2026-12-24 03:13:02 UTC", "suite": run}
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
+    text = docs_tables.suite_target(tmp_path / "results")
+    assert "a cold `make test` of at most 8 min 0 s with the install: " in text
+    assert f"{suite.minutes(total)} at `637eae3`, {word}, in the record of 2026-12-24" in text
+    record["before"] = {"commit": "d3b3e9d" + "0" * 33, "total_s": 552.0}
+    (tmp_path / "bench" / "suite.json").write_text(json.dumps(record))
+    text = docs_tables.suite_target(tmp_path / "results")
+    assert f"{word} (before, in the same run: 9 min 12 s at `d3b3e9d`, not met)" in text
+
+
 # ------------------------------------------------------------------ where the time goes
 def test_the_compile_log_by_hand(tmp_path):
     """Events fed by hand, two workers: a miss and a hit (the hit's event comes just

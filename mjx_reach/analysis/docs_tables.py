@@ -876,12 +876,34 @@ def suite_readme(docs: Path) -> str:
     )
 
 
+def suite_target(docs: Path) -> str:
+    """docs/bench/README.md's sentence on issue 27's target for the suite, from the
+    committed ``mjx-reach bench --suite`` run, for the commit timed and its ``--before``."""
+    from mjx_reach.tools.suite import TARGET_S, minutes
+
+    result = _bench_record(docs, "suite.json")
+
+    def verdict(run: dict) -> str:
+        met = "met" if run["total_s"] <= TARGET_S else "not met"
+        return f"{minutes(run['total_s'])} at `{run['commit'][:7]}`, {met}"
+
+    before = ""
+    if "before" in result:
+        before = f" (before, in the same run: {verdict(result['before'])})"
+    return (
+        f"Issue 27's target for the suite, a cold `make test` of at most {minutes(TARGET_S)} "
+        f"with the install: {verdict(result['suite'])}{before}, in the record of "
+        f"{result['date']}.\n"
+    )
+
+
 PROSE: dict[str, Callable[[Path], str]] = {
     "readings-choice": readings_choice,
     "world-search-prose": world_search_prose,
     "world-search-readme": world_search_readme,
     "bench-readme": bench_readme,
     "suite-readme": suite_readme,
+    "suite-target": suite_target,
     "bench-chunks-prose": bench_chunks_prose,
     "bench-chunks-gain": bench_chunks_gain,
 }

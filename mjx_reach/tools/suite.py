@@ -24,6 +24,9 @@ BOUND_S = 600.0
 """The project's bound on a fresh clone's ``make test`` with an empty JAX cache, install
 included: 10 minutes on this 2-core machine (issue 27 asks for 8)."""
 
+TARGET_S = 480.0
+"""Issue 27's target for the same run: at most 8 minutes, install included."""
+
 INSTALL_TARGET = ".venv/.installed"
 """The Makefile's stamp of a finished install (``$(STAMP)``): making it makes ``.venv``."""
 
