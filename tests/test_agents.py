@@ -154,6 +154,46 @@ def test_retest_on_untrained_conditions_and_expert_indices(saved, tmp_path):
     assert list(table["condition"]) == ["centre", "a135"]
     assert list(table["angle"]) == [270.0, 135.0] and not table["trained"].any()
     assert (table["removed_actor_expert"] == 1).all() and (table["actor_expert"] != 1).all()
+    assert (table["removed_critic_expert"] == 1).all() and (table["critic_expert"] != 1).all()
+
+
+def test_more_handles_than_the_world_has_conditions_go_in_several_calls(saved, tmp_path):
+    """The re-test runs on the sweep's test program, three handles a call (the world's
+    conditions): five handles take two calls, and each row, top-expert knock-outs
+    included, is what the handle gives in a call of its own group."""
+    from mjx_reach.trained.retest import retest
+
+    cell_id = pd.read_parquet(saved / "cells.parquet").query("experiment == 'two'")["cell_id"]
+    selection = {"cell_id": cell_id.iloc[0]}
+    knockouts = ["none", "actor:top", "critic:1"]
+    five = ["right", "a135", "left", "a300", "centre"]
+    together = retest(saved, conditions=five, knockouts=knockouts, **selection)
+    assert list(together["condition"]) == five * 3  # the padding's copies dropped
+    alone = pd.concat(
+        [
+            retest(saved, conditions=five[:3], knockouts=knockouts, **selection),
+            retest(saved, conditions=five[3:], knockouts=knockouts, **selection),
+        ]
+    )
+    key = ["knockout", "condition"]
+    pd.testing.assert_frame_equal(
+        together.sort_values(key).reset_index(drop=True),
+        alone.sort_values(key).reset_index(drop=True),
+    )
+    top = together[together["knockout"] == "actor:top"].set_index("condition")
+    intact = together[together["knockout"] == "none"].set_index("condition")
+    assert (top["removed_actor_expert"] == intact["actor_expert"]).all()
+    assert (together.loc[together["knockout"] == "critic:1", "removed_critic_expert"] == 1).all()
+
+
+def test_a_knock_out_that_removes_every_expert_is_refused():
+    from mjx_reach.trained.retest import parse_knockout
+
+    assert parse_knockout("actor:top", 2) == ("actor", "top")
+    with pytest.raises(agents_lib.AgentError, match="removes every expert"):
+        parse_knockout("actor:top", 1)
+    with pytest.raises(agents_lib.AgentError, match="removes every expert"):
+        parse_knockout("both:0,1", 2)
 
 
 @pytest.mark.parametrize(
@@ -302,7 +342,8 @@ def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path
 
     from mjx_reach.sweep.init import initial_carry
     from mjx_reach.sweep.plan import batch_inputs, plan_batches
-    from mjx_reach.training.train import Trainer
+    from mjx_reach.sweep.runner import compiled_for
+    from mjx_reach.training.parallel import shard_replicates
 
     text = BASE.format(
         name="r",
@@ -312,10 +353,10 @@ def test_restart_keeps_the_weights_and_starts_the_schedules_anew(saved, tmp_path
     )
     spec = parse_spec(tomllib.loads(text))
     batch = [b for b in plan_batches(spec) if b.cells[0].n_experts == 4][0]
-    config = batch.train_config(4.0)
-    trainer = Trainer(config)
-    keys, params, phases = batch_inputs(batch, 1, trainer.world)
-    fresh = jax.jit(jax.vmap(trainer.init))(keys, params, phases)
+    fns = compiled_for(batch.train_config(4.0), jax.local_devices())  # the sweeps' program
+    config = fns.trainer.config
+    inputs = batch_inputs(batch, len(jax.local_devices()), fns.trainer.world)
+    fresh = jax.device_get(fns.init(*shard_replicates(inputs, jax.local_devices())))
     carry, first = initial_carry(spec, list(batch.cells), fresh, config.total_steps, 100)
     assert first == 0 and (np.asarray(carry.step) == 0).all()
     source = mjx_reach.load_agents(saved, experiment="one", n_experts=4, seed=0)[0]

@@ -134,7 +134,9 @@ def test_before_times_the_other_commit_first_in_the_same_run(tmp_path, capsys, m
     assert "only with --suite" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("total, word", [(599.4, "within"), (600.0, "within"), (601.0, "over")])
+@pytest.mark.parametrize(
+    "total, word", [(599.4, "within"), (600.4, "within"), (600.6, "over"), (601.0, "over")]
+)
 def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, total, word):
     from mjx_reach.analysis import docs_tables
 
@@ -162,7 +164,9 @@ def test_readme_s_sentence_says_whether_the_suite_keeps_the_bound(tmp_path, tota
     assert "In the same run, just before, the suite of `d3b3e9d` took 11 min 53 s" in text
 
 
-@pytest.mark.parametrize("total, word", [(479.4, "met"), (480.0, "met"), (481.0, "not met")])
+@pytest.mark.parametrize(
+    "total, word", [(479.4, "met"), (480.4, "met"), (480.6, "not met"), (481.0, "not met")]
+)
 def test_the_bench_readme_says_whether_the_suite_meets_issue_27_s_target(tmp_path, total, word):
     from mjx_reach.analysis import docs_tables
 

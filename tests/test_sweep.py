@@ -405,6 +405,27 @@ def test_results_directory_schema(tiny_results):
     assert np.array_equal(n_success.to_numpy(), expected.to_numpy())
 
 
+TINY_REFERENCE = Path(__file__).parent / "data" / "tiny_sweep_reference.csv"
+
+
+def test_the_tiny_sweep_is_bitwise_its_committed_reference(tiny_results):
+    """The tiny sweep's success counts, touch times, rewards and gates, to the last bit,
+    as the code gave them at the commit that wrote ``tests/data/tiny_sweep_reference.csv``
+    (issue 27, session 22, on 93067fb's training code; floats as exact hex, rows as
+    tests/test_geometry.py's ``reference_rows``): a change that moves a training result
+    fails here. (The older reference of tests/test_geometry.py, written before the
+    geometry change with 2 experts in windows of 25 steps, runs in CI's integration
+    tier.) To rewrite it after a change that is meant to move results:
+    ``reference_rows(results).to_csv(TINY_REFERENCE, index=False)``."""
+    from test_geometry import reference_rows
+
+    _, out = tiny_results
+    got = reference_rows(out)
+    want = pd.read_csv(TINY_REFERENCE, keep_default_na=False, dtype={"condition": str})
+    want = want[["cell", "window", "condition", "variable", "value", "table"]]
+    pd.testing.assert_frame_equal(got.astype(str), want.astype(str), check_exact=True)
+
+
 def test_rank_and_softmax_cells_share_a_batch_and_each_gets_its_own_gates(tiny_results):
     """The tiny sweep's first batch holds rank and softmax cells (gating is traced): the
     rank cells' final gates are exactly eq. 1's for four experts with b = 6 (216, 36, 6
@@ -462,15 +483,14 @@ def test_a_cell_gives_the_same_results_in_a_batch_of_two_as_in_one_of_eight(tiny
         pd.testing.assert_frame_equal(mine, theirs, check_exact=True)
 
 
-def test_training_a_device_s_replicates_in_chunks_changes_no_result(tmp_path):
-    """The runner trains each device's replicates CPU_CHUNK at a time (issue 27: they stay
-    in cache). The tiny sweep's 8 replicates, 4 a device in chunks of 2 (``lax.map`` over
-    two chunks), end a window with every array of the carry and every window metric bit
-    for bit those of the same replicates trained 2 a device at once (the sweep's own
-    batches of 4 and their program; the tests never run in chunks)."""
+def _train_one_window_four_a_device(tmp_path, chunk: int | None):
+    """The tiny sweep's 8 replicates trained one window 4 a device (``chunk`` at a time),
+    and the same replicates trained 2 a device all at once by the sweep's own program:
+    ``(paths, arrays 4 a device, arrays 2 a device)``, every array of the carry and
+    every window metric, on the host."""
     from mjx_reach.sweep.plan import batch_inputs, max_trial_seconds
     from mjx_reach.sweep.runner import compiled_for
-    from mjx_reach.training.parallel import chunk_size, replicate_map, shard_replicates
+    from mjx_reach.training.parallel import replicate_map, shard_replicates
 
     devices = jax.local_devices()
     spec = load_spec(write_spec(tmp_path))
@@ -491,15 +511,37 @@ def test_training_a_device_s_replicates_in_chunks_changes_no_result(tmp_path):
         keys = jax.tree.map(is_key, carry)
         starts.append(host((carry, *inputs[1:])))
         ends.append(host(fns.window(carry, *inputs[1:])))
-    # batch 0's replicates on device 0 and batch 1's on device 1: 4 a device, 2 at a time
-    assert chunk_size(4, 2) == 2
+    # batch 0's replicates on device 0 and batch 1's on device 1: 4 a device
     joined = jax.tree.map(lambda a, b: np.concatenate([a, b]), *starts)
     carry = jax.tree.map(lambda k, x: jax.random.wrap_key_data(x) if k else x, keys, joined[0])
-    in_chunks = replicate_map(fns.trainer.run_window, devices, donate=True, chunk=2)
-    chunked = host(in_chunks(*shard_replicates((carry, *joined[1:]), devices)))
+    four = replicate_map(fns.trainer.run_window, devices, donate=True, chunk=chunk)
+    mine = host(four(*shard_replicates((carry, *joined[1:]), devices)))
     alone = jax.tree.map(lambda a, b: np.concatenate([a, b]), *ends)
     paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(alone)]
-    for path, a, b in zip(paths, jax.tree.leaves(chunked), jax.tree.leaves(alone), strict=True):
+    return paths, jax.tree.leaves(mine), jax.tree.leaves(alone)
+
+
+def test_training_a_device_s_replicates_in_chunks_changes_no_result(tmp_path):
+    """The runner trains each device's replicates CPU_CHUNK at a time (issue 27: they stay
+    in cache), through ``lax.map``. The tiny sweep's 8 replicates, 4 a device in chunks of
+    2, end a window with every array of the carry and every window metric bit for bit
+    those of the same replicates trained 2 a device at once (the sweep's own batches and
+    program). That a replicate's training does not depend on how many share its vmap is
+    the integration tier's test below, and the reproduce-check's at the sweeps' sizes."""
+    from mjx_reach.training.parallel import chunk_size
+
+    assert chunk_size(4, 2) == 2  # two chunks: the lax.map path
+    paths, chunked, alone = _train_one_window_four_a_device(tmp_path, chunk=2)
+    for path, a, b in zip(paths, chunked, alone, strict=True):
+        assert np.array_equal(a, b), path
+
+
+@pytest.mark.integration  # a window program of its own: 4 replicates a device, unchunked
+def test_a_replicate_s_training_does_not_depend_on_how_many_share_its_device(tmp_path):
+    """4 a device all at once (no chunks) against 2 a device: bit for bit, every array of
+    the carry and every window metric (MIN_REPLICATES_PER_DEVICE: from two on)."""
+    paths, four, two = _train_one_window_four_a_device(tmp_path, chunk=None)
+    for path, a, b in zip(paths, four, two, strict=True):
         assert np.array_equal(a, b), path
 
 
@@ -869,8 +911,8 @@ def test_damaged_and_foreign_checkpoints(tmp_path, capsys):
     assert len(lines) == 1 and "damaged" in lines[0] and str(path) in lines[0]
     assert not path.exists()  # moved aside, out of the next save's way
     other = TrainConfig(agent=TrainConfig().agent.__class__(n_experts=2), train_seconds=1.0)
-    template = Trainer(other, trainer.world).init(
-        jax.random.key(0), Params(), experiment_mask(["right"])
+    template = jax.eval_shape(  # the carry's shapes are all a restore needs
+        Trainer(other, trainer.world).init, jax.random.key(0), Params(), experiment_mask(["right"])
     )
     with pytest.raises(checkpoint.CheckpointMismatchError, match="carry.agent.actor_weights"):
         checkpoint.restore(checkpoint.previous_path(path), template, ["steps"])

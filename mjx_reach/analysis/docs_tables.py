@@ -852,7 +852,7 @@ def suite_readme(docs: Path) -> str:
     result = _bench_record(docs, "suite.json")
     s = result["suite"]
     counts = counts_text(s["counts"])
-    within = "within" if s["total_s"] <= BOUND_S else "over"
+    within = "within" if round(s["total_s"]) <= BOUND_S else "over"  # as printed
     before = ""
     if "before" in result:
         b = result["before"]
@@ -884,7 +884,7 @@ def suite_target(docs: Path) -> str:
     result = _bench_record(docs, "suite.json")
 
     def verdict(run: dict) -> str:
-        met = "met" if run["total_s"] <= TARGET_S else "not met"
+        met = "met" if round(run["total_s"]) <= TARGET_S else "not met"  # as printed
         return f"{minutes(run['total_s'])} at `{run['commit'][:7]}`, {met}"
 
     before = ""

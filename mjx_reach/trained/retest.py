@@ -58,6 +58,8 @@ def parse_knockout(text: str, n_experts: int) -> tuple[str, str | list[int]]:
             f"{', '.join(NETWORKS)})"
         )
     if which == "top":
+        if n_experts < 2:
+            raise AgentError(f"--knockout: {text!r} removes every expert (the agent has one)")
         return network, "top"
     try:
         experts = [int(e) for e in which.split(",")]
@@ -88,6 +90,9 @@ def retest(
     groups: dict[tuple, list[SavedAgent]] = {}
     for agent in saved:
         groups.setdefault(agent.cell.static_key, []).append(agent)
+    for group in groups.values():  # every knock-out checked before any test runs
+        for text in knockouts:
+            parse_knockout(text, group[0].cell.n_experts)
     parts = [_retest_group(group, conditions, knockouts, devices) for group in groups.values()]
     return pd.concat(parts, ignore_index=True)
 
@@ -98,7 +103,9 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
     batch = Batch("retest", cells)
     # The sweep's own compiled tests (and knock-out tests), with the handles to test in
     # place of the trained ones: a re-test of the trained conditions is the sweep's test
-    # itself, and with a warm compilation cache nothing is compiled.
+    # itself, and where the group has the shape and time-out of one of the sweep's
+    # batches (and the sweep ran knock-outs, for those), a warm compilation cache holds
+    # the programs.
     fns = compiled_for(batch.train_config(timeout), devices)
     world = fns.trainer.world
     wanted = [conditions or list(c.conditions) for c in cells]
@@ -117,8 +124,6 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
     agent_state = shard_replicates(stack([group[i].carry.agent for i in pad]), devices)
     phases = shard_replicates(phases, devices)
     n_experts = fns.trainer.config.agent.n_experts
-    for text in knockouts:  # every knock-out checked before any test runs
-        parse_knockout(text, n_experts)
     parts = []
     for first in range(0, n_tests, per_call):
         layout = stack(
