@@ -7,8 +7,9 @@ by the sweep file) or an angle around the cup (``a150``: degrees, like the
 generalisation test's handles). A knock-out is ``none``, ``NETWORK:top`` (the expert on
 top for that condition in the intact test) or ``NETWORK:E[,E...]`` (expert indices),
 NETWORK one of ``actor``, ``critic``, ``both``. The agents of a static shape are tested
-in one batch, sharded over the local devices like the sweep's own tests, so the test of
-a sweep's condition reproduces the sweep's success exactly (tested).
+in one batch by the sweep runner's own compiled tests (``compiled_for(...).evaluate``),
+the handles to test in place of the trained ones, so the test of a sweep's condition is
+the sweep's own test (tested to reproduce its success exactly).
 """
 
 from __future__ import annotations
@@ -123,7 +124,6 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
     stack = lambda xs: jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *xs)  # noqa: E731
     agent_state = shard_replicates(stack([group[i].carry.agent for i in pad]), devices)
     phases = shard_replicates(phases, devices)
-    n_experts = fns.trainer.config.agent.n_experts
     parts = []
     for first in range(0, n_tests, per_call):
         layout = stack(
@@ -133,9 +133,7 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
             ]
         )
         tested = shard_replicates(params._replace(layout=layout), devices)
-        parts.append(
-            _knockout_results(fns, agent_state, tested, phases, knockouts, n, per_call, n_experts)
-        )
+        parts.append(_knockout_results(fns, agent_state, tested, phases, knockouts))
     rows = []
     for text in knockouts:
         calls = [part[text] for part in parts]
@@ -169,11 +167,12 @@ def _retest_group(group: list[SavedAgent], conditions, knockouts, devices) -> pd
     return pd.DataFrame(rows)
 
 
-def _knockout_results(fns, agent_state, params, phases, knockouts, n, n_tests, n_experts):
+def _knockout_results(fns, agent_state, params, phases, knockouts):
     """``{knockout: (success [n, K, 64], actor gates [n, K, E], critic gates [n, K, E],
     removed actor expert [n, K], removed critic expert [n, K])}`` of the K handles of
     ``params.layout``; a removed expert is -1 where none was, -2 where several were."""
     intact = jax.device_get(fns.evaluate(agent_state, params, phases))
+    n, n_tests, n_experts = intact.actor_gates.shape
     none = np.full((n, n_tests), -1)
     out = {}
     for text in knockouts:
